@@ -1,0 +1,1 @@
+"""The ``fasttok`` command-line front end (typer)."""

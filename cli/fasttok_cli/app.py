@@ -1,0 +1,104 @@
+"""The ``fasttok`` app: global options, command registration, one error handler.
+
+Each command lives in ``fasttok_cli.commands.<name>`` and exposes
+``register(app)``. Heavy imports (JAX, MuJoCo, transformers) happen inside the
+commands that need them, so ``fasttok --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import traceback
+from typing import Optional
+
+import typer
+
+from fasttok import __version__
+from fasttok.errors import FasttokError
+from fasttok_cli import console
+
+COMMAND_MODULES = [
+    "train",
+    "re_horizon",
+    "info",
+    "inspect",
+    "stats",
+    "convert",
+    "build_dp",
+]
+
+app = typer.Typer(
+    name="fasttok",
+    help=(
+        "FAST action tokens for real-time autoregressive robot policies.\n\n"
+        "Horizons are written 400ms, 0.4s, 6steps or a bare integer (steps); seconds need "
+        "the control rate (--fps, in Hz) unless the source records it. Results go to "
+        "stdout (--json where offered), progress and warnings to stderr. Exit codes: "
+        "0 ok, 2 bad input (one line says what to fix), 1 internal error."
+    ),
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        console.out.print(f"fasttok {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _global(
+    version: Optional[bool] = typer.Option(
+        None, "--version", callback=_version, is_eager=True, help="Print the version and exit."
+    ),
+    quiet: bool = typer.Option(False, "-q", "--quiet", help="Only results and warnings."),
+    verbose: int = typer.Option(0, "-v", "--verbose", count=True, help="More detail on stderr (-vv: tracebacks)."),
+) -> None:
+    console.set_verbosity(-1 if quiet else verbose)
+
+
+for _name in COMMAND_MODULES:
+    importlib.import_module(f"fasttok_cli.commands.{_name}").register(app)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``fasttok`` console script; returns the exit code."""
+    try:
+        app(args=argv, standalone_mode=False)
+    except FasttokError as exc:
+        console.err.print(f"fasttok: error: {exc}", markup=False, highlight=False)
+        return 2
+    except typer.Exit as exc:
+        return int(exc.exit_code or 0)
+    except typer.Abort:
+        console.err.print("fasttok: aborted")
+        return 130
+    except _click_errors() as exc:  # usage errors: bad option, missing argument
+        exc.show(file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        console.err.print("fasttok: interrupted")
+        return 130
+    except Exception as exc:  # noqa: BLE001 - last line of defence: internal error
+        if console.verbosity() >= 2:
+            traceback.print_exc()
+        console.err.print(
+            f"fasttok: internal error: {type(exc).__name__}: {exc} (rerun with -vv for a traceback)",
+            markup=False,
+        )
+        return 1
+    return 0
+
+
+def _click_errors():
+    import click
+
+    return click.ClickException
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""One module per ``fasttok`` subcommand; each exposes ``register(app)``."""

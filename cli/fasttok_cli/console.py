@@ -1,0 +1,90 @@
+"""Consoles and verbosity: results go to stdout, progress and warnings to stderr.
+
+``NO_COLOR`` (any value) turns colour off, as https://no-color.org asks.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from typing import Any
+
+from rich.console import Console
+
+_state = {"verbosity": 0}
+
+
+def _color() -> bool:
+    return "NO_COLOR" not in os.environ
+
+
+out = Console(file=sys.stdout, no_color=not _color(), highlight=False, soft_wrap=True)
+err = Console(file=sys.stderr, no_color=not _color(), highlight=False, stderr=True)
+
+
+def set_verbosity(level: int) -> None:
+    """-1 quiet, 0 normal, 1+ verbose."""
+    _state["verbosity"] = level
+
+
+def verbosity() -> int:
+    return _state["verbosity"]
+
+
+def info(message: str) -> None:
+    """A progress or status line on stderr (hidden by -q)."""
+    if _state["verbosity"] >= 0:
+        err.print(message)
+
+
+def debug(message: str) -> None:
+    """A detail line on stderr (shown with -v)."""
+    if _state["verbosity"] >= 1:
+        err.print(f"[dim]{message}[/dim]")
+
+
+def warn(message: str) -> None:
+    """A warning on stderr (always shown, even with -q)."""
+    err.print(f"[yellow]warning:[/yellow] {message}")
+
+
+def emit_json(obj: Any) -> None:
+    """Print one JSON document on stdout, nothing else."""
+    sys.stdout.write(json.dumps(obj, indent=2, default=_json_default) + "\n")
+    sys.stdout.flush()
+
+
+def _json_default(value: Any) -> Any:
+    import numpy as np
+
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return float(value)
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if hasattr(value, "to_dict"):
+        return value.to_dict()
+    raise TypeError(f"not JSON serializable: {type(value).__name__}")
+
+
+def progress(transient: bool = True):
+    """A rich progress bar on stderr, disabled with -q or when stderr is not a TTY."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+    )
+
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=err,
+        transient=transient,
+        disable=_state["verbosity"] < 0 or not err.is_terminal,
+    )

@@ -1,0 +1,119 @@
+"""Atomic writes and artifact headers (format version, tokenizer sha256).
+
+Every artifact fasttok writes (tokenizer directories, constraint tables,
+reports, checkpoints) is first written to a temporary sibling and then renamed
+into place, so a crash never leaves a half-written artifact behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any, Iterator
+
+from fasttok.errors import ArtifactError
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    """Hex sha256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
+    """Write ``obj`` as indented JSON, atomically."""
+    write_bytes_atomic(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
+
+
+@contextlib.contextmanager
+def atomic_directory(path: str | os.PathLike, overwrite: bool = True) -> Iterator[Path]:
+    """Yield a temporary directory that replaces ``path`` when the block succeeds.
+
+    An existing directory at ``path`` is replaced only after the new one is
+    complete; on error nothing at ``path`` changes.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ArtifactError(f"{path} exists and is not a directory", hint="choose another -o")
+    if path.exists() and not overwrite:
+        raise ArtifactError(f"{path} already exists", hint="remove it or pass --force")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    try:
+        yield tmp
+        if path.exists():
+            old = path.with_name(f".{path.name}.old.{os.getpid()}")
+            os.replace(path, old)
+            os.replace(tmp, path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def command_line() -> str:
+    """The command line of this process, for provenance records."""
+    return " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])
+
+
+def provenance(**extra: Any) -> dict[str, Any]:
+    """The common provenance block: fasttok version and command line."""
+    from fasttok import __version__
+
+    return {"fasttok_version": __version__, "command_line": command_line(), **extra}
+
+
+def check_header(
+    manifest: dict[str, Any],
+    *,
+    kind: str,
+    format_version: int,
+    tokenizer_sha256: str | None = None,
+    where: str = "",
+) -> None:
+    """Refuse an artifact whose format or tokenizer hash does not match."""
+    got_kind = manifest.get("kind")
+    if got_kind is not None and got_kind != kind:
+        raise ArtifactError(f"{where or 'artifact'} is a '{got_kind}' artifact, expected '{kind}'")
+    got = manifest.get("format")
+    if got != format_version:
+        raise ArtifactError(
+            f"{where or 'artifact'} has format {got!r}, this fasttok reads format {format_version}",
+            hint="rebuild it with this fasttok version",
+        )
+    if tokenizer_sha256 is not None:
+        have = manifest.get("tokenizer_sha256")
+        if have != tokenizer_sha256:
+            raise ArtifactError(
+                f"{where or 'artifact'} was built for tokenizer sha256 {str(have)[:12]}…, "
+                f"not for this tokenizer ({tokenizer_sha256[:12]}…)",
+                hint="rebuild it with the tokenizer you use",
+            )
