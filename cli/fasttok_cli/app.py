@@ -62,7 +62,13 @@ def _global(
 
 
 for _name in COMMAND_MODULES:
-    importlib.import_module(f"fasttok_cli.commands.{_name}").register(app)
+    try:
+        _module = importlib.import_module(f"fasttok_cli.commands.{_name}")
+    except ModuleNotFoundError as _exc:  # a command not written yet
+        if _exc.name != f"fasttok_cli.commands.{_name}":
+            raise
+        continue
+    _module.register(app)
 
 
 def main(argv: list[str] | None = None) -> int:
