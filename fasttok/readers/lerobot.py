@@ -1,0 +1,359 @@
+"""Reader for local LeRobot dataset directories (codebase v3.0 and v2.x), pyarrow only.
+
+A directory with ``meta/info.json`` is a LeRobot dataset. ``fps`` (Hz) comes
+from ``meta/info.json``; actions are the ``ReadOptions.keys`` features
+(default ``action``; several are concatenated in the order given), then
+``ReadOptions.dims`` selects dimensions. Each episode is a (T_i, d) float64
+array of T_i control steps (rows), in the dataset's units (LeRobot stores
+float32; the values are widened exactly).
+
+Layouts read
+------------
+v3.0
+    ``data/chunk-XXX/file-XXX.parquet`` with many episodes per file (file
+    list from ``meta/episodes/chunk-*/file-*.parquet``: per episode
+    ``data/chunk_index``, ``data/file_index``, ``length``, ``tasks``; the
+    ``data_path`` template of info.json), ``meta/stats.json``,
+    ``meta/tasks.parquet``.
+v2.1 / v2.0
+    one parquet per episode at ``data_path`` (default
+    ``data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet``,
+    ``episode_chunk = episode_index // chunks_size``), ``meta/episodes.jsonl``
+    (episode_index, tasks, length), ``meta/tasks.jsonl``; stats in
+    ``meta/stats.json`` (v2.0) or per episode in ``meta/episodes_stats.jsonl``
+    (v2.1; aggregated here: min, max, count-weighted mean, pooled std, no
+    quantiles).
+
+Episode boundaries are the contiguous runs of the ``episode_index`` column;
+episodes are yielded in the order of the files (episode order).
+
+Streaming: opening reads the selected columns once, one row group at a time,
+to validate the dimension, count rows per episode and count NaN/inf;
+iterating re-reads them the same way. Memory: one row group plus one episode.
+
+``Episodes.metadata`` keys: ``codebase_version``, ``keys``, ``episode_ids``
+(dataset episode_index per yielded episode), ``tasks`` ({episode_index:
+task text, several joined with "; "}), ``lerobot_stats`` (the selected
+feature's entry of the dataset stats, concatenated over keys and restricted
+to ``dims``; usable with ``NormStats.from_lerobot_stats``),
+``lerobot_stats_source``, ``nonfinite_values``, ``robot_type``.
+Note that LeRobot's q01/q99 aggregate per-episode quantiles; they are not the
+exact global quantiles fasttok computes.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Iterator, Sequence
+
+import numpy as np
+
+from fasttok.episodes import Episodes
+from fasttok.errors import SourceError
+from fasttok.readers import ReaderSpec, ReadOptions, register
+from fasttok.readers.arrays import _check_finite, _finish, iter_parquet_runs, natural_key, select_dims
+
+FLOAT_DTYPES = {"float16", "float32", "float64", "bfloat16"}
+V3_DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+V2_DATA_PATH = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
+STAT_KEYS_PER_DIM = ("min", "max", "mean", "std", "q01", "q10", "q50", "q90", "q99")
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise SourceError(f"cannot read {path}: {exc}", hint="the dataset's meta/ folder looks damaged") from None
+
+
+def _read_jsonl(path: Path) -> list[dict[str, Any]]:
+    rows = []
+    try:
+        with open(path) as fh:
+            for n, line in enumerate(fh, 1):
+                line = line.strip()
+                if line:
+                    rows.append(json.loads(line))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise SourceError(f"cannot read {path} (line {n}): {exc}", hint="the dataset's meta/ folder looks damaged") from None
+    return rows
+
+
+def feature_names(key: str, feature: dict[str, Any], d: int) -> list[str]:
+    """Dimension names of one feature: ``names`` as a list, ``{"motors": [...]}``, nested lists; else ``key[i]``."""
+
+    def flatten(obj: Any) -> list[str] | None:
+        if obj is None:
+            return None
+        if isinstance(obj, str):
+            return [obj]
+        if isinstance(obj, dict):
+            out: list[str] = []
+            for v in obj.values():
+                got = flatten(v)
+                if got is None:
+                    return None
+                out.extend(got)
+            return out
+        if isinstance(obj, (list, tuple)):
+            out = []
+            for v in obj:
+                got = flatten(v)
+                if got is None:
+                    return None
+                out.extend(got)
+            return out
+        return [str(obj)]
+
+    names = flatten(feature.get("names"))
+    if names is not None and len(names) == d:
+        return names
+    return [f"{key}[{i}]" for i in range(d)]
+
+
+def _feature_dim(feature: dict[str, Any]) -> int:
+    shape = feature.get("shape") or [1]
+    return int(np.prod([int(s) for s in shape]))
+
+
+def _float_features(features: dict[str, Any]) -> list[str]:
+    return [k for k, f in features.items() if isinstance(f, dict) and f.get("dtype") in FLOAT_DTYPES]
+
+
+def _task_text(tasks: Any) -> str:
+    if tasks is None:
+        return ""
+    if isinstance(tasks, str):
+        return tasks
+    return "; ".join(str(t) for t in tasks)
+
+
+def _v3_layout(root: Path, info: dict[str, Any]) -> tuple[list[Path], dict[int, int], dict[int, str]]:
+    """(data files in episode order, {episode: length} from meta, {episode: task})."""
+    import pyarrow.parquet as pq
+
+    template = info.get("data_path") or V3_DATA_PATH
+    meta_files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"), key=lambda p: natural_key(str(p)))
+    lengths: dict[int, int] = {}
+    tasks: dict[int, str] = {}
+    files: list[Path] = []
+    if meta_files:
+        wanted = ["episode_index", "length", "tasks", "data/chunk_index", "data/file_index"]
+        rows: list[dict[str, Any]] = []
+        for mf in meta_files:
+            names = pq.read_schema(mf).names
+            rows.extend(pq.read_table(mf, columns=[c for c in wanted if c in names]).to_pylist())
+        rows.sort(key=lambda r: r["episode_index"])
+        seen: set[tuple[int, int]] = set()
+        for r in rows:
+            ep = int(r["episode_index"])
+            if r.get("length") is not None:
+                lengths[ep] = int(r["length"])
+            if r.get("tasks") is not None:
+                tasks[ep] = _task_text(r["tasks"])
+            if "data/chunk_index" in r and "data/file_index" in r:
+                cf = (int(r["data/chunk_index"]), int(r["data/file_index"]))
+                if cf not in seen:
+                    seen.add(cf)
+                    files.append(root / template.format(chunk_index=cf[0], file_index=cf[1]))
+    if not files:
+        files = sorted((root / "data").glob("**/*.parquet"), key=lambda p: natural_key(str(p.relative_to(root))))
+    return files, lengths, tasks
+
+
+def _v2_layout(root: Path, info: dict[str, Any]) -> tuple[list[Path], dict[int, int], dict[int, str]]:
+    template = info.get("data_path") or V2_DATA_PATH
+    chunks_size = int(info.get("chunks_size") or 1000)
+    lengths: dict[int, int] = {}
+    tasks: dict[int, str] = {}
+    ep_file = root / "meta" / "episodes.jsonl"
+    if ep_file.is_file():
+        rows = sorted(_read_jsonl(ep_file), key=lambda r: int(r["episode_index"]))
+        files = []
+        for r in rows:
+            ep = int(r["episode_index"])
+            if r.get("length") is not None:
+                lengths[ep] = int(r["length"])
+            tasks[ep] = _task_text(r.get("tasks"))
+            files.append(root / template.format(episode_chunk=ep // chunks_size, episode_index=ep, chunk_index=ep // chunks_size))
+        return files, lengths, tasks
+    files = sorted((root / "data").glob("**/*.parquet"), key=lambda p: natural_key(str(p.relative_to(root))))
+    return files, lengths, tasks
+
+
+def _aggregate_episode_stats(rows: list[dict[str, Any]], key: str) -> dict[str, Any] | None:
+    """min/max/mean/std/count of one feature from v2.1 ``episodes_stats.jsonl`` rows (no quantiles)."""
+    per = [r.get("stats", {}).get(key) for r in rows]
+    per = [s for s in per if s and all(k in s for k in ("min", "max", "mean", "std", "count"))]
+    if not per:
+        return None
+    n = np.array([float(np.asarray(s["count"]).reshape(-1)[0]) for s in per])
+    mins = np.array([np.asarray(s["min"], dtype=np.float64).reshape(-1) for s in per])
+    maxs = np.array([np.asarray(s["max"], dtype=np.float64).reshape(-1) for s in per])
+    means = np.array([np.asarray(s["mean"], dtype=np.float64).reshape(-1) for s in per])
+    stds = np.array([np.asarray(s["std"], dtype=np.float64).reshape(-1) for s in per])
+    total = n.sum()
+    mean = (n[:, None] * means).sum(axis=0) / total
+    var = (n[:, None] * (stds**2 + (means - mean) ** 2)).sum(axis=0) / total
+    return {
+        "min": mins.min(axis=0).tolist(),
+        "max": maxs.max(axis=0).tolist(),
+        "mean": mean.tolist(),
+        "std": np.sqrt(var).tolist(),
+        "count": [int(total)],
+    }
+
+
+def _dataset_stats(root: Path, keys: Sequence[str], dims: np.ndarray | None) -> tuple[dict[str, Any] | None, str | None]:
+    """The stats entry for ``keys`` (concatenated per dimension, restricted to ``dims``) and where it came from."""
+    stats_path = root / "meta" / "stats.json"
+    per_key: list[dict[str, Any]] = []
+    source = None
+    if stats_path.is_file():
+        stats = _read_json(stats_path)
+        if all(k in stats for k in keys):
+            per_key = [stats[k] for k in keys]
+            source = "meta/stats.json (LeRobot; quantiles aggregated from per-episode quantiles)"
+    if not per_key:
+        ep_stats = root / "meta" / "episodes_stats.jsonl"
+        if ep_stats.is_file():
+            rows = _read_jsonl(ep_stats)
+            got = [_aggregate_episode_stats(rows, k) for k in keys]
+            if all(g is not None for g in got):
+                per_key = got  # type: ignore[assignment]
+                source = "meta/episodes_stats.jsonl (aggregated by fasttok; no quantiles)"
+    if not per_key:
+        return None, None
+    out: dict[str, Any] = {}
+    for stat in STAT_KEYS_PER_DIM:
+        if all(stat in s for s in per_key):
+            vec = np.concatenate([np.asarray(s[stat], dtype=np.float64).reshape(-1) for s in per_key])
+            out[stat] = (vec if dims is None else vec[dims]).tolist()
+    if "count" in per_key[0]:
+        out["count"] = [int(np.asarray(per_key[0]["count"]).reshape(-1)[0])]
+    return out, source
+
+
+def open_lerobot(path: Path, options: ReadOptions) -> Episodes:
+    """Open a local LeRobot dataset directory (v3.0 or v2.x) as :class:`Episodes`."""
+    import pyarrow.parquet as pq
+
+    root = Path(path)
+    info = _read_json(root / "meta" / "info.json")
+    version = str(info.get("codebase_version", ""))
+    if version.startswith("v3"):
+        files, meta_lengths, tasks = _v3_layout(root, info)
+    elif version.startswith("v2"):
+        files, meta_lengths, tasks = _v2_layout(root, info)
+    else:
+        raise SourceError(
+            f"{root}: LeRobot codebase_version {version or '(missing)'} is not supported",
+            hint="fasttok reads v2.0, v2.1 and v3.0; convert older datasets with LeRobot's scripts",
+        )
+    features = info.get("features") or {}
+    floats = _float_features(features)
+    keys = tuple(options.keys) if options.keys else ("action",)
+    unknown = [k for k in keys if k not in floats]
+    if unknown:
+        what = "not a float feature" if all(k in features for k in unknown) else "not a feature"
+        raise SourceError(
+            f"{root}: --key {', '.join(unknown)} is {what} of this dataset",
+            hint=f"float features: {', '.join(floats) or '(none)'}",
+        )
+    total_episodes = info.get("total_episodes")
+    if not files or total_episodes == 0 or info.get("total_frames") == 0:
+        raise SourceError(f"{root}: the dataset has no episodes", hint="record or download some episodes first")
+    missing = [f for f in files if not f.is_file()]
+    if missing:
+        raise SourceError(
+            f"{root}: {len(missing)} of {len(files)} data file(s) missing, e.g. {missing[0].relative_to(root)}",
+            hint="download the dataset's data/ folder too, or check the path",
+        )
+
+    widths = [_feature_dim(features[k]) for k in keys]
+    names: list[str] = []
+    for k, w in zip(keys, widths):
+        names.extend(feature_names(k, features[k], w))
+    if len(keys) > 1 and len(set(names)) != len(names):
+        names = [f"{k}.{n}" for k, w in zip(keys, widths) for n in feature_names(k, features[k], w)]
+    d_declared = int(sum(widths))
+    idx, sel_names = select_dims(options.dims, d_declared, names, f"--key {','.join(keys)}")
+
+    # columns present?
+    schema_names = pq.read_schema(files[0]).names
+    absent = [k for k in (*keys, "episode_index") if k not in schema_names]
+    if absent:
+        raise SourceError(
+            f"{files[0]} lacks column(s) {absent} declared in meta/info.json",
+            hint="the dataset's data and meta disagree; re-download it",
+        )
+
+    where = str(root)
+
+    def raw_runs() -> Iterator[tuple[int, np.ndarray]]:
+        for label, a in iter_parquet_runs(files, keys, split_column="episode_index", file_is_episode=False):
+            if a.shape[1] != d_declared:
+                raise SourceError(
+                    f"{where}: episode {label} has dimension {a.shape[1]}, meta/info.json declares {d_declared} "
+                    f"for {','.join(keys)}",
+                    hint="the dataset has varying dimension; fix its data or its info.json",
+                )
+            yield int(label), a
+
+    # validation pass
+    episode_ids: list[int] = []
+    lengths: list[int] = []
+    counts: dict[Any, int] = {}
+    for label, a in raw_runs():
+        episode_ids.append(label)
+        lengths.append(a.shape[0])
+        _check_finite(a if idx is None else a[:, idx], label, options.strict, where, counts)
+    if not episode_ids or sum(lengths) == 0:
+        raise SourceError(f"{root}: the dataset has no episodes (no rows in its data files)", hint="record or download some episodes first")
+
+    warnings: list[str] = []
+    if len(set(episode_ids)) != len(episode_ids):
+        warnings.append(f"{root}: some episode_index values appear in several separate runs; each run is read as one episode")
+    mism = [(e, meta_lengths[e], n) for e, n in zip(episode_ids, lengths) if e in meta_lengths and meta_lengths[e] != n]
+    if mism:
+        e, m, n = mism[0]
+        warnings.append(f"{len(mism)} episode(s) differ in length from the meta (episode {e}: meta {m}, data {n}); using the data")
+
+    stats, stats_source = _dataset_stats(root, keys, idx)
+
+    def factory() -> Iterator[np.ndarray]:
+        for label, a in raw_runs():
+            yield a if idx is None else a[:, idx]
+
+    fps = info.get("fps")
+    metadata: dict[str, Any] = {
+        "codebase_version": version,
+        "keys": list(keys),
+        "episode_ids": episode_ids,
+        "tasks": {e: tasks.get(e, "") for e in episode_ids},
+        "robot_type": info.get("robot_type"),
+    }
+    if stats is not None:
+        metadata["lerobot_stats"] = stats
+        metadata["lerobot_stats_source"] = stats_source
+    ep = Episodes(
+        source=str(root),
+        fps=float(fps) if fps else None,
+        dim_names=sel_names,
+        iter_factory=factory,
+        fps_source="meta/info.json" if fps else "unknown",
+        n_episodes=len(episode_ids),
+        n_steps=int(sum(lengths)),
+        format=f"lerobot-{version}",
+        metadata=metadata,
+        warnings=warnings,
+    )
+    return _finish(ep, counts)
+
+
+def _sniff(p: Path) -> bool:
+    return p.is_dir() and (p / "meta" / "info.json").is_file()
+
+
+register(ReaderSpec("lerobot", _sniff, open_lerobot, "LeRobot dataset directory (v3.0, v2.1)"))
