@@ -19,8 +19,9 @@ def _color() -> bool:
     return "NO_COLOR" not in os.environ
 
 
-out = Console(file=sys.stdout, no_color=not _color(), highlight=False, soft_wrap=True)
-err = Console(file=sys.stderr, no_color=not _color(), highlight=False, stderr=True)
+# file=None: rich resolves sys.stdout / sys.stderr at write time (so redirection and capture work).
+out = Console(no_color=not _color(), highlight=False, soft_wrap=True)
+err = Console(no_color=not _color(), highlight=False, stderr=True, soft_wrap=True)
 
 
 def set_verbosity(level: int) -> None:

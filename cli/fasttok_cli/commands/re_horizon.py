@@ -1,0 +1,95 @@
+"""``fasttok re-horizon``: a tokenizer trained on 1 s chunks, used on m-step chunks."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from fasttok.errors import InputError
+from fasttok.fitting import sample_chunks
+from fasttok.normalize import compute_norm_stats
+from fasttok.rehorizon import compare_horizons, old_horizon_steps, rehorizon
+from fasttok.tokenizer import FastTokenizer
+from fasttok_cli import console
+from fasttok_cli.common import FPS_HELP, HORIZON_HELP, TOKENIZER_HELP, load_tokenizer, resolve_steps, stats_table
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("re-horizon")
+    def re_horizon_cmd(
+        tokenizer: str = typer.Argument("fast-plus", help=TOKENIZER_HELP),
+        horizon: str = typer.Option(..., "--horizon", "-H", help="New chunk length m. " + HORIZON_HELP),
+        out: Path = typer.Option(..., "-o", "--out", help="Output tokenizer directory (written atomically)."),
+        fps: Optional[float] = typer.Option(None, "--fps", help=FPS_HELP + " Needed for seconds without --on."),
+        action_dim: Optional[int] = typer.Option(None, "--action-dim", help="Action dimension d to record (default: the data's)."),
+        on: Optional[Path] = typer.Option(None, "--on", help="Episodes to measure token lengths and MSE on, at the old and the new horizon."),
+        retrain: bool = typer.Option(False, "--retrain", help="Refit the merges on the new horizon's chunks (needs --on); DIR gets the retrained tokenizer."),
+        vocab_size: Optional[int] = typer.Option(None, "--vocab-size", help="Vocab size for --retrain (default: the old tokenizer's)."),
+        stride: int = typer.Option(1, "--stride", help="Steps between consecutive measured windows."),
+        seed: int = typer.Option(0, "--seed", help="Seed for --retrain's chunk subsampling."),
+        key: str = typer.Option("action", "--key", help="Feature(s) of --on to read."),
+        dims: Optional[str] = typer.Option(None, "--dims", help="Dimensions of --on to keep, e.g. 0:7,8."),
+        json_out: bool = typer.Option(False, "--json", help="Print the comparison as JSON on stdout."),
+    ) -> None:
+        """The paper's step 1: tokenize m-step chunks (e.g. 400 ms: 6 steps at 15 Hz)
+        with a tokenizer trained on longer ones (FAST+: 1 s). Writes a tokenizer
+        directory whose config has the new time_horizon/action_dim (the BPE file is
+        unchanged). With --on, reports token lengths and reconstruction MSE at the
+        old horizon (the config's time_horizon, or 1 s when it is null) and the new
+        one side by side; with --retrain also the tokenizer refit at the new horizon."""
+        tok = load_tokenizer(tokenizer)
+        if retrain and on is None:
+            raise InputError("--retrain needs data", hint="pass --on SOURCE")
+        episodes = None
+        if on is not None:
+            from fasttok_cli.source_options import open_cli_source
+
+            episodes = open_cli_source(on, key=key, dims=dims, fps=fps)
+        rate = episodes.fps if episodes is not None else fps
+        new_steps = resolve_steps(horizon, rate)
+        d = action_dim if action_dim is not None else (episodes.action_dim if episodes is not None else tok.action_dim)
+        new_tok = rehorizon(tok, new_steps, d)
+        report: dict = {"tokenizer": tokenizer, "tokenizer_sha256": tok.sha256, "horizon": horizon,
+                        "horizon_steps": new_steps, "action_dim": d, "out": str(out)}
+        if episodes is not None:
+            norm = tok.norm_stats
+            normalization = "the tokenizer's norm_stats.json"
+            if norm is None:
+                norm = compute_norm_stats(episodes, names=episodes.dim_names, source=episodes.source)
+                normalization = f"quantile stats computed exactly from {on}"
+                new_tok.norm_stats = norm
+            console.info(f"normalization: {normalization}")
+            old_steps, old_text = old_horizon_steps(tok, episodes.fps)
+            columns = []
+            if old_steps is not None:
+                columns.append((f"old: {old_steps} steps", tok, old_steps, f"{old_steps}steps"))
+            else:
+                console.warn(old_text)
+            columns.append((f"new: {new_steps} steps", new_tok, new_steps, horizon))
+            if retrain:
+                sample = sample_chunks(episodes, new_steps, norm, stride=stride, seed=seed)
+                console.info(f"retraining the merges on {len(sample.chunks)} chunks of {new_steps} steps")
+                retrained = FastTokenizer.fit(
+                    sample.chunks, vocab_size=vocab_size or tok.vocab_size, scale=tok.scale, norm_stats=norm,
+                    action_dim=d,
+                )
+                columns.append((f"retrained: {new_steps} steps", retrained, new_steps, horizon))
+                new_tok = retrained
+            comparison = compare_horizons(columns, episodes, norm, normalization, stride=stride)
+            for w in comparison.warnings:
+                console.warn(w)
+            report["old_horizon"] = old_text
+            report["normalization"] = normalization
+            report["results"] = [{"label": l, **r.to_dict()} for l, r in zip(comparison.labels, comparison.results)]
+        new_tok.save(out, source_tokenizer=tokenizer, source_tokenizer_sha256=tok.sha256, horizon=horizon,
+                     horizon_steps=new_steps, retrained=retrain)
+        report["out_tokenizer_sha256"] = new_tok.sha256
+        if json_out:
+            console.emit_json(report)
+            return
+        if episodes is not None:
+            console.out.print(stats_table(comparison.results, comparison.labels,
+                                          title=f"{tokenizer} re-horizoned to {horizon} on {on}"))
+        console.out.print(f"wrote {out} (time_horizon={new_steps}, action_dim={d}, sha256 {new_tok.sha256[:12]}…)")

@@ -1,0 +1,89 @@
+"""``fasttok train``: fit normalization stats and a FAST tokenizer on episodes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from fasttok.errors import InputError
+from fasttok.fitting import train_tokenizer
+from fasttok_cli import console
+from fasttok_cli.common import FPS_HELP, HORIZON_HELP, resolve_steps, stats_table
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("train")
+    def train_cmd(
+        source: Path = typer.Argument(..., help="Episodes: LeRobot dir, MCAP, ROS bag, .npz/.npy/.parquet."),
+        horizon: str = typer.Option("1s", "--horizon", "-H", help=HORIZON_HELP),
+        out: Path = typer.Option(..., "-o", "--out", help="Output tokenizer directory (written atomically)."),
+        vocab_size: int = typer.Option(1024, "--vocab-size", help="Target vocab size (256 byte symbols + merges)."),
+        scale: float = typer.Option(10.0, "--scale", help="Quantization scale: q = round(scale·DCT coefficient)."),
+        val_episodes: float = typer.Option(0.1, "--val-episodes", help="Share of episodes held out for evaluation (by episode)."),
+        seed: int = typer.Option(0, "--seed", help="Seed of the episode split and of chunk subsampling."),
+        norm: str = typer.Option("quantile", "--norm", help="Normalization: quantile (q01/q99, exact) or zscore."),
+        stride: int = typer.Option(1, "--stride", help="Steps between consecutive training windows."),
+        alphabet: str = typer.Option(
+            "bytelevel", "--alphabet",
+            help="bytelevel: 256 byte symbols + merges, like FAST+; reference: chr(0..max-min), adds dead ids.",
+        ),
+        min_frequency: int = typer.Option(2, "--min-frequency", help="BPE merges need at least this many occurrences."),
+        max_train_chunks: int = typer.Option(200_000, "--max-train-chunks", help="Subsample (seeded) to at most this many chunks."),
+        fps: Optional[float] = typer.Option(None, "--fps", help=FPS_HELP),
+        key: str = typer.Option("action", "--key", help="Feature(s) to read, comma-separated to concatenate."),
+        dims: Optional[str] = typer.Option(None, "--dims", help="Dimensions to keep, e.g. 0:7,8."),
+        topic: Optional[str] = typer.Option(None, "--topic", help="Log topic (MCAP/bags); default: auto-detected."),
+        field: Optional[str] = typer.Option(None, "--field", help="Message field path, e.g. points[0].velocities."),
+        strict: bool = typer.Option(False, "--strict", help="Refuse NaN/inf actions instead of dropping affected chunks."),
+        json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
+    ) -> None:
+        """Fit normalization stats (exact quantiles by default) and a byte-level BPE
+        on the training episodes' chunks, then report alphabet size, dead ids, token
+        lengths, reconstruction MSE (on normalized actions) and compression on the
+        training AND the held-out episodes. DIR holds tokenizer.json,
+        processor_config.json (with the fasttok version, command line and seed) and
+        norm_stats.json."""
+        from fasttok_cli.source_options import open_cli_source
+
+        if norm not in ("quantile", "zscore"):
+            raise InputError(f"--norm must be quantile or zscore, got '{norm}'")
+        if alphabet not in ("bytelevel", "reference"):
+            raise InputError(f"--alphabet must be bytelevel or reference, got '{alphabet}'")
+        episodes = open_cli_source(source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict)
+        steps = resolve_steps(horizon, episodes.fps)
+        result = train_tokenizer(
+            episodes, steps, vocab_size=vocab_size, scale=scale, norm_mode=norm, val_fraction=val_episodes,
+            seed=seed, stride=stride, alphabet=alphabet, min_frequency=min_frequency,
+            max_train_chunks=max_train_chunks, horizon_text=horizon, on_stage=console.info,
+        )
+        tok = result.tokenizer
+        tok.save(out, seed=seed, source=str(source), horizon=horizon, horizon_steps=steps, fps=episodes.fps,
+                 normalization=norm, training=result.info)
+        if result.info["stopped_early"]:
+            console.warn(
+                f"training stopped at {tok.vocab_size} ids (< --vocab-size {vocab_size}): no pair occurs "
+                f"--min-frequency {min_frequency} times any more"
+            )
+        if result.info["dead_ids"]:
+            console.warn(f"{result.info['dead_ids']} dead id(s): vocab entries the encoder can never emit")
+        summary = {
+            "out": str(out),
+            "tokenizer_sha256": tok.sha256,
+            **result.info,
+            "min_token": tok.min_token,
+            "max_token": tok.max_token,
+            "train": result.train.to_dict(),
+            "val": result.val.to_dict() if result.val else None,
+        }
+        if json_out:
+            console.emit_json(summary)
+            return
+        results = [result.train] + ([result.val] if result.val else [])
+        labels = ["train episodes"] + (["held-out episodes"] if result.val else [])
+        console.out.print(stats_table(results, labels, title=f"tokenizer {out} at {horizon}"))
+        console.out.print(
+            f"alphabet: {summary['alphabet_size']} codes ({tok.min_token}..{tok.max_token}), "
+            f"vocab {tok.vocab_size} ids, {summary['dead_ids']} dead, sha256 {tok.sha256[:12]}…"
+        )
