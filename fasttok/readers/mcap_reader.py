@@ -1,0 +1,311 @@
+"""MCAP logs → :class:`~fasttok.episodes.Episodes` (ROS2 CDR, JSON, protobuf).
+
+Decoding, per schema (each decoder built once and cached):
+
+* CDR with ``ros2msg`` or ``ros2idl`` schemas: the rosbags typestore, whose
+  generated deserializers are several times faster than the pure-Python
+  ``mcap-ros2-support`` decoder (which also rejects IDL). ``ros2msg`` schemas
+  rosbags cannot parse fall back to the ``mcap-ros2-support`` decoder factory.
+* ``json``: :func:`json.loads`.
+* ``protobuf``: the ``mcap-protobuf-support`` decoder factory.
+
+The action topic is chosen by :func:`fasttok.readers.messages.rank_topics`
+(``ReadOptions.topic`` overrides; ``ReadOptions.field`` picks a field), only
+that topic's messages are read, flattened into one (T, d) float64 array, timed
+by header stamps (else log time) and split at gaps into episodes.
+
+Truncated files (a crash while recording): the summary is missing, so the
+file is scanned linearly and every complete record before the cut is used —
+messages of a chunk cut in half are lost. The reader says how many messages
+it recovered in a warning and in ``metadata["truncated"]``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+from fasttok.episodes import Episodes
+from fasttok.errors import SourceError
+from fasttok.readers import ReaderSpec, ReadOptions, register
+from fasttok.readers.messages import (
+    TopicInfo,
+    build_extractor,
+    collect,
+    episodes_from_arrays,
+    is_excluded,
+    rank_topics,
+    select_topic,
+)
+
+MAGIC = b"\x89MCAP0\r\n"
+
+
+def sniff(path: Path) -> bool:
+    """An MCAP file: ``.mcap`` suffix (checked for the magic on open) or the MCAP magic."""
+    if not path.is_file():
+        return False
+    if path.suffix.lower() == ".mcap":
+        return True
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(8) == MAGIC
+    except OSError:
+        return False
+
+
+# --------------------------------------------------------------------------- decoders
+
+
+def _rosbags_cdr(schema_name: str, text: str, idl: bool) -> Callable[[bytes], Any]:
+    from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
+    from rosbags.typesys.msg import normalize_msgtype
+
+    typs: dict[str, Any] = {}
+    if idl:
+        sep = "=" * 80 + "\n"
+        if text.startswith(sep + "IDL: ") or (sep + "IDL: ") in text:
+            for section in text.split(sep)[1:]:
+                _hdr, body = section.split("\n", 1)
+                typs.update(get_types_from_idl(body))
+        else:
+            typs.update(get_types_from_idl(text))
+    else:
+        typs.update(get_types_from_msg(text, schema_name))
+    ts = get_typestore(Stores.EMPTY)
+    ts.register(typs)
+    name = normalize_msgtype(schema_name) if "/" in schema_name else schema_name
+    msgdef = ts.get_msgdef(name)
+    le, be, cls = msgdef.deserialize_cdr_le, msgdef.deserialize_cdr_be, msgdef.cls
+
+    def decode(data: bytes) -> Any:
+        view = memoryview(data)
+        return (le if data[1] else be)(view[4:], 0, cls, ts)[0]
+
+    return decode
+
+
+def make_decoder(schema: Any, message_encoding: str) -> Callable[[bytes], Any]:
+    """A bytes → message function for one (schema, message encoding) pair."""
+    enc = (message_encoding or "").lower()
+    s_enc = (schema.encoding if schema is not None else "").lower()
+    if enc == "cdr":
+        if schema is None:
+            raise SourceError("CDR channel without a schema: cannot decode it")
+        text = schema.data.decode("utf-8", errors="replace")
+        if s_enc == "ros2idl":
+            return _rosbags_cdr(schema.name, text, idl=True)
+        if s_enc == "ros2msg":
+            try:
+                return _rosbags_cdr(schema.name, text, idl=False)
+            except Exception:  # noqa: BLE001 - fall back to the reference decoder
+                from mcap_ros2.decoder import DecoderFactory
+
+                dec = DecoderFactory().decoder_for("cdr", schema)
+                if dec is None:
+                    raise SourceError(f"cannot decode schema {schema.name!r}") from None
+                return dec
+        raise SourceError(f"CDR with schema encoding {schema.encoding!r} is not supported")
+    if enc == "json":
+        return json.loads
+    if enc == "protobuf":
+        from mcap_protobuf.decoder import DecoderFactory
+
+        dec = DecoderFactory().decoder_for("protobuf", schema)
+        if dec is None:
+            raise SourceError(f"cannot decode protobuf schema {getattr(schema, 'name', None)!r}")
+        return dec
+    raise SourceError(f"message encoding {message_encoding!r} is not supported (cdr, json, protobuf are)")
+
+
+# --------------------------------------------------------------------------- scanning
+
+
+@dataclass
+class _Scan:
+    schemas: dict[int, Any]
+    channels: dict[int, Any]
+    counts: dict[int, int]
+    truncated: bool = False
+    error: str = ""
+    first: dict[int, Any] = field(default_factory=dict)  # channel id → first Message (linear scans)
+
+
+def _linear(fh: Any) -> Iterator[Any]:
+    """Records of a possibly truncated MCAP, stopping quietly at the first unreadable byte."""
+    from mcap.stream_reader import StreamReader
+
+    fh.seek(0)
+    yield from StreamReader(fh, record_size_limit=1 << 32).records
+
+
+def _scan(path: Path) -> _Scan:
+    from mcap.reader import SeekingReader
+    from mcap.records import Channel, Footer, Message, Schema
+
+    with open(path, "rb") as fh:
+        if fh.read(8) != MAGIC:
+            raise SourceError(f"{path} is not an MCAP file (no MCAP magic at the start)")
+        try:
+            summary = SeekingReader(fh).get_summary()
+        except Exception:  # noqa: BLE001 - missing/garbled footer: a truncated file
+            summary = None
+        if summary is not None and summary.statistics is not None and summary.chunk_indexes:
+            return _Scan(dict(summary.schemas), dict(summary.channels),
+                         dict(summary.statistics.channel_message_counts))
+        scan = _Scan({}, {}, {})
+        complete = False
+        try:
+            for rec in _linear(fh):
+                if isinstance(rec, Message):
+                    scan.counts[rec.channel_id] = scan.counts.get(rec.channel_id, 0) + 1
+                    scan.first.setdefault(rec.channel_id, rec)
+                elif isinstance(rec, Schema):
+                    scan.schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    scan.channels[rec.id] = rec
+                elif isinstance(rec, Footer):
+                    complete = True
+        except Exception as exc:  # noqa: BLE001 - McapError, struct.error, EOF ...: the cut
+            scan.error = str(exc) or type(exc).__name__
+        scan.truncated = not complete
+        return scan
+
+
+def _messages(path: Path, scan: _Scan, channel_ids: set[int], topic: str) -> Iterator[tuple[Any, Any]]:
+    """(channel, Message) of the chosen channels, in file order."""
+    from mcap.reader import SeekingReader
+    from mcap.records import Channel, Message
+
+    with open(path, "rb") as fh:
+        if not scan.truncated and not scan.first:
+            reader = SeekingReader(fh)
+            for _schema, channel, msg in reader.iter_messages(topics=[topic], log_time_order=False):
+                yield channel, msg
+            return
+        channels: dict[int, Any] = {}
+        try:
+            for rec in _linear(fh):
+                if isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                elif isinstance(rec, Message) and rec.channel_id in channel_ids:
+                    yield channels.get(rec.channel_id) or scan.channels[rec.channel_id], rec
+        except SourceError:
+            raise
+        except Exception:  # noqa: BLE001 - the cut: keep what was read
+            return
+
+
+# --------------------------------------------------------------------------- reader
+
+
+class _DecoderCache:
+    def __init__(self, scan: _Scan) -> None:
+        self.scan = scan
+        self._by_channel: dict[int, Callable[[bytes], Any]] = {}
+
+    def __call__(self, channel: Any) -> Callable[[bytes], Any]:
+        dec = self._by_channel.get(channel.id)
+        if dec is None:
+            schema = self.scan.schemas.get(channel.schema_id) if channel.schema_id else None
+            dec = self._by_channel[channel.id] = make_decoder(schema, channel.message_encoding)
+        return dec
+
+
+def _type_name(scan: _Scan, channel: Any) -> str:
+    schema = scan.schemas.get(channel.schema_id) if channel.schema_id else None
+    return schema.name if schema is not None else channel.message_encoding
+
+
+def _first_message(path: Path, scan: _Scan, channel: Any) -> Any:
+    if channel.id in scan.first:
+        return scan.first[channel.id]
+    for _ch, msg in _messages(path, scan, {channel.id}, channel.topic):
+        return msg
+    return None
+
+
+def open_mcap(path: Path, options: ReadOptions) -> Episodes:
+    """Read the action topic of an MCAP file as episodes (see the module docstring)."""
+    path = Path(path)
+    scan = _scan(path)
+    decoders = _DecoderCache(scan)
+    warnings: list[str] = []
+    if scan.truncated:
+        n = sum(scan.counts.values())
+        warnings.append(f"{path.name} is truncated ({scan.error or 'no footer'}); "
+                        f"recovered {n} readable message(s), the rest is lost")
+    if not scan.channels:
+        raise SourceError(f"{path} holds no readable channels (empty or truncated at the start)")
+
+    by_topic: dict[str, list[Any]] = {}
+    for ch in scan.channels.values():
+        by_topic.setdefault(ch.topic, []).append(ch)
+
+    infos: list[TopicInfo] = []
+    samples: dict[str, tuple[Any, Any]] = {}
+    for topic, chans in sorted(by_topic.items()):
+        ch = chans[0]
+        msgtype = _type_name(scan, ch)
+        n = sum(scan.counts.get(c.id, 0) for c in chans)
+        info = TopicInfo(topic, msgtype, n)
+        wanted = options.topic is None or options.topic == topic
+        if wanted and (options.topic == topic or is_excluded(topic, msgtype) is None) and n > 0:
+            try:
+                first = _first_message(path, scan, ch)
+                sample = decoders(ch)(first.data)
+                ex = build_extractor(sample, msgtype, options.field if options.topic == topic else None)
+                info.dims = ex.dims
+                samples[topic] = (ch, sample)
+            except SourceError as exc:
+                if options.topic == topic:
+                    raise
+                info.note = f"cannot decode ({exc.message})"
+            except Exception as exc:  # noqa: BLE001 - an undecodable topic is just not a candidate
+                if options.topic == topic:
+                    raise SourceError(f"cannot decode topic {topic} ({msgtype}): {exc}") from None
+                info.note = f"cannot decode ({type(exc).__name__})"
+        infos.append(info)
+    ranking = rank_topics(infos)
+    topic = select_topic(ranking, infos, str(path), options.topic)
+    if topic not in samples:
+        raise SourceError(f"topic {topic} in {path} has no readable messages", hint="pick another --topic")
+    channel, sample = samples[topic]
+    msgtype = _type_name(scan, channel)
+    extractor = build_extractor(sample, msgtype, options.field)
+    if extractor.dims == 0:
+        raise SourceError(f"topic {topic} ({msgtype}) has no numeric fields", hint="pick another --topic or --field")
+
+    channel_ids = {c.id for c in by_topic[topic]}
+    n_hint = sum(scan.counts.get(c, 0) for c in channel_ids)
+
+    def stream() -> Iterator[tuple[int, Any]]:
+        dec_cache: dict[int, Callable[[bytes], Any]] = {}
+        try:
+            for ch, msg in _messages(path, scan, channel_ids, topic):
+                dec = dec_cache.get(ch.id)
+                if dec is None:
+                    dec = dec_cache[ch.id] = decoders(ch)
+                yield msg.log_time, dec(msg.data)
+        except SourceError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a corrupt message body
+            raise SourceError(f"{path}: cannot decode a message on {topic}: {exc}") from None
+
+    values, log_ns, header_ns = collect(stream(), extractor, topic=topic, n_hint=n_hint)
+    meta: dict[str, Any] = {}
+    if scan.truncated:
+        meta["truncated"] = {"recovered_messages": int(sum(scan.counts.values())),
+                             "recovered_on_topic": int(len(values)), "error": scan.error}
+    schema = scan.schemas.get(channel.schema_id) if channel.schema_id else None
+    meta["encoding"] = f"{channel.message_encoding}/{schema.encoding if schema is not None else 'none'}"
+    return episodes_from_arrays(
+        values, log_ns, header_ns, source=str(path), format="mcap", topic=topic, msgtype=msgtype,
+        extractor=extractor, options=options, ranking=ranking, warnings=warnings, metadata=meta,
+    )
+
+
+SPEC = register(ReaderSpec(name="mcap", sniff=sniff, open=open_mcap,
+                           description="MCAP log (.mcap: ROS2 CDR, JSON, protobuf)"))
