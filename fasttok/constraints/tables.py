@@ -1,0 +1,462 @@
+"""Constraint tables for real-time decoding: build, save/load, and a numpy decoding interface.
+
+Two modes share one artifact:
+
+* ``"exact"`` (default): capacity combined with the UTF-8 range automaton of
+  :mod:`fasttok.constraints.automaton`. Every sequence it admits decodes to
+  exactly C = m·d in-range coefficients within B tokens; every canonical
+  encoding of ≤ B tokens is admitted.
+* ``"capacity"``: the paper's rule (C_v and T_DP only), kept for comparison.
+  It can reach capacity C with a sequence that does not detokenize.
+
+Decoding state, per row (n rows = trajectories): ``step`` tokens emitted,
+``used`` capacity (coefficients begun, Σ C_v) and ``auto`` automaton state.
+A decoder asks :meth:`ConstraintTables.allowed` for the (n, V) mask of token
+ids (EOS is not among them), samples, calls :meth:`ConstraintTables.advance`,
+and emits EOS exactly when :meth:`ConstraintTables.is_complete` holds. In
+exact mode nothing else is allowed then, so EOS is forced.
+
+Artifact layout (``DIR/``): ``constraints.npz`` and ``manifest.json``
+(``format`` 1, ``kind`` ``"fasttok-constraints"``), written atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import zipfile
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal, Sequence
+
+import numpy as np
+
+from fasttok.artifacts import atomic_directory, check_header, provenance, write_json_atomic
+from fasttok.constraints.automaton import Utf8RangeAutomaton, finish_steps, finish_table
+from fasttok.constraints.capacity import build_dp_table, capacity_from_bytes, min_tokens_capacity, token_bytes
+from fasttok.errors import ArtifactError, InputError
+
+CONSTRAINTS_FORMAT = 1
+CONSTRAINTS_KIND = "fasttok-constraints"
+MANIFEST_NAME = "manifest.json"
+TABLES_NAME = "constraints.npz"
+Mode = Literal["exact", "capacity"]
+MODES: tuple[str, ...] = ("exact", "capacity")
+_ARRAYS = ("C_v", "T_DP", "auto_next", "auto_finish", "auto_min_tokens", "auto_pending")
+
+
+class InfeasibleBError(InputError):
+    """No sequence of at most B tokens can fill the capacity C (in the chosen mode)."""
+
+    def __init__(self, B: int, C: int, mode: str, smallest: int | None) -> None:
+        if smallest is None:
+            hint = "no B works: no sequence of this tokenizer's ids decodes to exactly C coefficients"
+        else:
+            hint = f"the smallest feasible B is {smallest}"
+        super().__init__(f"B = {B} is infeasible: C = {C} coefficients cannot be filled in ≤ {B} tokens ({mode} mode)", hint=hint)
+        self.B, self.C, self.mode, self.smallest = B, C, mode, smallest
+
+
+@dataclass
+class DecodeState:
+    """Per-row decoding state; every field is (n,) int32.
+
+    ``step``: tokens emitted so far. ``used``: capacity used (Σ C_v, in
+    coefficients). ``auto``: automaton state (0 = idle, no character pending).
+    """
+
+    step: np.ndarray
+    used: np.ndarray
+    auto: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.step.shape[0])
+
+    def copy(self) -> "DecodeState":
+        return DecodeState(self.step.copy(), self.used.copy(), self.auto.copy())
+
+
+@dataclass
+class ConstraintTables:
+    """Precomputed tables for one (tokenizer, m, d, B).
+
+    ``C_v`` (V,) int32; ``T_DP`` (B+1, C+1) bool indexed by *remaining*
+    capacity; ``next_state`` (V, S) int32 automaton state after each token
+    from each state (S−1 = dead); ``finish`` (B+1, S, C+1) bool, ``finish[i,
+    s, r]`` = from automaton state s with r coefficients remaining, some ≤ i
+    tokens reach idle with 0 remaining; ``min_tokens`` (S, C+1) int32 the
+    fewest such tokens (−1: never); ``pending`` (S,) continuation bytes
+    pending per state (−1 dead). ``manifest``: the JSON header.
+    """
+
+    mode: str
+    B: int
+    C: int
+    horizon_steps: int
+    action_dim: int
+    C_v: np.ndarray
+    T_DP: np.ndarray
+    next_state: np.ndarray
+    finish: np.ndarray
+    min_tokens: np.ndarray
+    pending: np.ndarray
+    manifest: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise InputError(f"unknown constraint mode '{self.mode}'", hint="use exact or capacity")
+        self.C_v = np.asarray(self.C_v, dtype=np.int32)
+        self.next_state = np.asarray(self.next_state, dtype=np.int32)
+        self._next_t = np.ascontiguousarray(self.next_state.T)  # (S, V): one row gather per trajectory
+
+    # ------------------------------------------------------------------ facts
+    @property
+    def vocab_size(self) -> int:
+        return int(self.C_v.shape[0])
+
+    @property
+    def n_states(self) -> int:
+        return int(self.next_state.shape[1])
+
+    @property
+    def idle(self) -> int:
+        return 0
+
+    @property
+    def dead(self) -> int:
+        return self.n_states - 1
+
+    @property
+    def exact(self) -> bool:
+        return self.mode == "exact"
+
+    @property
+    def tokenizer_sha256(self) -> str | None:
+        return self.manifest.get("tokenizer_sha256")
+
+    def min_B(self, mode: str | None = None) -> int | None:
+        """Smallest feasible B in ``mode`` (default: this table's mode); None if none."""
+        mode = mode or self.mode
+        if mode == "exact":
+            v = int(self.min_tokens[self.idle, self.C])
+            return None if v < 0 else v
+        return min_tokens_capacity(self.C_v, self.C)
+
+    def feasible(self, mode: str | None = None) -> bool:
+        mode = mode or self.mode
+        if mode == "exact":
+            return bool(self.finish[self.B, self.idle, self.C])
+        return bool(self.T_DP[self.B, self.C])
+
+    def with_mode(self, mode: str) -> "ConstraintTables":
+        """The same tables decoding in another mode."""
+        return replace(self, mode=mode)
+
+    # ------------------------------------------------------------------ decoding
+    def initial_state(self, n: int) -> DecodeState:
+        """n fresh rows: no token emitted, nothing used, automaton idle."""
+        z = np.zeros(int(n), dtype=np.int32)
+        return DecodeState(z.copy(), z.copy(), z.copy())
+
+    def allowed(self, state: DecodeState) -> np.ndarray:
+        """(n, V) bool: token ids each row may emit next (EOS excluded).
+
+        Exact: the token's automaton transition is not dead, it fits the
+        remaining capacity, and the finish table says the row can still end
+        within the tokens left: ``finish[B − step − 1, next, C − used − C_v]``.
+        Capacity: ``used + C_v ≤ C`` and ``T_DP[B − step − 1, C − used − C_v]``.
+        All False for rows that used B tokens, and in exact mode for complete rows.
+        A pure table lookup per (row, token): no loop over tokens.
+        """
+        step = np.asarray(state.step)
+        used = np.asarray(state.used)
+        rem_after = (self.C - used)[:, None] - self.C_v[None, :]  # (n, V)
+        fits = rem_after >= 0
+        r = np.clip(rem_after, 0, self.C)
+        left = np.clip(self.B - step - 1, 0, self.B)[:, None]
+        live = (step < self.B)[:, None]
+        if self.exact:
+            nxt = self._next_t[np.asarray(state.auto)]  # (n, V)
+            ok = self.finish[left, nxt, r]
+            live = live & ~self.is_complete(state)[:, None]
+        else:
+            ok = self.T_DP[left, r]
+        return ok & fits & live
+
+    def allowed_tokens(self, state: DecodeState, token_ids: np.ndarray) -> np.ndarray:
+        """(n,) bool: whether each row's given token is allowed (the mask at one column per row)."""
+        ids = self._check_ids(token_ids, len(state))
+        step, used = np.asarray(state.step), np.asarray(state.used)
+        rem_after = self.C - used - self.C_v[ids]
+        r = np.clip(rem_after, 0, self.C)
+        left = np.clip(self.B - step - 1, 0, self.B)
+        live = step < self.B
+        if self.exact:
+            nxt = self.next_state[ids, np.asarray(state.auto)]
+            ok = self.finish[left, nxt, r] & ~self.is_complete(state)
+        else:
+            ok = self.T_DP[left, r]
+        return ok & (rem_after >= 0) & live
+
+    def advance(self, state: DecodeState, token_ids: np.ndarray, *, check: bool = False) -> DecodeState:
+        """State after each row emits one token id (``token_ids`` (n,) int in [0, V)).
+
+        A token the mask forbids is not refused unless ``check`` (then
+        :class:`InputError`); its row may end in the dead automaton state,
+        which never completes in exact mode.
+        """
+        ids = self._check_ids(token_ids, len(state))
+        if check:
+            bad = np.flatnonzero(~self.allowed_tokens(state, ids))
+            if bad.size:
+                raise InputError(
+                    f"{bad.size} row(s) emitted a token the {self.mode} constraint forbids "
+                    f"(first: row {int(bad[0])}, token {int(ids[bad[0]])})"
+                )
+        return DecodeState(
+            step=(np.asarray(state.step) + 1).astype(np.int32),
+            used=(np.asarray(state.used) + self.C_v[ids]).astype(np.int32),
+            auto=self.next_state[ids, np.asarray(state.auto)].astype(np.int32),
+        )
+
+    def is_complete(self, state: DecodeState) -> np.ndarray:
+        """(n,) bool: capacity exactly C and, in exact mode, no continuation byte pending."""
+        full = np.asarray(state.used) == self.C
+        if self.exact:
+            return full & (np.asarray(state.auto) == self.idle)
+        return full
+
+    def decodable(self, state: DecodeState) -> np.ndarray:
+        """(n,) bool: what ``FastTokenizer.decode`` will say about each row's tokens so far (either mode).
+
+        True iff the bytes are well-formed UTF-8 of exactly C allowed
+        coefficients: the automaton is idle and the capacity is exactly C.
+        """
+        return (np.asarray(state.used) == self.C) & (np.asarray(state.auto) == self.idle)
+
+    def run(self, sequences: Sequence[Sequence[int]]) -> tuple[DecodeState, np.ndarray]:
+        """Replay token sequences: (final state, (N,) bool every token was allowed).
+
+        Vectorized over sequences, one step per position. A sequence longer
+        than B is never admitted.
+        """
+        n = len(sequences)
+        lengths = np.array([len(s) for s in sequences], dtype=np.int64)
+        width = int(lengths.max()) if n else 0
+        mat = np.zeros((n, width), dtype=np.int64)
+        for i, s in enumerate(sequences):  # building the matrix; the replay itself is vectorized
+            mat[i, : len(s)] = s
+        state = self.initial_state(n)
+        ok = np.ones(n, dtype=bool)
+        for j in range(width):
+            rows = lengths > j
+            sub = DecodeState(state.step[rows], state.used[rows], state.auto[rows])
+            ok[rows] &= self.allowed_tokens(sub, mat[rows, j])
+            nxt = self.advance(sub, mat[rows, j])
+            state.step[rows], state.used[rows], state.auto[rows] = nxt.step, nxt.used, nxt.auto
+        return state, ok
+
+    def admits(self, sequences: Sequence[Sequence[int]]) -> np.ndarray:
+        """(N,) bool: the mask allows every token and the sequence ends complete (EOS allowed)."""
+        state, ok = self.run(sequences)
+        return ok & self.is_complete(state)
+
+    def _check_ids(self, token_ids: np.ndarray, n: int) -> np.ndarray:
+        ids = np.asarray(token_ids, dtype=np.int64).reshape(-1)
+        if ids.shape[0] != n:
+            raise InputError(f"advance needs one token per row: {n} rows, {ids.shape[0]} tokens")
+        if ids.size and (ids.min() < 0 or ids.max() >= self.vocab_size):
+            raise InputError(f"token ids must lie in [0, {self.vocab_size}), got {int(ids.min())}..{int(ids.max())}")
+        return ids
+
+    # ------------------------------------------------------------------ artifacts
+    def check_tokenizer(self, tok) -> None:
+        """Refuse (ArtifactError) a tokenizer whose tokenizer.json hash differs from the one these tables were built for."""
+        check_header(
+            self.manifest or {"format": CONSTRAINTS_FORMAT},
+            kind=CONSTRAINTS_KIND,
+            format_version=CONSTRAINTS_FORMAT,
+            tokenizer_sha256=tok.sha256,
+            where="constraint tables",
+        )
+
+    def save(self, directory: str | Path) -> Path:
+        """Write ``constraints.npz`` + ``manifest.json`` atomically (the directory appears complete or not at all)."""
+        directory = Path(directory)
+        manifest = dict(self.manifest)
+        manifest["mode"] = self.mode
+        with atomic_directory(directory) as tmp:
+            with open(tmp / TABLES_NAME, "wb") as fh:
+                np.savez_compressed(
+                    fh,
+                    C_v=self.C_v,
+                    T_DP=self.T_DP,
+                    auto_next=self.next_state,
+                    auto_finish=self.finish,
+                    auto_min_tokens=self.min_tokens,
+                    auto_pending=self.pending,
+                )
+            write_json_atomic(tmp / MANIFEST_NAME, manifest)
+        self.manifest = manifest
+        return directory
+
+    @classmethod
+    def load(cls, directory: str | Path, mode: str | None = None, tokenizer=None) -> "ConstraintTables":
+        """Load an artifact directory; ``mode`` defaults to the manifest's.
+
+        Checks the format and kind, the arrays' shapes against the manifest,
+        and, when ``tokenizer`` is given, its sha256. Raises ArtifactError.
+        """
+        directory = Path(directory)
+        if directory.is_file():
+            directory = directory.parent
+        mpath, tpath = directory / MANIFEST_NAME, directory / TABLES_NAME
+        for p in (mpath, tpath):
+            if not p.is_file():
+                raise ArtifactError(f"{directory} has no {p.name}", hint="build it with `fasttok build-dp -o DIR`")
+        try:
+            manifest = json.loads(mpath.read_text())
+        except json.JSONDecodeError as exc:
+            raise ArtifactError(f"{mpath} is not valid JSON: {exc.msg}") from None
+        if not isinstance(manifest, dict):
+            raise ArtifactError(f"{mpath} must hold a JSON object")
+        check_header(
+            manifest,
+            kind=CONSTRAINTS_KIND,
+            format_version=CONSTRAINTS_FORMAT,
+            tokenizer_sha256=None if tokenizer is None else tokenizer.sha256,
+            where=str(directory),
+        )
+        if manifest.get("kind") != CONSTRAINTS_KIND:
+            raise ArtifactError(f"{directory} is not a constraint-tables artifact (kind {manifest.get('kind')!r})")
+        try:
+            with np.load(tpath, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in _ARRAYS if k in z.files}
+        except (OSError, ValueError, zipfile.BadZipFile) as exc:
+            raise ArtifactError(f"{tpath} cannot be read: {exc}") from None
+        missing = [k for k in _ARRAYS if k not in arrays]
+        if missing:
+            raise ArtifactError(f"{tpath} lacks {', '.join(missing)}", hint="rebuild it with this fasttok version")
+        try:
+            B, C = int(manifest["B"]), int(manifest["C"])
+            h, d = int(manifest["horizon_steps"]), int(manifest["action_dim"])
+            v = int(manifest["vocab_size"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ArtifactError(f"{mpath} lacks or mangles {exc}") from None
+        s = arrays["auto_next"].shape[1] if arrays["auto_next"].ndim == 2 else -1
+        expect = {
+            "C_v": (v,),
+            "T_DP": (B + 1, C + 1),
+            "auto_next": (v, s),
+            "auto_finish": (B + 1, s, C + 1),
+            "auto_min_tokens": (s, C + 1),
+            "auto_pending": (s,),
+        }
+        for k, shape in expect.items():
+            if arrays[k].shape != shape:
+                raise ArtifactError(f"{tpath}: {k} has shape {arrays[k].shape}, the manifest implies {shape}")
+        chosen = mode if mode is not None else manifest.get("mode", "exact")
+        if chosen not in MODES:
+            raise InputError(f"unknown constraint mode '{chosen}'", hint="use exact or capacity")
+        tables = cls(
+            mode=chosen,
+            B=B,
+            C=C,
+            horizon_steps=h,
+            action_dim=d,
+            C_v=arrays["C_v"],
+            T_DP=arrays["T_DP"].astype(bool),
+            next_state=arrays["auto_next"],
+            finish=arrays["auto_finish"].astype(bool),
+            min_tokens=arrays["auto_min_tokens"],
+            pending=arrays["auto_pending"],
+            manifest=manifest,
+        )
+        if not tables.feasible():
+            raise InfeasibleBError(B, C, chosen, tables.min_B())
+        return tables
+
+
+def code_range(tok, horizon_steps: int) -> tuple[int, int]:
+    """Allowed characters' code points [a, b] = coef_range(H) − min_token (the one range shared with decode)."""
+    lo, hi = tok.coef_range(horizon_steps)
+    return max(0, lo - tok.min_token), max(0, hi - tok.min_token)
+
+
+def build_tables(
+    tok,
+    *,
+    B: int,
+    horizon_steps: int,
+    action_dim: int,
+    mode: str = "exact",
+    allow_infeasible: bool = False,
+    manifest_extra: dict[str, Any] | None = None,
+) -> ConstraintTables:
+    """Build both modes' tables for ``tok`` at m = ``horizon_steps``, d = ``action_dim``, budget B tokens.
+
+    Raises :class:`InfeasibleBError` (with the smallest feasible B) when no
+    sequence of ≤ B tokens fills C = m·d in ``mode``, unless ``allow_infeasible``.
+    """
+    if mode not in MODES:
+        raise InputError(f"unknown constraint mode '{mode}'", hint="use exact or capacity")
+    for name, value in (("B", B), ("horizon", horizon_steps), ("action dim", action_dim)):
+        if int(value) <= 0:
+            raise InputError(f"{name} must be positive, got {value}")
+    B, m, d = int(B), int(horizon_steps), int(action_dim)
+    C = m * d
+    t0 = time.perf_counter()
+    raw = token_bytes(tok)
+    C_v = capacity_from_bytes(raw)
+    T_DP = build_dp_table(C_v, B, C)
+    t_dp = time.perf_counter() - t0
+    a, b = code_range(tok, m)
+    auto = Utf8RangeAutomaton.build(a, b)
+    nxt = auto.compile_tokens(raw)
+    s = auto.n_states
+    dist = finish_steps(nxt, C_v, C, idle=auto.idle, dead=auto.dead, max_steps=s * (C + 1) + 1)
+    F = finish_table(dist, B)
+    t_all = time.perf_counter() - t0
+    min_exact = None if dist[auto.idle, C] < 0 else int(dist[auto.idle, C])
+    min_cap = min_tokens_capacity(C_v, C)
+    lo, hi = tok.coef_range(m)
+    manifest: dict[str, Any] = {
+        "format": CONSTRAINTS_FORMAT,
+        "kind": CONSTRAINTS_KIND,
+        "mode": mode,
+        "B": B,
+        "C": C,
+        "horizon_steps": m,
+        "action_dim": d,
+        "vocab_size": int(C_v.shape[0]),
+        "tokenizer_sha256": tok.sha256,
+        "scale": tok.scale,
+        "min_token": int(tok.min_token),
+        "coef_range": [int(lo), int(hi)],
+        "code_point_range": [int(a), int(b)],
+        "min_B": {"exact": min_exact, "capacity": min_cap},
+        "feasible": {"exact": bool(F[B, auto.idle, C]), "capacity": bool(T_DP[B, C])},
+        "automaton": {"n_states": s, "states": auto.describe()},
+        "n_ids_never_valid": int((nxt == auto.dead).all(axis=1).sum()),
+        "build_time_s": {"capacity": round(t_dp, 6), "total": round(t_all, 6)},
+        **provenance(),
+    }
+    if manifest_extra:
+        manifest.update(manifest_extra)
+    tables = ConstraintTables(
+        mode=mode,
+        B=B,
+        C=C,
+        horizon_steps=m,
+        action_dim=d,
+        C_v=C_v,
+        T_DP=T_DP,
+        next_state=nxt,
+        finish=F,
+        min_tokens=dist,
+        pending=auto.pending,
+        manifest=manifest,
+    )
+    if not allow_infeasible and not tables.feasible():
+        raise InfeasibleBError(B, C, mode, tables.min_B())
+    return tables

@@ -1,0 +1,129 @@
+"""jit-able JAX versions of the constrained-decoding masks (the ``policy`` extra).
+
+Pure lookups on device arrays, O(1) per (row, token) per step, batched over
+trajectories (rows), no Python loop over tokens. Mirrors
+:class:`fasttok.constraints.ConstraintTables`; a test checks equality on
+random walks.
+
+Usage::
+
+    dev = DeviceTables.from_tables(ConstraintTables.load(DIR))
+    state = initial_state(n)
+    mask = allowed_mask(dev, state)            # (n, V) bool, EOS excluded
+    state = advance(dev, state, token_ids)     # token_ids (n,) int32
+    done = is_complete(dev, state)             # (n,) bool: emit EOS
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+from fasttok.errors import MissingExtraError
+
+try:
+    import jax
+    import jax.numpy as jnp
+except ImportError as exc:  # pragma: no cover - depends on the environment
+    raise MissingExtraError("policy", "jax") from exc
+
+
+class DecodeState(NamedTuple):
+    """Per-row decoding state, each (n,) int32: tokens emitted, capacity used, automaton state."""
+
+    step: Any
+    used: Any
+    auto: Any
+
+
+@jax.tree_util.register_pytree_node_class
+class DeviceTables:
+    """Device copies of the tables; ``exact``, ``B``, ``C`` are static (part of the jit cache key).
+
+    Arrays: ``C_v`` (V,) int32, ``T_DP`` (B+1, C+1) bool, ``next_t`` (S, V)
+    int32 (automaton state after token v from state s), ``finish`` (B+1, S,
+    C+1) bool. State 0 is idle.
+    """
+
+    def __init__(self, C_v, T_DP, next_t, finish, *, exact: bool, B: int, C: int) -> None:
+        self.C_v, self.T_DP, self.next_t, self.finish = C_v, T_DP, next_t, finish
+        self.exact, self.B, self.C = bool(exact), int(B), int(C)
+
+    @classmethod
+    def from_tables(cls, tables, mode: str | None = None) -> "DeviceTables":
+        """Copy a :class:`fasttok.constraints.ConstraintTables` to the default device."""
+        mode = mode or tables.mode
+        return cls(
+            jnp.asarray(tables.C_v, dtype=jnp.int32),
+            jnp.asarray(tables.T_DP, dtype=jnp.bool_),
+            jnp.asarray(tables.next_state.T, dtype=jnp.int32),
+            jnp.asarray(tables.finish, dtype=jnp.bool_),
+            exact=(mode == "exact"),
+            B=tables.B,
+            C=tables.C,
+        )
+
+    @property
+    def vocab_size(self) -> int:
+        return int(self.C_v.shape[0])
+
+    def tree_flatten(self):
+        return (self.C_v, self.T_DP, self.next_t, self.finish), (self.exact, self.B, self.C)
+
+    @classmethod
+    def tree_unflatten(cls, aux, children):
+        exact, B, C = aux
+        return cls(*children, exact=exact, B=B, C=C)
+
+
+def initial_state(n: int) -> DecodeState:
+    """n fresh rows (all zeros)."""
+    z = jnp.zeros((n,), dtype=jnp.int32)
+    return DecodeState(z, z, z)
+
+
+def is_complete(tables: DeviceTables, state: DecodeState):
+    """(n,) bool: capacity exactly C and, in exact mode, the automaton idle."""
+    full = state.used == tables.C
+    if tables.exact:
+        return full & (state.auto == 0)
+    return full
+
+
+def allowed_mask(tables: DeviceTables, state: DecodeState):
+    """(n, V) bool: ids each row may emit next (EOS excluded); see ``ConstraintTables.allowed``."""
+    rem_after = (tables.C - state.used)[:, None] - tables.C_v[None, :]
+    r = jnp.clip(rem_after, 0, tables.C)
+    left = jnp.clip(tables.B - state.step - 1, 0, tables.B)[:, None]
+    live = (state.step < tables.B)[:, None]
+    if tables.exact:
+        nxt = tables.next_t[state.auto]  # (n, V)
+        ok = tables.finish[left, nxt, r]
+        live = live & ~is_complete(tables, state)[:, None]
+    else:
+        ok = tables.T_DP[left, r]
+    return ok & (rem_after >= 0) & live
+
+
+def advance(tables: DeviceTables, state: DecodeState, token_ids) -> DecodeState:
+    """State after each row emits ``token_ids`` (n,) int32 (FAST ids in [0, V))."""
+    ids = token_ids.astype(jnp.int32)
+    return DecodeState(
+        step=state.step + 1,
+        used=state.used + tables.C_v[ids],
+        auto=tables.next_t[state.auto, ids],
+    )
+
+
+def decodable(tables: DeviceTables, state: DecodeState):
+    """(n,) bool: what decode will say about the tokens so far (either mode)."""
+    return (state.used == tables.C) & (state.auto == 0)
+
+
+def masked_logits(tables: DeviceTables, state: DecodeState, logits):
+    """``logits`` (n, V) with forbidden ids set to −inf (a convenience for samplers)."""
+    return jnp.where(allowed_mask(tables, state), logits, -jnp.inf)
+
+
+allowed_mask_jit = jax.jit(allowed_mask)
+advance_jit = jax.jit(advance)
+is_complete_jit = jax.jit(is_complete)
