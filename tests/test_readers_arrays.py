@@ -152,3 +152,15 @@ def test_parquet_varying_row_length(tmp_path):
     pq.write_table(pa.table({"action": pa.array([[1.0, 2.0], [3.0]])}), path)
     with pytest.raises(SourceError, match="varying dimension"):
         open_source(path)
+
+
+def test_parquet_nonfinite_counted_on_selected_dims(tmp_path):
+    eps = _eps(n=2, d=2)
+    eps[1][0, 1] = np.nan
+    path = tmp_path / "nan.parquet"
+    pq.write_table(_table(eps), path)
+    got = open_source(path, keys=("act",))
+    assert got.metadata["nonfinite_values"] == 1 and "episode 1" in got.warnings[0]
+    assert open_source(path, keys=("act",), dims=(0,)).metadata["nonfinite_values"] == 0
+    with pytest.raises(SourceError, match="episode 1"):
+        open_source(path, keys=("act",), strict=True)

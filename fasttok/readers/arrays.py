@@ -11,7 +11,9 @@ Layouts
     either ``actions`` (ΣT, d) plus ``episode_ends`` (n,) cumulative end
     indices (exclusive, the last equal to ΣT), or one (T_i, d) array per
     episode, taken in natural key order (``episode_2`` before ``episode_10``).
-    Optional: a scalar ``fps`` (Hz) and ``dim_names`` (d strings).
+    ``actions`` without ``episode_ends`` is one episode; ``--key NAME`` picks
+    another array in place of ``actions``. Optional: a scalar ``fps`` (Hz)
+    and ``dim_names`` (d strings).
 ``.npy``
     a single (T, d) episode.
 ``.parquet`` (a file, or a directory of them that is not a LeRobot dataset)
@@ -112,7 +114,7 @@ def select_dims(dims: Sequence[int] | None, d: int, names: list[str], what: str)
     return idx, [names[i] for i in idx]
 
 
-def _nonfinite_warning(total: int, per_episode: dict[Any, int], strict_hint: str = "") -> str:
+def _nonfinite_warning(total: int, per_episode: dict[Any, int]) -> str:
     worst = sorted(per_episode.items(), key=lambda kv: -kv[1])[:3]
     listed = ", ".join(f"episode {k}: {v}" for k, v in worst)
     return (
@@ -447,7 +449,7 @@ def _open_parquet(path: Path, options: ReadOptions) -> Episodes:
     widths: dict[str, int] = {}
     lengths: list[int] = []
     labels: list[Any] = []
-    counts: dict[Any, int] = {}
+    bad_per_dim: dict[Any, np.ndarray] = {}
     d = None
     for label, a in iter_parquet_runs(files, keys):
         if d is None:
@@ -456,7 +458,8 @@ def _open_parquet(path: Path, options: ReadOptions) -> Episodes:
             raise SourceError(f"{path}: varying dimension ({d} then {a.shape[1]} at episode {label})", hint="all rows must have one length")
         lengths.append(a.shape[0])
         labels.append(label)
-        _check_finite(a, label, options.strict, str(path), counts)
+        if not np.isfinite(a).all():
+            bad_per_dim[label] = bad_per_dim.get(label, 0) + np.count_nonzero(~np.isfinite(a), axis=0)
     if d is None or not lengths:
         raise SourceError(f"{path}: no rows", hint="the parquet file(s) hold no data")
     # per-key widths for names
@@ -471,6 +474,16 @@ def _open_parquet(path: Path, options: ReadOptions) -> Episodes:
     if len(names) != d:
         names = [f"a{i}" for i in range(d)]
     idx, names = select_dims(options.dims, d, names, str(path))
+    counts: dict[Any, int] = {}
+    for label, bad in bad_per_dim.items():
+        n_bad = int(bad.sum() if idx is None else bad[idx].sum())
+        if n_bad and options.strict:
+            raise SourceError(
+                f"episode {label} of {path} has {n_bad} NaN/inf value(s)",
+                hint="clean the data, or drop --strict to keep them (the statistics then skip those rows)",
+            )
+        if n_bad:
+            counts[label] = n_bad
 
     def factory() -> Iterator[np.ndarray]:
         for _, a in iter_parquet_runs(files, keys):
