@@ -25,6 +25,14 @@ CUSTOM_MSG_DEFS: dict[str, str] = {
         "float64[3] delta\n"
         "float64 gripper\n"
     ),
+    # control_msgs is not in the rosbags stores; its JointJog, as shipped by ros2_control.
+    "control_msgs/msg/JointJog": (
+        "std_msgs/Header header\n"
+        "string[] joint_names\n"
+        "float64[] displacements\n"
+        "float64[] velocities\n"
+        "float64 duration\n"
+    ),
 }
 """ROS .msg text of the custom message types the recorder uses."""
 
