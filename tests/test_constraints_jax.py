@@ -1,0 +1,57 @@
+"""The JAX masks equal the numpy ones on random walks, under jax.jit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+jax = pytest.importorskip("jax")
+import jax.numpy as jnp  # noqa: E402
+
+from constraints_helpers import trained_tokenizer  # noqa: E402
+from fasttok.constraints import build_tables  # noqa: E402
+from fasttok.policy import constraints_jax as cj  # noqa: E402
+from fasttok.tokenizer import FastTokenizer  # noqa: E402
+
+
+@pytest.mark.parametrize("mode", ["exact", "capacity"])
+@pytest.mark.parametrize("which", ["fast-plus", "scale100"])
+def test_jax_matches_numpy_on_random_walks(mode, which):
+    tok = FastTokenizer.load("fast-plus") if which == "fast-plus" else trained_tokenizer(100, 1)
+    m, d, B = (6, 4, 16) if which == "fast-plus" else (4, 3, 12)
+    tables = build_tables(tok, B=B, horizon_steps=m, action_dim=d, mode=mode)
+    dev = cj.DeviceTables.from_tables(tables)
+    allowed = jax.jit(cj.allowed_mask)
+    advance = jax.jit(cj.advance)
+    complete = jax.jit(cj.is_complete)
+    rng = np.random.default_rng(0)
+    n = 64
+    np_state = tables.initial_state(n)
+    jx_state = cj.initial_state(n)
+    for _ in range(B + 1):
+        np_mask = tables.allowed(np_state)
+        jx_mask = np.asarray(allowed(dev, jx_state))
+        np.testing.assert_array_equal(jx_mask, np_mask)
+        np.testing.assert_array_equal(np.asarray(complete(dev, jx_state)), tables.is_complete(np_state))
+        np.testing.assert_array_equal(np.asarray(cj.decodable(dev, jx_state)), tables.decodable(np_state))
+        # mostly allowed tokens, sometimes any token (the dead state must agree too)
+        logits = rng.standard_normal((n, tables.vocab_size))
+        masked = np.where(np_mask, logits, -np.inf)
+        ids = np.where(np_mask.any(1) & (rng.random(n) < 0.9), masked.argmax(1), rng.integers(0, tables.vocab_size, n))
+        np_state = tables.advance(np_state, ids)
+        jx_state = advance(dev, jx_state, jnp.asarray(ids, dtype=jnp.int32))
+        for a, b in zip(jx_state, (np_state.step, np_state.used, np_state.auto)):
+            np.testing.assert_array_equal(np.asarray(a), b)
+
+
+def test_masked_logits_and_static_mode():
+    tok = FastTokenizer.load("fast-plus")
+    tables = build_tables(tok, B=16, horizon_steps=6, action_dim=4)
+    exact = cj.DeviceTables.from_tables(tables)
+    cap = cj.DeviceTables.from_tables(tables, mode="capacity")
+    state = cj.initial_state(2)
+    logits = jnp.zeros((2, tables.vocab_size))
+    out = jax.jit(cj.masked_logits)(exact, state, logits)
+    assert np.isneginf(np.asarray(out)).sum() == 2 * (~tables.allowed(tables.initial_state(1))[0]).sum()
+    # capacity mode allows strictly more at the start on FAST+ (it ignores the automaton)
+    assert np.asarray(cj.allowed_mask_jit(cap, state)).sum() > np.asarray(cj.allowed_mask_jit(exact, state)).sum()
