@@ -20,7 +20,10 @@ maximum of the profile, since a constrained decode may stop early), ε the
 external latency and Δt the control period. The paper writes
 d = ⌊(δ + ε)/Δt⌋ ≤ m, which admits one period too many. B is the largest
 profiled L with d_L ≤ m. (A ratio within 1e-9 of an integer counts as that
-integer, so float noise in 66.7 ms periods does not flip the rounding.)
+integer, so float noise in 66.7 ms periods does not flip the rounding.) At the
+exact boundary, δ + ε = m·Δt, the formula counts the chunk as in time; a
+client that pops before the append lands would see it late, so keep a margin
+in ε when the latencies sit on a multiple of the period.
 """
 
 from __future__ import annotations
