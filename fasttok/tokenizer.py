@@ -344,37 +344,65 @@ class FastTokenizer:
         seqs = _as_sequences(ids)
         n = len(seqs)
         lo, hi = self.coef_range(h)
-        texts = self._bpe.decode_batch([list(map(int, s)) for s in seqs], skip_special_tokens=False) if n else []
         length = h * d
+        texts, reasons = self._decode_texts(seqs)
         coefs = np.zeros((n, length), dtype=np.int64)
         valid = np.zeros(n, dtype=bool)
-        reasons: list[str | None] = [None] * n
-        good_idx = []
-        good_txt = []
-        for i, t in enumerate(texts):
-            if len(t) != length:
-                reasons[i] = f"decodes to {len(t)} coefficients, expected {length}"
-            else:
-                good_idx.append(i)
-                good_txt.append(t)
-        if good_idx:
-            arr = np.array(good_txt, dtype=f"<U{length}").view(np.uint32).reshape(len(good_idx), length)
+        lengths = np.fromiter((len(t) for t in texts), dtype=np.int64, count=n)
+        good_idx = np.flatnonzero(lengths == length)
+        for i in np.flatnonzero(lengths != length):
+            if reasons[i] is None:
+                reasons[i] = f"decodes to {lengths[i]} coefficients, expected {length}"
+        if good_idx.size:
+            chosen = texts if good_idx.size == n else [texts[i] for i in good_idx.tolist()]
+            arr = np.array(chosen, dtype=f"<U{length}")
+            arr = arr.view(np.uint32).reshape(good_idx.size, length)
             q = arr.astype(np.int64) + self.min_token
-            bad_char = arr == REPLACEMENT_CHAR
-            out = (q < lo) | (q > hi)
-            for row, i in enumerate(good_idx):
-                if bad_char[row].any():
-                    reasons[i] = "contains U+FFFD (an incomplete or invalid UTF-8 byte sequence)"
-                elif out[row].any():
-                    reasons[i] = f"coefficient outside the tokenizer's range [{lo}, {hi}]"
-                else:
-                    valid[i] = True
-                    coefs[i] = q[row]
+            bad_char = (arr == REPLACEMENT_CHAR).any(axis=1)
+            out = ((q < lo) | (q > hi)).any(axis=1)
+            ok = ~(bad_char | out)
+            for row in np.flatnonzero(~ok):
+                i = good_idx[row]
+                reasons[i] = (
+                    "contains U+FFFD (an incomplete or invalid UTF-8 byte sequence)"
+                    if bad_char[row]
+                    else f"coefficient outside the tokenizer's range [{lo}, {hi}]"
+                )
+            q[~ok] = 0
+            if good_idx.size == n:
+                coefs = q
+            else:
+                coefs[good_idx] = q
+            valid[good_idx[ok]] = True
         coefs = coefs.reshape(n, h, d)
         actions = np.zeros((n, h, d), dtype=np.float64)
         if valid.any():
             actions[valid] = scipy.fft.idct(coefs[valid] / float(self.scale), axis=1, norm="ortho")
         return DecodeResult(actions=actions, valid=valid, reasons=reasons, coefficients=coefs)
+
+    def _decode_texts(self, seqs: list[Sequence[int]]) -> tuple[list[str], list[str | None]]:
+        """Id sequences → decoded text (byte-level bytes → UTF-8 with U+FFFD replacement).
+
+        Same text as the BPE's ByteLevel decoder; identical sequences are decoded once.
+        Unknown ids make the row invalid (reason set, text empty).
+        """
+        table = self.id_bytes()
+        vocab = len(table)
+        cache: dict[tuple, str] = {}
+        texts: list[str] = []
+        reasons: list[str | None] = [None] * len(seqs)
+        for i, seq in enumerate(seqs):
+            key = tuple(seq)
+            text = cache.get(key)
+            if text is None:
+                if key and (min(key) < 0 or max(key) >= vocab):
+                    reasons[i] = f"token id outside the vocab [0, {vocab})"
+                    texts.append("")
+                    continue
+                text = b"".join(map(table.__getitem__, key)).decode("utf-8", "replace")
+                cache[key] = text
+            texts.append(text)
+        return texts, reasons
 
     # ------------------------------------------------------------------ vocab
     def id_bytes(self) -> list[bytes]:
@@ -570,9 +598,9 @@ def _as_sequences(ids: Any) -> list[Sequence[int]]:
     ids = list(ids)
     if not ids:
         return []
-    if all(isinstance(x, (int, np.integer)) for x in ids):
+    if isinstance(ids[0], (int, np.integer)):
         return [ids]
-    return [list(s) for s in ids]
+    return [s if isinstance(s, list) else list(s) for s in ids]
 
 
 def _sha256_text(text: str) -> str:

@@ -19,10 +19,9 @@ from transformers import PreTrainedTokenizerFast  # noqa: E402
 
 
 def reference_encode(ref: PreTrainedTokenizerFast, chunks: np.ndarray, scale, min_token: int) -> list[list[int]]:
-    """The published processor's __call__, written out."""
+    """The published processor's __call__, written out (one tokenizer call per chunk)."""
     coef = np.around(dct(chunks, axis=1, norm="ortho") * scale)
-    strings = ["".join(map(chr, np.maximum(c.flatten() - min_token, 0).astype(int))) for c in coef]
-    return ref(strings)["input_ids"]
+    return [ref("".join(map(chr, np.maximum(c.flatten() - min_token, 0).astype(int))))["input_ids"] for c in coef]
 
 
 def reference_decode(ref, ids, h: int, d: int, scale, min_token: int) -> np.ndarray:

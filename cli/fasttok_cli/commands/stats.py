@@ -1,0 +1,121 @@
+"""``fasttok stats SOURCE… --horizon 400ms``: token lengths, B coverage and reconstruction error."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from fasttok.errors import InputError
+from fasttok.horizon import parse_horizon_list
+from fasttok.normalize import NormStats, compute_norm_stats
+from fasttok.stats import token_stats
+from fasttok_cli import console
+from fasttok_cli.common import FPS_HELP, TOKENIZER_HELP, load_tokenizer, stats_table
+
+NORM_HELP = (
+    "Normalization: auto (the tokenizer's norm_stats.json if it has one, else exact quantiles of SOURCE), "
+    "tokenizer, source (exact q01/q99 of SOURCE), dataset (a LeRobot meta/stats.json — per-episode-aggregated "
+    "quantiles, which can differ a lot from the global ones), or a norm_stats.json path."
+)
+
+
+def choose_norm(spec: str, tok, episodes) -> tuple[NormStats, str]:
+    """The normalization for one source, and a sentence saying which it is."""
+    if spec == "auto":
+        spec = "tokenizer" if tok.norm_stats is not None else "source"
+    if spec == "tokenizer":
+        if tok.norm_stats is None:
+            raise InputError("the tokenizer has no norm_stats.json", hint="use --norm-stats source")
+        return tok.norm_stats, "the tokenizer's norm_stats.json"
+    if spec == "source":
+        return (
+            compute_norm_stats(episodes, names=episodes.dim_names, source=episodes.source),
+            "quantile q01/q99 computed exactly from the source",
+        )
+    if spec == "dataset":
+        st = episodes.metadata.get("lerobot_stats")
+        if not st:
+            raise InputError("--norm-stats dataset needs a LeRobot dataset with meta/stats.json for this key")
+        return NormStats.from_lerobot_stats(st, episodes.dim_names), "the dataset's meta/stats.json q01/q99"
+    path = Path(spec)
+    if not path.is_file():
+        raise InputError(f"--norm-stats '{spec}' is neither auto/tokenizer/source/dataset nor a file")
+    return NormStats.load(path), f"{path}"
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("stats")
+    def stats_cmd(
+        sources: List[Path] = typer.Argument(..., help="One or more sources: LeRobot dir, MCAP, ROS bag, .npz/.npy/.parquet."),
+        horizon: str = typer.Option("400ms", "--horizon", "-H", help="Chunk length(s), comma-separated: 200ms,400ms,1s or 6steps."),
+        tokenizer: str = typer.Option("fast-plus", "--tokenizer", "-t", help=TOKENIZER_HELP),
+        stride: int = typer.Option(1, "--stride", help="Steps between consecutive windows (1: every full window)."),
+        norm_stats: str = typer.Option("auto", "--norm-stats", help=NORM_HELP),
+        fps: Optional[float] = typer.Option(None, "--fps", help=FPS_HELP),
+        key: str = typer.Option("action", "--key", help="Feature(s) to read; comma-separated to concatenate."),
+        dims: Optional[str] = typer.Option(None, "--dims", help="Dimensions to keep, e.g. 0:7,8."),
+        topic: Optional[str] = typer.Option(None, "--topic", help="Log topic (MCAP/bags); default: auto-detected."),
+        field: Optional[str] = typer.Option(None, "--field", help="Message field path, e.g. points[0].velocities."),
+        strict: bool = typer.Option(False, "--strict", help="Refuse NaN/inf actions instead of dropping the affected chunks."),
+        budget: Optional[int] = typer.Option(None, "--B", help="Mark this token budget on the plot and report its coverage."),
+        robot_units: bool = typer.Option(False, "--robot-units", help="Also report MSE per dim in robot units."),
+        plot: Optional[Path] = typer.Option(None, "--plot", help="Write a PNG histogram of token lengths (p99 and B marked)."),
+        json_out: bool = typer.Option(False, "--json", help="JSON on stdout: one object, or {\"results\": [...]} for several."),
+    ) -> None:
+        """How many tokens a chunk takes, how much B must cover, and what the tokenizer loses.
+
+        Every full window of H steps (at --stride) of every episode is a chunk;
+        chunks never cross episodes; episodes shorter than H are counted and
+        skipped. Reports token length mean/std/min/p50/p90/p95/p99/max, the B
+        that covers 95 %, 99 % and 100 % of chunks (smallest B with at least that
+        share of chunks ≤ B tokens), reconstruction MSE on normalized actions
+        (overall, per dim) and max |error|, compression H·d/mean tokens, decode
+        failures and clipped values. Progress and warnings go to stderr."""
+        from fasttok_cli.source_options import open_cli_source
+
+        tok = load_tokenizer(tokenizer)
+        horizons = parse_horizon_list(horizon)
+        results, labels = [], []
+        for src in sources:
+            episodes = open_cli_source(src, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict)
+            norm, norm_text = choose_norm(norm_stats, tok, episodes)
+            console.info(f"{src}: normalization from {norm_text}")
+            for h in horizons:
+                steps = h.to_steps(episodes.fps)
+                with console.progress() as bar:
+                    task = bar.add_task(f"{src.name} @ {h.text}", total=episodes.n_episodes)
+                    res = token_stats(
+                        tok, episodes, steps, norm=norm, normalization=norm_text, stride=stride,
+                        source=str(src), horizon=h.text, fps=episodes.fps, fps_source=episodes.fps_source,
+                        dim_names=episodes.dim_names, robot_units=robot_units,
+                        on_episode=lambda _n: bar.advance(task),
+                    )
+                if res.n_short_episodes:
+                    console.warn(f"{src} @ {h.text}: {res.n_short_episodes} episode(s) shorter than {steps} steps were skipped")
+                if res.n_chunks == 0:
+                    raise InputError(
+                        f"{src} has no full chunk of {steps} steps ({h.text})", hint="use a shorter --horizon"
+                    )
+                if res.nonfinite_chunks_dropped:
+                    console.warn(f"{src}: dropped {res.nonfinite_chunks_dropped} chunk(s) holding NaN/inf")
+                results.append(res)
+                labels.append(f"{src.name} @ {h.text}")
+        if plot is not None:
+            from fasttok.plots import token_length_histogram
+
+            token_length_histogram(results, plot, labels, budget=budget)
+            console.info(f"wrote {plot}")
+        if json_out:
+            dicts = []
+            for r in results:
+                d = r.to_dict()
+                if budget is not None:
+                    d["coverage_of_B"] = {"B": budget, "share": r.coverage(budget)}
+                dicts.append(d)
+            console.emit_json(dicts[0] if len(dicts) == 1 else {"results": dicts})
+            return
+        console.out.print(stats_table(results, labels, title=f"token statistics with {tokenizer}"))
+        if budget is not None:
+            console.out.print(", ".join(f"{l}: B={budget} covers {r.coverage(budget):.2%}" for l, r in zip(labels, results)))
