@@ -252,3 +252,17 @@ def test_committed_samples_read_alike():
         assert eps.n_episodes == len(ref["episode_ends"]) == 4, rel
         assert eps.metadata["topic"] == "/robot/cmd"
         np.testing.assert_array_equal(np.concatenate(list(eps)), ref["actions"])
+
+
+def test_shrinking_array_is_not_broadcast(tmp_path: Path):
+    msgs = [LogMessage("/action", "std_msgs/msg/Float64MultiArray", T0 + k * 10_000_000,
+                       {"data": [1.0] * (3 if k != 4 else 1)}) for k in range(10)]
+    msgs += [LogMessage("/cmd", "fasttok_msgs/msg/EefDelta", T0 + k * 10_000_000, {"delta": [1.0, 2.0, 3.0]})
+             for k in range(10)]
+    path = write_mcap_json(tmp_path / "shrink.mcap", msgs)
+    with pytest.raises(SourceError, match="message 4 has 1 values"):
+        open_source(path, topic="/action")
+    bad = [LogMessage("/cmd", "fasttok_msgs/msg/EefDelta", T0 + k * 10_000_000,
+                      {"delta": [1.0, 2.0, 3.0] if k != 2 else [1.0], "gripper": 0.0}) for k in range(10)]
+    with pytest.raises(SourceError, match="message 2 has 2 values"):
+        open_source(write_mcap_json(tmp_path / "shrink2.mcap", bad))

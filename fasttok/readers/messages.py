@@ -257,6 +257,39 @@ def _leaves_fn(leaves: list[_Leaf]) -> Callable[[Any], Any]:
     return flat
 
 
+def _leaves_fill(leaves: list[_Leaf]) -> Callable[[np.ndarray, int, Any], None] | None:
+    """(values, i, msg) → None writing row i in place (no temporary list), checking each array's
+    length (numpy would broadcast a 1-element array silently); None for scalar-only plans."""
+    if not any(lf.vector for lf in leaves):
+        return None
+    if len(leaves) == 1:
+        g1, n1 = _getter(leaves[0].steps), leaves[0].length
+
+        def fill_one(values: np.ndarray, i: int, m: Any) -> None:
+            v = g1(m)
+            if len(v) != n1:
+                raise ValueError("length changed")
+            values[i] = v
+
+        return fill_one
+    plan = []
+    col = 0
+    for lf in leaves:
+        g = _getter(lf.steps)
+        plan.append((g, slice(col, col + lf.length) if lf.vector else col, lf.length if lf.vector else -1))
+        col += lf.length
+
+    def fill(values: np.ndarray, i: int, m: Any) -> None:
+        row = values[i]
+        for g, where, n in plan:
+            v = g(m)
+            if n >= 0 and len(v) != n:
+                raise ValueError("length changed")
+            row[where] = v
+
+    return fill
+
+
 def _leaf_names(leaves: list[_Leaf]) -> list[str]:
     names: list[str] = []
     for lf in leaves:
@@ -284,6 +317,8 @@ class Extractor:
     names: list[str]
     field: str
     stamp: Callable[[Any], int] | None = None
+    fill: Callable[[np.ndarray, int, Any], None] | None = None
+    """optional fast path: write row ``i`` of a (T, d) array in place (same result as ``fn``)."""
 
 
 def _stamp_getter(sample: Any) -> Callable[[Any], int] | None:
@@ -301,8 +336,11 @@ def _stamp_getter(sample: Any) -> Callable[[Any], int] | None:
                         return lambda m, a=s_key, b=ns_key: int(m["header"]["stamp"][a]) * 1_000_000_000 + int(
                             m["header"]["stamp"][b]
                         )
-                    g = operator.attrgetter(f"header.stamp.{s_key}", f"header.stamp.{ns_key}")
-                    return lambda m: (lambda s: int(s[0]) * 1_000_000_000 + int(s[1]))(g(m))
+                    def header_ns(m: Any, a: str = s_key, b: str = ns_key) -> int:
+                        st = m.header.stamp
+                        return getattr(st, a) * 1_000_000_000 + getattr(st, b)
+
+                    return header_ns
     for key in ("timestamp", "stamp"):
         if key in names:
             value = sample[key] if isinstance(sample, dict) else getattr(sample, key)
@@ -365,7 +403,7 @@ def _from_path(sample: Any, path: str, names: list[str] | None = None) -> Extrac
     dims = sum(lf.length for lf in leaves)
     if names is None or len(names) != dims:
         names = _leaf_names(leaves)
-    return Extractor(_leaves_fn(leaves), dims, names, path, _stamp_getter(sample))
+    return Extractor(_leaves_fn(leaves), dims, names, path, _stamp_getter(sample), _leaves_fill(leaves))
 
 
 def _nonempty(sample: Any, attr: str) -> bool:
@@ -445,7 +483,7 @@ def build_extractor(sample: Any, msgtype: str, field_path: str | None = None) ->
     _walk(sample, (), leaves)
     dims = sum(lf.length for lf in leaves)
     return Extractor(_leaves_fn(leaves) if leaves else (lambda m: ()), dims, _leaf_names(leaves),
-                     "(all numeric fields)", _stamp_getter(sample))
+                     "(all numeric fields)", _stamp_getter(sample), _leaves_fill(leaves))
 
 
 # --------------------------------------------------------------------------- topic ranking
@@ -569,6 +607,7 @@ def collect(
     stamp = extractor.stamp
     header = np.empty(cap, dtype=np.int64) if stamp is not None else None
     fn = extractor.fn
+    fill = extractor.fill
     i = 0
     for t, msg in messages:
         if i == cap:
@@ -578,7 +617,10 @@ def collect(
             if header is not None:
                 header = np.resize(header, cap)
         try:
-            values[i] = fn(msg)
+            if fill is not None:
+                fill(values, i, msg)
+            else:
+                values[i] = fn(msg)
         except (ValueError, TypeError) as exc:
             try:
                 n = len(fn(msg))
