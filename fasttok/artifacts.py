@@ -79,9 +79,21 @@ def atomic_directory(path: str | os.PathLike, overwrite: bool = True) -> Iterato
         raise
 
 
+_COMMAND_LINE: list[str] | None = None
+
+
+def set_command_line(argv: list[str]) -> None:
+    """Record the command line a CLI invocation was given (the CLI calls this)."""
+    global _COMMAND_LINE
+    _COMMAND_LINE = list(argv)
+
+
 def command_line() -> str:
-    """The command line of this process, for provenance records."""
-    return " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])
+    """The command line of this invocation (as recorded by the CLI, else sys.argv), for provenance."""
+    import shlex
+
+    argv = _COMMAND_LINE if _COMMAND_LINE is not None else [Path(sys.argv[0]).name, *sys.argv[1:]]
+    return shlex.join(argv)
 
 
 def provenance(**extra: Any) -> dict[str, Any]:

@@ -73,8 +73,12 @@ for _name in COMMAND_MODULES:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``fasttok`` console script; returns the exit code."""
+    from fasttok.artifacts import set_command_line
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    set_command_line(["fasttok", *args])
     try:
-        app(args=argv, standalone_mode=False)
+        app(args=args, standalone_mode=False)
     except FasttokError as exc:
         console.err.print(f"fasttok: error: {exc}", markup=False, highlight=False)
         return 2

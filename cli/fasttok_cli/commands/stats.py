@@ -80,10 +80,10 @@ def register(app: typer.Typer) -> None:
         results, labels = [], []
         for src in sources:
             episodes = open_cli_source(src, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict)
+            steps_per_horizon = [h.to_steps(episodes.fps) for h in horizons]  # fail fast, before any work
             norm, norm_text = choose_norm(norm_stats, tok, episodes)
             console.info(f"{src}: normalization from {norm_text}")
-            for h in horizons:
-                steps = h.to_steps(episodes.fps)
+            for h, steps in zip(horizons, steps_per_horizon):
                 with console.progress() as bar:
                     task = bar.add_task(f"{src.name} @ {h.text}", total=episodes.n_episodes)
                     res = token_stats(

@@ -1,0 +1,161 @@
+"""CLI: train, re-horizon, info, inspect, stats — results, artifacts and one-line errors (exit 2)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import LEROBOT_V3
+from fasttok.tokenizer import FastTokenizer
+
+SAMPLES = Path(__file__).parents[1] / "datasets" / "samples"
+
+
+def one_line_error(err: str) -> bool:
+    """Exactly one error line (the last line of stderr), no traceback."""
+    lines = [l for l in err.strip().splitlines() if l.strip()]
+    errors = [l for l in lines if l.startswith("fasttok: error:")]
+    return len(errors) == 1 and lines[-1] == errors[0] and "Traceback" not in err
+
+
+def test_version_and_help(run_cli):
+    code, out, _ = run_cli("--version")
+    assert code == 0 and out.startswith("fasttok ")
+    for cmd in ("train", "re-horizon", "stats", "info", "inspect"):
+        code, out, _ = run_cli(cmd, "--help")
+        assert code == 0 and "Usage" in out
+    code, out, _ = run_cli("stats", "--help")
+    assert "400ms" in out and "steps" in out
+
+
+def test_train_writes_a_loadable_tokenizer_with_provenance(run_cli, episodes_npz, tmp_path):
+    path, _ = episodes_npz
+    out = tmp_path / "tok"
+    code, stdout, err = run_cli("train", path, "--horizon", "100ms", "--vocab-size", "400", "-o", out, "--json")
+    assert code == 0, err
+    summary = json.loads(stdout)
+    assert summary["train"]["horizon_steps"] == 8 and summary["val"]["n_episodes"] >= 2
+    assert summary["val"]["decode_failures"] == 0 and summary["val"]["mse"] < 1e-2
+    cfg = json.loads((out / "processor_config.json").read_text())
+    assert cfg["time_horizon"] == 8 and cfg["action_dim"] == 7
+    assert cfg["fasttok"]["seed"] == 0 and "train" in cfg["fasttok"]["command_line"]
+    assert (out / "norm_stats.json").is_file()
+    tok = FastTokenizer.load(out)
+    assert tok.norm_stats is not None and tok.norm_stats.dim == 7
+    from transformers import PreTrainedTokenizerFast
+
+    ref = PreTrainedTokenizerFast(tokenizer_file=str(out / "tokenizer.json"))
+    assert ref.vocab_size == tok.vocab_size
+    # deterministic: same inputs, same tokenizer
+    out2 = tmp_path / "tok2"
+    assert run_cli("train", path, "--horizon", "100ms", "--vocab-size", "400", "-o", out2)[0] == 0
+    assert (out / "tokenizer.json").read_bytes() == (out2 / "tokenizer.json").read_bytes()
+
+
+def test_train_on_lerobot_fixture_reports_both_splits(run_cli, tmp_path):
+    code, stdout, err = run_cli("train", LEROBOT_V3, "--horizon", "8steps", "--vocab-size", "300", "-o", tmp_path / "t")
+    assert code == 0, err
+    assert "train episodes" in stdout and "held-out episodes" in stdout
+
+
+def test_train_bad_inputs(run_cli, tmp_path):
+    code, _, err = run_cli("train", tmp_path / "missing.npz", "-o", tmp_path / "x")
+    assert code == 2 and one_line_error(err)
+    bad = tmp_path / "nan.npz"
+    a = np.zeros((100, 3))
+    a[10, 1] = np.nan
+    np.savez(bad, episode_0=a, fps=np.array(10.0))
+    code, _, err = run_cli("train", bad, "--horizon", "4steps", "--strict", "-o", tmp_path / "x")
+    assert code == 2 and one_line_error(err) and "nan" in err.lower()
+    code, _, err = run_cli("train", bad, "--horizon", "400ms", "--fps", "16", "-o", tmp_path / "x")
+    assert code == 2 and "6.4 steps" in err
+    assert not (tmp_path / "x").exists()  # nothing half-written
+
+
+def test_re_horizon_side_by_side(run_cli, tmp_path):
+    out = tmp_path / "fp400"
+    code, stdout, err = run_cli("re-horizon", "fast-plus", "--horizon", "400ms", "--on", SAMPLES / "metaworld-demo.npz",
+                                "-o", out, "--json")
+    assert code == 0, err
+    rep = json.loads(stdout)
+    old, new = rep["results"]
+    assert (old["horizon_steps"], new["horizon_steps"]) == (80, 32)
+    assert new["token_length"]["mean"] < old["token_length"]["mean"]
+    assert 1e-4 < new["mse"] < 2e-3 and 1e-4 < old["mse"] < 2e-3
+    tok = FastTokenizer.load(out)
+    assert (tok.time_horizon, tok.action_dim) == (32, 4)
+    assert tok.sha256 == FastTokenizer.load("fast-plus").sha256  # merges unchanged
+    assert tok.norm_stats is not None  # computed from --on, saved alongside
+
+
+def test_re_horizon_retrain_adds_a_column(run_cli, tmp_path):
+    code, stdout, err = run_cli("re-horizon", "fast-plus", "--horizon", "100ms", "--on", SAMPLES / "metaworld-demo.npz",
+                                "--retrain", "--vocab-size", "400", "-o", tmp_path / "rt", "--json")
+    assert code == 0, err
+    labels = [r["label"] for r in json.loads(stdout)["results"]]
+    assert labels[-1].startswith("retrained") and len(labels) == 3
+    assert FastTokenizer.load(tmp_path / "rt").sha256 != FastTokenizer.load("fast-plus").sha256
+
+
+def test_re_horizon_without_data_needs_fps_for_seconds(run_cli, tmp_path):
+    code, _, err = run_cli("re-horizon", "fast-plus", "--horizon", "400ms", "-o", tmp_path / "x")
+    assert code == 2 and one_line_error(err) and "--fps" in err
+    code, _, err = run_cli("re-horizon", "fast-plus", "--horizon", "400ms", "--fps", "15", "--action-dim", "8", "-o", tmp_path / "x")
+    assert code == 0 and FastTokenizer.load(tmp_path / "x").time_horizon == 6
+
+
+def test_info_and_inspect(run_cli):
+    code, out, _ = run_cli("info", "fast-plus", "--json")
+    info = json.loads(out)
+    assert info["sha256"].startswith("6507dd70") and info["vocab_size"] == 2048 and info["dead_ids"] == []
+    assert sum(info["C_v_histogram"].values()) == 2048
+    code, out, _ = run_cli("info", "fast-plus", "--horizon-steps", "6", "--json")
+    assert json.loads(out)["coef_range"] == [-35, 35]
+    code, out, _ = run_cli("inspect", "fast-plus", "0", "300", "--json")
+    rows = json.loads(out)
+    assert rows[0]["coefficients"] == [33 - 354] and rows[1]["C_v"] == 1
+    code, _, err = run_cli("inspect", "fast-plus", "99999")
+    assert code == 2 and one_line_error(err)
+
+
+def test_bad_tokenizer_dirs(run_cli, tmp_path):
+    code, _, err = run_cli("info", tmp_path / "nope")
+    assert code == 2 and one_line_error(err)
+    d = tmp_path / "broken"
+    d.mkdir()
+    (d / "tokenizer.json").write_text("{}")
+    (d / "processor_config.json").write_text(json.dumps({"scale": 10, "min_token": 0}))
+    code, _, err = run_cli("info", d)
+    assert code == 2 and one_line_error(err) and "tokenizer.json" in err
+
+
+def test_stats_json_keys_and_several_horizons(run_cli, tmp_path):
+    code, out, err = run_cli("stats", LEROBOT_V3, "--horizon", "100ms", "--json")
+    assert code == 0, err
+    r = json.loads(out)
+    for key in ("fps", "horizon_steps", "action_dim", "n_episodes", "n_chunks", "token_length", "suggested_B",
+                "histogram", "mse", "mse_per_dim", "max_abs_error", "compression_ratio", "decode_failures", "clipped"):
+        assert key in r
+    assert (r["fps"], r["horizon_steps"], r["action_dim"], r["n_episodes"]) == (80, 8, 4, 30)
+    assert set(r["suggested_B"]) == {"0.95", "0.99", "1.0"}
+    assert r["suggested_B"]["0.99"] == r["token_length"]["p99"]
+    assert sum(r["histogram"].values()) == r["n_chunks"] == 1663 - 30 * 7
+    code, out, _ = run_cli("stats", LEROBOT_V3, SAMPLES / "metaworld-demo.npz", "--horizon", "100ms,200ms", "--json",
+                           "--plot", tmp_path / "h.png")
+    res = json.loads(out)["results"]
+    assert len(res) == 4 and {x["horizon"] for x in res} == {"100ms", "200ms"}
+    assert (tmp_path / "h.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_stats_dataset_norm_stats_differ_from_exact(run_cli):
+    exact = json.loads(run_cli("stats", LEROBOT_V3, "--horizon", "8steps", "--json")[1])
+    dataset = json.loads(run_cli("stats", LEROBOT_V3, "--horizon", "8steps", "--norm-stats", "dataset", "--json")[1])
+    assert dataset["clipped"]["normalization"] > exact["clipped"]["normalization"]
+
+
+def test_stats_horizon_not_whole_steps(run_cli):
+    code, _, err = run_cli("stats", LEROBOT_V3, "--horizon", "33ms")
+    assert code == 2 and one_line_error(err) and "steps" in err
