@@ -108,6 +108,11 @@ class ConstraintTables:
         self.C_v = np.asarray(self.C_v, dtype=np.int32)
         self.next_state = np.asarray(self.next_state, dtype=np.int32)
         self._next_t = np.ascontiguousarray(self.next_state.T)  # (S, V): one row gather per trajectory
+        self.min_tokens = np.asarray(self.min_tokens, dtype=np.int32)
+        if self.B >= np.iinfo(np.int16).max:
+            raise InputError(f"B = {self.B} is too large (at most {np.iinfo(np.int16).max - 1})")
+        self._need_e: np.ndarray | None = None
+        self._need_c: np.ndarray | None = None
 
     # ------------------------------------------------------------------ facts
     @property
@@ -149,8 +154,10 @@ class ConstraintTables:
         return bool(self.T_DP[self.B, self.C])
 
     def with_mode(self, mode: str) -> "ConstraintTables":
-        """The same tables decoding in another mode."""
-        return replace(self, mode=mode)
+        """The same tables decoding in another mode (shares the arrays and the lazily built masks)."""
+        other = replace(self, mode=mode)
+        other._need_e, other._need_c = self._need_e, self._need_c
+        return other
 
     # ------------------------------------------------------------------ decoding
     def initial_state(self, n: int) -> DecodeState:
@@ -169,19 +176,48 @@ class ConstraintTables:
         A pure table lookup per (row, token): no loop over tokens.
         """
         step = np.asarray(state.step)
-        used = np.asarray(state.used)
-        rem_after = (self.C - used)[:, None] - self.C_v[None, :]  # (n, V)
-        fits = rem_after >= 0
-        r = np.clip(rem_after, 0, self.C)
-        left = np.clip(self.B - step - 1, 0, self.B)[:, None]
-        live = (step < self.B)[:, None]
+        used = np.clip(np.asarray(state.used), 0, self.C + 1)
+        left = (self.B - 1 - step)[:, None]  # tokens still allowed after this one
         if self.exact:
-            nxt = self._next_t[np.asarray(state.auto)]  # (n, V)
-            ok = self.finish[left, nxt, r]
-            live = live & ~self.is_complete(state)[:, None]
+            need = self._need_exact()[np.asarray(state.auto), used]  # (n, V): one row copy per trajectory
+            ok = need <= left
+            ok &= ~self.is_complete(state)[:, None]
         else:
-            ok = self.T_DP[left, r]
-        return ok & fits & live
+            ok = self._need_capacity()[used] <= left
+        return ok
+
+    def _need_exact(self) -> np.ndarray:
+        """(S, C+2, V) int16: fewest tokens still needed after emitting v from (state s, used c).
+
+        ``min_tokens[next[v, s], C − c − C_v]``, with "impossible" (dead,
+        over capacity, or more than B) stored as B+1; row c = C+1 stands for
+        any over-full row. Built once, lazily; it turns the mask into a row
+        gather and a compare, the same answer as ``finish[B−step−1, next, r]``.
+        """
+        if getattr(self, "_need_e", None) is None:
+            never = self.B + 1
+            used = np.arange(self.C + 2, dtype=np.int64)[:, None]
+            rem = self.C - used - self.C_v[None, :].astype(np.int64)  # (C+2, V)
+            fits = rem >= 0
+            r = np.maximum(rem, 0)
+            out = np.empty((self.n_states, self.C + 2, self.vocab_size), dtype=np.int16)
+            for s in range(self.n_states):  # a handful of automaton states
+                need = self.min_tokens[self._next_t[s][None, :], r].astype(np.int64)
+                need = np.where(fits & (need >= 0) & (need <= self.B), need, never)
+                out[s] = need
+            self._need_e = out
+        return self._need_e
+
+    def _need_capacity(self) -> np.ndarray:
+        """(C+2, V) int16: fewest tokens still needed after emitting v with c used, read off T_DP (B+1: impossible)."""
+        if getattr(self, "_need_c", None) is None:
+            never = self.B + 1
+            first = np.where(self.T_DP.any(axis=0), self.T_DP.argmax(axis=0), never)  # (C+1,)
+            used = np.arange(self.C + 2, dtype=np.int64)[:, None]
+            rem = self.C - used - self.C_v[None, :].astype(np.int64)
+            need = np.where(rem >= 0, first[np.maximum(rem, 0)], never)
+            self._need_c = need.astype(np.int16)
+        return self._need_c
 
     def allowed_tokens(self, state: DecodeState, token_ids: np.ndarray) -> np.ndarray:
         """(n,) bool: whether each row's given token is allowed (the mask at one column per row)."""
