@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Iterable, Iterator
+from typing import Callable, Iterable, Iterator
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
@@ -19,6 +19,31 @@ def episode_windows(actions: np.ndarray, horizon_steps: int, stride: int = 1) ->
         return np.empty((0, horizon_steps, d), dtype=a.dtype)
     win = sliding_window_view(a, horizon_steps, axis=0)  # (T-H+1, d, H)
     return win[::stride].transpose(0, 2, 1)
+
+
+def normalized_windows(
+    actions: np.ndarray,
+    horizon_steps: int,
+    stride: int,
+    normalize: Callable[[np.ndarray], tuple[np.ndarray, int]],
+) -> tuple[np.ndarray, int, int]:
+    """Normalize one episode (T, d) and cut its windows, dropping those that hold NaN/inf.
+
+    ``normalize`` maps (T, d) robot units → ((T, d) in [-1, 1], n_clipped)
+    (e.g. ``NormStats.normalize``). Returns (windows (N, H, d), n_clipped,
+    n_windows_dropped_for_nonfinite). Non-finite rows are zeroed before
+    normalizing so that they neither count as clipped nor leak into a kept window.
+    """
+    a = np.asarray(actions, dtype=np.float64)
+    finite = np.isfinite(a).all(axis=1)
+    y, clipped = normalize(a if finite.all() else np.where(finite[:, None], a, 0.0))
+    w = episode_windows(y, horizon_steps, stride)
+    dropped = 0
+    if not finite.all():
+        bad = episode_windows(~finite[:, None], horizon_steps, stride).any(axis=(1, 2))
+        dropped = int(bad.sum())
+        w = w[~bad]
+    return w, int(clipped), dropped
 
 
 def iter_chunk_batches(

@@ -7,7 +7,7 @@ from typing import Any, Callable, Iterable, Literal
 
 import numpy as np
 
-from fasttok.chunks import episode_windows
+from fasttok.chunks import normalized_windows
 from fasttok.episodes import Episodes
 from fasttok.errors import InputError
 from fasttok.normalize import NormStats, compute_norm_stats
@@ -50,14 +50,9 @@ def sample_chunks(
         if len(a) < horizon_steps:
             short += 1
             continue
-        finite = np.isfinite(a).all(axis=1)
-        y, c = norm.normalize(np.where(finite[:, None], a, 0.0))
+        w, c, dropped = normalized_windows(a, horizon_steps, stride, norm.normalize)
         clipped += c
-        w = episode_windows(y, horizon_steps, stride)
-        if not finite.all():
-            bad = episode_windows(~finite[:, None], horizon_steps, stride).any(axis=(1, 2))
-            nonfinite += int(bad.sum())
-            w = w[~bad]
+        nonfinite += dropped
         n_windows += len(w)
         if keep_prob < 1.0:
             w = w[rng.random(len(w)) < keep_prob]

@@ -20,7 +20,7 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from fasttok.chunks import episode_windows
+from fasttok.chunks import normalized_windows
 from fasttok.errors import InputError
 from fasttok.normalize import NormStats
 from fasttok.tokenizer import FastTokenizer
@@ -177,14 +177,9 @@ def token_stats(
         if len(a) < h:
             n_short += 1
             continue
-        finite = np.isfinite(a).all(axis=1)
-        y, c = norm.normalize(np.where(finite[:, None], a, 0.0))
+        w, c, dropped = normalized_windows(a, h, stride, norm.normalize)
         clipped_norm += c
-        w = episode_windows(y, h, stride)
-        if not finite.all():
-            bad_windows = episode_windows(~finite[:, None], h, stride).any(axis=(1, 2))
-            nonfinite += int(bad_windows.sum())
-            w = w[~bad_windows]
+        nonfinite += dropped
         if len(w):
             pending.append(w)
             pending_n += len(w)

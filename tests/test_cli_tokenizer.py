@@ -159,3 +159,18 @@ def test_stats_dataset_norm_stats_differ_from_exact(run_cli):
 def test_stats_horizon_not_whole_steps(run_cli):
     code, _, err = run_cli("stats", LEROBOT_V3, "--horizon", "33ms")
     assert code == 2 and one_line_error(err) and "steps" in err
+
+
+def test_stats_counts_and_drops_nan_chunks(run_cli, tmp_path):
+    rng = np.random.default_rng(0)
+    a = np.cumsum(rng.normal(0, 0.1, (100, 3)), axis=0)
+    a[10, 1] = np.nan
+    path = tmp_path / "nan.npz"
+    np.savez(path, episode_0=a, fps=np.array(10.0))
+    code, out, err = run_cli("stats", path, "--horizon", "4steps", "--json")
+    assert code == 0, err
+    r = json.loads(out)
+    assert r["nonfinite_chunks_dropped"] == 4  # the windows starting at steps 7, 8, 9 and 10
+    assert r["n_chunks"] == 97 - 4 and r["decode_failures"] == 0
+    code, _, err = run_cli("stats", path, "--horizon", "4steps", "--strict")
+    assert code == 2 and one_line_error(err)
