@@ -9,6 +9,10 @@ for their own UTF-8 bytes; the encoder can never emit them ("dead ids").
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import TYPE_CHECKING, Sequence
+
+if TYPE_CHECKING:
+    import numpy as np
 
 
 @lru_cache(maxsize=1)
@@ -35,22 +39,32 @@ def unicode_to_bytes() -> dict[str, int]:
 
 
 def entry_bytes(entry: str) -> tuple[bytes, bool]:
-    """Raw bytes of one vocab entry, and whether the encoder can ever emit it.
+    """Raw bytes of one vocab entry, as the ``ByteLevel`` decoder emits them, and whether it is live.
 
-    Characters in the byte-level alphabet map to their byte; any other
-    character stands for its own UTF-8 bytes and makes the entry dead.
+    An entry made only of byte-level characters maps to their bytes. An entry
+    with *any* character outside the alphabet is emitted by the decoder as the
+    UTF-8 of the whole entry (its fallback is per token, not per character);
+    the encoder can never produce such an entry, so it is dead.
     """
     inverse = unicode_to_bytes()
-    out = bytearray()
-    live = True
-    for ch in entry:
-        b = inverse.get(ch)
-        if b is None:
-            live = False
-            out.extend(ch.encode("utf-8", "surrogatepass"))
-        else:
-            out.append(b)
-    return bytes(out), live
+    mapped = [inverse.get(ch) for ch in entry]
+    if all(b is not None for b in mapped):
+        return bytes(mapped), True  # type: ignore[arg-type]
+    return entry.encode("utf-8", "surrogatepass"), False
+
+
+def capacity_from_bytes(raw: "Sequence[bytes]") -> "np.ndarray":
+    """C_v (V,) int32 from raw token bytes: the count of bytes outside 0x80–0xBF (vectorized)."""
+    import numpy as np
+
+    lengths = np.fromiter((len(b) for b in raw), dtype=np.int64, count=len(raw))
+    if lengths.sum() == 0:
+        return np.zeros(len(raw), dtype=np.int32)
+    flat = np.frombuffer(b"".join(raw), dtype=np.uint8)
+    lead = ((flat < 0x80) | (flat > 0xBF)).astype(np.int64)
+    csum = np.concatenate([[0], np.cumsum(lead)])
+    ends = np.cumsum(lengths)
+    return (csum[ends] - csum[ends - lengths]).astype(np.int32)
 
 
 def is_continuation(byte: int) -> bool:

@@ -19,6 +19,7 @@ import json
 import math
 import os
 from dataclasses import asdict, dataclass, field
+from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 from typing import Any, Iterable, Literal, Sequence
@@ -27,7 +28,7 @@ import numpy as np
 import scipy.fft
 
 from fasttok.artifacts import atomic_directory, provenance, sha256_file, write_json_atomic
-from fasttok.bytelevel import bytes_to_unicode, entry_bytes, is_continuation
+from fasttok.bytelevel import bytes_to_unicode, capacity_from_bytes, entry_bytes
 from fasttok.errors import InputError, TokenizerError
 
 BUNDLED_NAMES = ("fast-plus", "fast+")
@@ -128,6 +129,7 @@ class FastTokenizer:
         self.last_encode_report = EncodeReport()
         self._id_bytes: list[bytes] | None = None
         self._dead: np.ndarray | None = None
+        self._bpe_whole = None
 
     # ------------------------------------------------------------------ loading
     @classmethod
@@ -307,18 +309,67 @@ class FastTokenizer:
             )
         self.last_encode_report = report
         strings = codes_to_strings(codes)
-        return self.encode_strings(strings, cache=cache)
+        return self.encode_strings(strings, cache=cache, single_word=self._single_word_rows(codes))
 
-    def encode_strings(self, strings: list[str], *, cache: bool = True) -> list[list[int]]:
-        """Coefficient strings → token ids through the BPE (batched Rust call)."""
-        if not cache:
+    def encode_strings(
+        self, strings: list[str], *, cache: bool = True, single_word: np.ndarray | None = None
+    ) -> list[list[int]]:
+        """Coefficient strings → token ids through the BPE (batched Rust calls).
+
+        ``single_word`` (N,) marks strings made only of letters (\\p{L}): the
+        byte-level pre-tokenizer's GPT-2 regex keeps such a string whole, so
+        they take a pipeline without the regex split (same ids, less work).
+        With ``cache`` each distinct string is encoded once.
+        """
+        if cache:
+            index: dict[str, int] = {}
+            inverse = [index.setdefault(s, len(index)) for s in strings]
+            if len(index) < len(strings):
+                unique = list(index)
+                flags = None
+                if single_word is not None:
+                    flags = np.zeros(len(unique), dtype=bool)
+                    flags[np.asarray(inverse)] = single_word
+                ids = self._run_bpe(unique, flags)
+                return [list(ids[i]) for i in inverse]
+        return self._run_bpe(strings, single_word)
+
+    def _run_bpe(self, strings: list[str], single_word: np.ndarray | None) -> list[list[int]]:
+        if single_word is None or not single_word.any():
             return [e.ids for e in self._bpe.encode_batch_fast(strings, add_special_tokens=False)]
-        index: dict[str, int] = {}
-        inverse = [index.setdefault(s, len(index)) for s in strings]
-        if len(index) == len(strings):
-            return [e.ids for e in self._bpe.encode_batch_fast(strings, add_special_tokens=False)]
-        unique_ids = [e.ids for e in self._bpe.encode_batch_fast(list(index), add_special_tokens=False)]
-        return [list(unique_ids[i]) for i in inverse]
+        whole = self._whole_word_bpe()
+        if single_word.all():
+            return [e.ids for e in whole.encode_batch_fast(strings, add_special_tokens=False)]
+        out: list[list[int]] = [[]] * len(strings)
+        idx_w = np.flatnonzero(single_word).tolist()
+        idx_r = np.flatnonzero(~single_word).tolist()
+        for idx, bpe in ((idx_w, whole), (idx_r, self._bpe)):
+            encoded = bpe.encode_batch_fast([strings[i] for i in idx], add_special_tokens=False)
+            for i, e in zip(idx, encoded):
+                out[i] = e.ids
+        return out
+
+    def _whole_word_bpe(self):
+        """The same BPE with the byte-level pre-tokenizer's regex split off (for one-word strings)."""
+        if self._bpe_whole is None:
+            from tokenizers import Tokenizer
+
+            spec = json.loads(self._tokenizer_json)
+            pre = spec.get("pre_tokenizer") or {}
+            if pre.get("type") == "ByteLevel" and not pre.get("add_prefix_space", False):
+                spec["pre_tokenizer"] = {**pre, "use_regex": False}
+                spec["post_processor"] = None
+                self._bpe_whole = Tokenizer.from_str(json.dumps(spec))
+            else:  # an unusual pipeline: no shortcut
+                self._bpe_whole = self._bpe
+        return self._bpe_whole
+
+    def _single_word_rows(self, codes: np.ndarray) -> np.ndarray:
+        """(N, L) code points → (N,) True where every character is a letter below U+0800."""
+        table = _letter_table()
+        inside = codes < table.size
+        safe = np.where(inside, codes, 0)
+        return (inside & table[safe]).all(axis=1)
 
     # ------------------------------------------------------------------ decode
     def decode(
@@ -421,7 +472,7 @@ class FastTokenizer:
 
     def _compute_vocab_bytes(self) -> None:
         vocab = self._bpe.get_vocab(with_added_tokens=True)
-        size = max(vocab.values()) + 1 if vocab else 0
+        size = max(self.vocab_size, (max(vocab.values()) + 1) if vocab else 0)
         out: list[bytes] = [b""] * size
         dead = np.zeros(size, dtype=bool)
         for entry, idx in vocab.items():
@@ -439,9 +490,7 @@ class FastTokenizer:
 
     def capacity_per_id(self) -> np.ndarray:
         """C_v (V,) int32: bytes of each token that are not UTF-8 continuation bytes."""
-        return np.array(
-            [sum(1 for b in raw if not is_continuation(b)) for raw in self.id_bytes()], dtype=np.int32
-        )
+        return capacity_from_bytes(self.id_bytes())
 
     # ------------------------------------------------------------------ fit
     @classmethod
@@ -582,6 +631,14 @@ def codes_to_strings(codes: np.ndarray) -> list[str]:
     for i in tail_nul:
         strings[i] = "".join(map(chr, codes[i].tolist()))
     return strings
+
+
+@lru_cache(maxsize=1)
+def _letter_table() -> np.ndarray:
+    """is_letter[c] for code points c < U+0800 (Unicode category L*; long-stable assignments)."""
+    import unicodedata
+
+    return np.array([unicodedata.category(chr(c)).startswith("L") for c in range(0x800)], dtype=bool)
 
 
 def _check_finite(x: np.ndarray) -> None:

@@ -21,45 +21,18 @@ from typing import Sequence
 
 import numpy as np
 
-from fasttok.bytelevel import unicode_to_bytes
+from fasttok.bytelevel import capacity_from_bytes
 from fasttok.errors import InputError
 
 
 def token_bytes(tok) -> list[bytes]:
     """Raw bytes the BPE decoder produces for every token id (index = id), length V.
 
-    Follows the ``ByteLevel`` decoder of ``tokenizers`` exactly: a vocab entry
-    whose characters are all in the byte-level alphabet becomes those bytes;
-    an entry with *any* character outside the alphabet is emitted as the UTF-8
-    encoding of the whole entry (the decoder falls back per token, not per
-    character). For entries made only of mapped characters, or only of
-    unmapped ones, this equals :func:`fasttok.bytelevel.entry_bytes`.
-    Ids missing from the vocab (holes) get ``b""``.
+    The tokenizer's :meth:`~fasttok.tokenizer.FastTokenizer.id_bytes`, which
+    follows the ``ByteLevel`` decoder exactly (see
+    :func:`fasttok.bytelevel.entry_bytes`); ids missing from the vocab get ``b""``.
     """
-    inverse = unicode_to_bytes()
-    bpe = tok.bpe
-    vocab = bpe.get_vocab(with_added_tokens=True)
-    size = max(int(tok.vocab_size), (max(vocab.values()) + 1) if vocab else 0)
-    out: list[bytes] = [b""] * size
-    for entry, idx in vocab.items():
-        mapped = [inverse.get(ch) for ch in entry]
-        if all(b is not None for b in mapped):
-            out[idx] = bytes(mapped)  # type: ignore[arg-type]
-        else:
-            out[idx] = entry.encode("utf-8", "surrogatepass")
-    return out
-
-
-def capacity_from_bytes(raw: Sequence[bytes]) -> np.ndarray:
-    """C_v (V,) int32 from raw token bytes: the count of bytes outside 0x80–0xBF (vectorized)."""
-    lengths = np.fromiter((len(b) for b in raw), dtype=np.int64, count=len(raw))
-    if lengths.sum() == 0:
-        return np.zeros(len(raw), dtype=np.int32)
-    flat = np.frombuffer(b"".join(raw), dtype=np.uint8)
-    lead = ((flat < 0x80) | (flat > 0xBF)).astype(np.int64)
-    csum = np.concatenate([[0], np.cumsum(lead)])
-    ends = np.cumsum(lengths)
-    return (csum[ends] - csum[ends - lengths]).astype(np.int32)
+    return list(tok.id_bytes())
 
 
 def capacity_per_id(tok) -> np.ndarray:
