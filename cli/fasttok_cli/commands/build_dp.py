@@ -10,8 +10,10 @@ from rich.markup import escape
 
 from fasttok_cli import console
 
-_HELP = """Build the tables that make every decode finish within B tokens and detokenize
-into an (m, d) chunk, and write DIR/constraints.npz + DIR/manifest.json atomically.
+_HELP = """Build constraint tables so every decode ends within B tokens with a valid chunk.
+
+Builds the tables that make every decode finish within B tokens and detokenize
+into an (m, d) chunk, and writes DIR/constraints.npz + DIR/manifest.json atomically.
 
 B comes from exactly one of --B N, --auto-B P (the smallest B covering a share P of
 the real chunks of --coverage SOURCE), or --latency-profile FILE.json (token count →

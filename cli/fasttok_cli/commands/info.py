@@ -44,7 +44,9 @@ def register(app: typer.Typer) -> None:
         ),
         json_out: bool = typer.Option(False, "--json", help="One JSON object on stdout."),
     ) -> None:
-        """Show a tokenizer's sha256, scale, min_token, coefficient range, vocab size,
+        """Show what a tokenizer is: hash, scale, range, vocab, dead ids, C_v.
+
+        Shows a tokenizer's sha256, scale, min_token, coefficient range, vocab size,
         dead ids and the histogram of C_v (coefficients each id contributes: its bytes
         that are not UTF-8 continuation bytes)."""
         tok = load_tokenizer(tokenizer)

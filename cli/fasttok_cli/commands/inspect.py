@@ -48,7 +48,9 @@ def register(app: typer.Typer) -> None:
         ids: List[int] = typer.Argument(..., help="Token ids to show."),
         json_out: bool = typer.Option(False, "--json", help="A JSON list on stdout."),
     ) -> None:
-        """Show each token id's bytes (hex, with UTF-8 roles), its C_v, and the
+        """Show the bytes, C_v and coefficients of token ids.
+
+        Shows each token id's bytes (hex, with UTF-8 roles), its C_v, and the
         quantized DCT coefficients it carries completely (partial characters are
         completed by neighbouring tokens)."""
         tok = load_tokenizer(tokenizer)

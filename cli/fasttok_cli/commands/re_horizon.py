@@ -33,7 +33,9 @@ def register(app: typer.Typer) -> None:
         dims: Optional[str] = typer.Option(None, "--dims", help="Dimensions of --on to keep, e.g. 0:7,8."),
         json_out: bool = typer.Option(False, "--json", help="Print the comparison as JSON on stdout."),
     ) -> None:
-        """The paper's step 1: tokenize m-step chunks (e.g. 400 ms: 6 steps at 15 Hz)
+        """Use a tokenizer trained on long chunks (FAST+: 1 s) on m-step chunks.
+
+        The paper's step 1: tokenize m-step chunks (e.g. 400 ms: 6 steps at 15 Hz)
         with a tokenizer trained on longer ones (FAST+: 1 s). Writes a tokenizer
         directory whose config has the new time_horizon/action_dim (the BPE file is
         unchanged). With --on, reports token lengths and reconstruction MSE at the

@@ -39,8 +39,10 @@ def register(app: typer.Typer) -> None:
         strict: bool = typer.Option(False, "--strict", help="Refuse NaN/inf actions instead of dropping affected chunks."),
         json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
     ) -> None:
-        """Fit normalization stats (exact quantiles by default) and a byte-level BPE
-        on the training episodes' chunks, then report alphabet size, dead ids, token
+        """Fit normalization stats and a FAST tokenizer on episodes.
+
+        Fits normalization stats (exact quantiles by default) and a byte-level BPE
+        on the training episodes' chunks, then reports alphabet size, dead ids, token
         lengths, reconstruction MSE (on normalized actions) and compression on the
         training AND the held-out episodes. DIR holds tokenizer.json,
         processor_config.json (with the fasttok version, command line and seed) and
