@@ -7,7 +7,13 @@ peak resident memory (ru_maxrss) next to the size of the action data, so a
 bounded-memory pipeline shows as a ratio well below the data size times the
 windowing factor.
 
-Run: ``.venv/bin/python benchmarks/stats.py [--steps 1000000] [--horizon 400ms]``
+``--mcap`` writes the same kind of log as a ROS2 MCAP (``/robot/cmd``,
+``std_msgs/msg/Float64MultiArray``, 15 Hz, 2 s gaps between episodes) and
+reads it through the MCAP reader, whose topic columns spill to a temporary
+memory-mapped file past 256 MiB (so a DROID-sized log, ≈ 27M steps, does not
+need its 1.7 GB of actions in RAM).
+
+Run: ``.venv/bin/python benchmarks/stats.py [--steps 1000000] [--horizon 400ms] [--mcap]``
 """
 
 from __future__ import annotations
@@ -40,19 +46,47 @@ def synth(path: Path, steps: int, d: int = 8, seed: int = 0) -> None:
     np.savez(path, **eps, fps=np.array(15.0))
 
 
+def synth_mcap(path: Path, steps: int, d: int = 8, seed: int = 0) -> None:
+    from fasttok.writers.mcap_writer import write_mcap_ros2
+    from fasttok.writers.rosbag_writer import LogMessage
+
+    rng = np.random.default_rng(seed)
+
+    def messages():
+        t = 1_700_000_000_000_000_000
+        x = np.zeros(d)
+        for k in range(steps):
+            if k and k % 400 == 0:
+                t += 2_000_000_000
+                x = np.zeros(d)
+            t += 66_666_667
+            x = x + rng.normal(0, 0.05, d)
+            yield LogMessage("/robot/cmd", "std_msgs/msg/Float64MultiArray", t, {"data": x.copy()})
+
+    write_mcap_ros2(path, messages())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=1_000_000)
     ap.add_argument("--horizon", default="400ms")
+    ap.add_argument("--mcap", action="store_true", help="read a synthetic ROS2 MCAP instead of an .npz")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "synthetic.npz"
-        synth(path, args.steps)
+        if args.mcap:
+            path = Path(tmp) / "synthetic.mcap"
+            t_w = time.perf_counter()
+            synth_mcap(path, args.steps)
+            print(f"wrote {path.stat().st_size / 2**20:.0f} MiB MCAP in {time.perf_counter() - t_w:.1f} s")
+        else:
+            path = Path(tmp) / "synthetic.npz"
+            synth(path, args.steps)
         rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         t0 = time.perf_counter()
         episodes = open_source(path)
+        t_open = time.perf_counter() - t0
         norm = compute_norm_stats(episodes)
-        t_norm = time.perf_counter() - t0
+        t_norm = time.perf_counter() - t0 - t_open
         h = horizon_steps(args.horizon, episodes.fps)
         tok = FastTokenizer.load("fast-plus")
         t1 = time.perf_counter()
@@ -61,7 +95,7 @@ def main() -> None:
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     data_mb = args.steps * 8 * 8 / 2**20
     print(f"{args.steps} steps, {res.n_episodes} episodes, {res.n_chunks} chunks of {h} steps × 8 dims")
-    print(f"normalization stats (exact quantiles): {t_norm:.2f} s")
+    print(f"open/read source: {t_open:.2f} s; normalization stats (exact quantiles): {t_norm:.2f} s")
     print(f"stats pipeline: {t_stats:.2f} s = {res.n_chunks / t_stats:,.0f} chunks/s "
           f"(mean {res.token_length['mean']:.1f} tokens, p99 {res.token_length['p99']}, MSE {res.mse:.2e})")
     print(f"peak RSS {rss:.0f} MiB (before the run {rss0:.0f} MiB); action data {data_mb:.0f} MiB; "

@@ -594,33 +594,47 @@ def collect(
     *,
     topic: str,
     n_hint: int = 0,
+    block_rows: int = 1 << 16,
+    spill_bytes: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Stream one topic into arrays: (values (T, d) float64, log_ns (T,) int64, header_ns (T,) int64 | None).
 
-    The buffer grows geometrically; only these arrays are held. A message whose
+    Messages are decoded into a reused block of ``block_rows`` rows; full
+    blocks go to :class:`~fasttok.readers.spool.Spool` columns, which spill to
+    a temporary memory-mapped file past ``spill_bytes`` (256 MiB per column by
+    default), so memory stays bounded on DROID-sized logs. A message whose
     flattened length differs from ``extractor.dims`` raises SourceError.
     """
+    from fasttok.readers.spool import DEFAULT_SPILL_BYTES, Spool
+
     d = extractor.dims
-    cap = max(int(n_hint), 1024)
-    values = np.empty((cap, d), dtype=np.float64)
-    log_ns = np.empty(cap, dtype=np.int64)
+    limit = DEFAULT_SPILL_BYTES if spill_bytes is None else spill_bytes
+    rows = max(16, min(int(block_rows), max(int(n_hint), 16)))
+    values_sp = Spool((d,), np.float64, limit)
+    log_sp = Spool((), np.int64, limit)
+    header_sp: Spool | None = Spool((), np.int64, limit)
+    values = np.empty((rows, d), dtype=np.float64)
+    log_ns = np.empty(rows, dtype=np.int64)
+    header = np.empty(rows, dtype=np.int64)
     stamp = extractor.stamp
-    header = np.empty(cap, dtype=np.int64) if stamp is not None else None
+    if stamp is None:
+        header_sp = None
     fn = extractor.fn
     fill = extractor.fill
-    i = 0
+    i = j = 0  # i: messages so far; j: rows in the current block
+
+    def flush(n: int) -> None:
+        values_sp.append(values[:n])
+        log_sp.append(log_ns[:n])
+        if header_sp is not None:
+            header_sp.append(header[:n])
+
     for t, msg in messages:
-        if i == cap:
-            cap *= 2
-            values = np.resize(values, (cap, d))
-            log_ns = np.resize(log_ns, cap)
-            if header is not None:
-                header = np.resize(header, cap)
         try:
             if fill is not None:
-                fill(values, i, msg)
+                fill(values, j, msg)
             else:
-                values[i] = fn(msg)
+                values[j] = fn(msg)
         except (ValueError, TypeError) as exc:
             try:
                 n = len(fn(msg))
@@ -637,16 +651,25 @@ def collect(
                 f"topic {topic}: message {i} lacks the field {extractor.field!r} ({exc})",
                 hint="pick another --field",
             ) from None
-        log_ns[i] = t
-        if header is not None:
+        log_ns[j] = t
+        if header_sp is not None:
             try:
-                header[i] = stamp(msg)
+                header[j] = stamp(msg)
             except Exception:  # noqa: BLE001 - a missing stamp just disables header timing
-                header = None
+                header_sp = None
                 stamp = None
         i += 1
-    values = values[:i].copy() if i < cap else values
-    return values, log_ns[:i].copy(), (header[:i].copy() if header is not None else None)
+        j += 1
+        if j == rows:
+            flush(j)
+            j = 0
+            rows = min(int(block_rows), rows * 4)  # small topics stay small; big ones use full blocks
+            if rows > len(log_ns):
+                values = np.empty((rows, d), dtype=np.float64)
+                log_ns = np.empty(rows, dtype=np.int64)
+                header = np.empty(rows, dtype=np.int64)
+    flush(j)
+    return values_sp.finish(), log_sp.finish(), (header_sp.finish() if header_sp is not None else None)
 
 
 def episodes_from_arrays(
@@ -681,14 +704,25 @@ def episodes_from_arrays(
     if len(index) != len(values) or np.any(index[:-1] > index[1:]):
         values = values[index]
     names = list(extractor.names)
+    dims: list[int] | None = None
     if options.dims is not None:
         bad = [i for i in options.dims if not -values.shape[1] <= i < values.shape[1]]
         if bad:
             raise SourceError(f"--dims {bad} out of range for {values.shape[1]}-d actions on {topic}")
-        values = values[:, list(options.dims)]
-        names = [names[i] for i in options.dims]
-    finite = np.isfinite(values)
-    n_bad = int(values.size - np.count_nonzero(finite))
+        dims = list(options.dims)
+        names = [names[i] for i in dims]
+    # count non-finite values block by block (values may be a memmap of a huge log)
+    n_bad = 0
+    bad_rows: list[np.ndarray] = []
+    step = 1 << 20
+    for start in range(0, len(values), step):
+        block = values[start : start + step]
+        if dims is not None:
+            block = block[:, dims]
+        fin = np.isfinite(block).all(axis=1)
+        if not fin.all():
+            n_bad += int(block.size - np.count_nonzero(np.isfinite(block)))
+            bad_rows.append(np.flatnonzero(~fin) + start)
     meta: dict[str, Any] = {
         "topic": topic,
         "msgtype": msgtype,
@@ -701,7 +735,7 @@ def episodes_from_arrays(
         **(metadata or {}),
     }
     if n_bad:
-        rows = np.flatnonzero(~finite.all(axis=1))
+        rows = np.concatenate(bad_rows)
         if options.strict:
             raise SourceError(
                 f"topic {topic}: {n_bad} NaN/inf value(s) in {len(rows)} message(s) (first at message {int(rows[0])})",
@@ -712,10 +746,12 @@ def episodes_from_arrays(
         warnings.append(f"topic {topic}: {n_bad} NaN/inf value(s) in {len(rows)} message(s); "
                         "chunks containing them are dropped from stats")
     segments = est.segments
-    arrays = [values[a:b] for a, b in segments]
+    n_segments = len(segments)
 
     def factory() -> Iterator[np.ndarray]:
-        return iter(arrays)
+        for a, b in segments:
+            seg = values[a:b]
+            yield np.asarray(seg[:, dims] if dims is not None else seg)
 
     return Episodes(
         source=source,
@@ -723,7 +759,7 @@ def episodes_from_arrays(
         dim_names=names,
         iter_factory=factory,
         fps_source=est.fps_source,
-        n_episodes=len(arrays),
+        n_episodes=n_segments,
         n_steps=int(len(values)),
         format=format,
         metadata=meta,

@@ -1,0 +1,34 @@
+"""Readers stay in bounded memory: topic columns spill to a memory-mapped file past a limit."""
+
+from pathlib import Path
+
+import numpy as np
+
+from fasttok.readers import open_source
+from fasttok.readers.spool import Spool
+
+SAMPLE = Path(__file__).parents[1] / "datasets" / "samples" / "mcap-ros2" / "pick-place-v3.mcap"
+
+
+def test_spool_in_memory_and_spilled_agree():
+    rng = np.random.default_rng(0)
+    blocks = [rng.normal(size=(n, 3)) for n in (5, 100, 0, 37)]
+    small, big = Spool((3,), np.float64, spill_bytes=1 << 30), Spool((3,), np.float64, spill_bytes=64)
+    for b in blocks:
+        small.append(b)
+        big.append(b)
+    a, m = small.finish(), big.finish()
+    assert not small.spilled and isinstance(m, np.memmap)
+    np.testing.assert_array_equal(a, np.concatenate(blocks))
+    np.testing.assert_array_equal(m, a)
+
+
+def test_reader_results_identical_when_spilled(monkeypatch):
+    ref = [e.copy() for e in open_source(SAMPLE)]
+    monkeypatch.setattr("fasttok.readers.spool.DEFAULT_SPILL_BYTES", 256)
+    spilled_eps = open_source(SAMPLE)
+    got = list(spilled_eps)
+    assert len(got) == len(ref) == 4
+    assert any(isinstance(e.base, np.memmap) or isinstance(e, np.memmap) for e in got)
+    for a, b in zip(ref, got):
+        np.testing.assert_array_equal(a, b)
