@@ -99,9 +99,19 @@ def train_tokenizer(
     max_train_chunks: int = 200_000,
     horizon_text: str | None = None,
     on_stage: Callable[[str], None] | None = None,
+    code_start: Literal["letters", "data"] | None = None,
+    on_warning: Callable[[str], None] | None = None,
 ) -> TrainResult:
-    """Split episodes, fit normalization on the training ones, fit the BPE, evaluate both splits."""
+    """Split episodes, fit normalization on the training ones, fit the BPE, evaluate both splits.
+
+    With fewer than 2 episodes there is nothing to hold out: a warning says so
+    and only the training episodes are evaluated.
+    """
     say = on_stage or (lambda _msg: None)
+    warn = on_warning or (lambda _msg: None)
+    if val_fraction > 0 and episodes.count() < 2:
+        warn(f"{episodes.source} has {episodes.count()} episode(s): nothing to hold out, so no held-out evaluation")
+        val_fraction = 0.0
     if val_fraction > 0:
         train_eps, val_eps = episodes.split(val_fraction, seed=seed)
     else:
@@ -116,6 +126,7 @@ def train_tokenizer(
         scale=scale,
         min_frequency=min_frequency,
         alphabet=alphabet,
+        code_start=code_start,
         norm_stats=norm,
     )
     common = dict(
@@ -133,7 +144,8 @@ def train_tokenizer(
         say("evaluating on held-out episodes")
         val_stats = token_stats(tok, val_eps, horizon_steps, norm=norm, source=f"{episodes.source} [val]", **common)
     info = {
-        "alphabet_size": int(tok.max_token - tok.min_token + 1),
+        "alphabet_size": int(tok.max_token - tok.min_coefficient + 1),
+        "first_code_point": int(tok.min_coefficient - tok.min_token),
         "distinct_coefficients_seen": int(np.unique(tok.quantize(sample.chunks)).size),
         "dead_ids": int(tok.dead_ids().size),
         "vocab_size": tok.vocab_size,

@@ -120,6 +120,7 @@ class FastTokenizer:
         self.scale = config["scale"]
         self.min_token = int(config["min_token"])
         self.max_token = None if config.get("max_token") is None else int(config["max_token"])
+        self.min_coefficient = int(config.get("min_coefficient", self.min_token) or self.min_token)
         self.time_horizon = None if config.get("time_horizon") is None else int(config["time_horizon"])
         self.action_dim = None if config.get("action_dim") is None else int(config["action_dim"])
         self.vocab_size = int(self._bpe.get_vocab_size())
@@ -226,14 +227,15 @@ class FastTokenizer:
     def coef_range(self, horizon: int | None = None) -> tuple[int, int]:
         """The inclusive range [lo, hi] of quantized coefficients this tokenizer accepts.
 
-        ``[min_token, max_token]`` when the config has ``max_token``; otherwise
+        ``[min_token, max_token]`` when the config has ``max_token`` (the low end
+        raised to ``min_coefficient`` when fasttok's fit recorded it); otherwise
         the tightest range a normalized chunk in [-1, 1] of ``horizon`` steps can
         produce: |coef| ≤ √(2H), so |q| ≤ round(scale·√(2H)), intersected with
         q ≥ min_token. Used for encode clamping, decode validity and the exact
         decoding constraint alike.
         """
         if self.max_token is not None:
-            return self.min_token, self.max_token
+            return max(self.min_token, self.min_coefficient), self.max_token
         h = horizon if horizon is not None else self.time_horizon
         if h is None:
             raise InputError(
@@ -502,6 +504,7 @@ class FastTokenizer:
         *,
         min_frequency: int = 2,
         alphabet: Literal["bytelevel", "reference"] = "bytelevel",
+        code_start: Literal["letters", "data"] | None = None,
         time_horizon: int | None = None,
         action_dim: int | None = None,
         norm_stats: Any = None,
@@ -515,7 +518,22 @@ class FastTokenizer:
         ``chr(0..max−min)`` as the reference recipe does, which adds dead ids.
         ``time_horizon``/``action_dim`` default to the chunks' shape when all
         chunks share one. Deterministic for fixed inputs.
+
+        ``code_start`` places the coefficient characters. ``"letters"`` (the
+        default with the bytelevel alphabet) chooses ``min_token`` so that the
+        data's lowest coefficient maps to the first code point of a block made
+        only of letters (U+0100 when the range fits in Latin Extended-A/B and
+        IPA, else the CJK block at U+4E00): the GPT-2 regex of the byte-level
+        pre-tokenizer then keeps a whole chunk as one word, so merges can span
+        it — as they do for FAST+, whose characters are letters too. ``"data"``
+        is the reference recipe (``min_token`` = the data's minimum, codes from
+        chr(0), which mixes digits, punctuation and spaces and splits chunks
+        into many words). Either way the encoding is the FAST algorithm with
+        the config's ``min_token``; ``min_coefficient`` records the data's
+        minimum, the low end of :meth:`coef_range`.
         """
+        if not scale or scale <= 0 or not math.isfinite(scale):
+            raise InputError(f"--scale must be a positive number, got {scale}")
         from tokenizers import Tokenizer, decoders, models, pre_tokenizers, processors, trainers
 
         if vocab_size < 256 + 1:
@@ -535,14 +553,21 @@ class FastTokenizer:
             shapes.add(arr.shape[1:])
         if not qs:
             raise InputError("no chunks to train on", hint="check the horizon against the episode lengths")
-        min_token = int(min(q.min() for q in qs))
+        data_min = int(min(q.min() for q in qs))
         max_token = int(max(q.max() for q in qs))
-        if max_token - min_token >= SURROGATE_LO:
+        n_codes = max_token - data_min + 1
+        if code_start is None:
+            code_start = "data" if alphabet == "reference" else "letters"
+        if code_start not in ("letters", "data"):
+            raise InputError(f"unknown code start '{code_start}'", hint="use letters or data")
+        first_code = letter_block_start(n_codes) if code_start == "letters" else 0
+        if first_code + n_codes > SURROGATE_LO:
             raise InputError(
-                f"scale {scale} gives {max_token - min_token + 1} distinct coefficient codes, which reach "
+                f"scale {scale} gives {n_codes} distinct coefficient codes, which reach "
                 "the UTF-16 surrogate range",
                 hint="use a smaller --scale",
             )
+        min_token = data_min - first_code
         strings: list[str] = []
         for q in qs:
             strings.extend(codes_to_strings(q.reshape(q.shape[0], -1) - min_token))
@@ -554,7 +579,7 @@ class FastTokenizer:
         if alphabet == "bytelevel":
             initial = sorted(bytes_to_unicode().values())
         elif alphabet == "reference":
-            initial = [chr(i) for i in range(max_token - min_token + 1)]
+            initial = [chr(first_code + i) for i in range(n_codes)]
         else:
             raise InputError(f"unknown alphabet '{alphabet}'", hint="use bytelevel or reference")
         trainer = trainers.BpeTrainer(
@@ -575,12 +600,15 @@ class FastTokenizer:
             "vocab_size": bpe.get_vocab_size(),
             "min_token": min_token,
             "max_token": max_token,
+            "min_coefficient": data_min,
             "time_horizon": time_horizon,
             "action_dim": action_dim,
             "fasttok": {
                 "requested_vocab_size": int(vocab_size),
                 "min_frequency": int(min_frequency),
                 "alphabet": alphabet,
+                "code_start": code_start,
+                "first_code_point": first_code,
                 "n_training_chunks": len(strings),
                 "training_shapes": sorted([list(s) for s in shapes]),
             },
@@ -631,6 +659,21 @@ def codes_to_strings(codes: np.ndarray) -> list[str]:
     for i in tail_nul:
         strings[i] = "".join(map(chr, codes[i].tolist()))
     return strings
+
+
+LETTER_BLOCKS = ((0x0100, 0x02C1), (0x4E00, 0x9FEF))
+"""Contiguous runs of letters (inclusive): Latin Extended-A/B + IPA (2-byte UTF-8), CJK (3-byte)."""
+
+
+def letter_block_start(n_codes: int) -> int:
+    """First code point of a run of ``n_codes`` letters (see :meth:`FastTokenizer.fit`)."""
+    for lo, hi in LETTER_BLOCKS:
+        if n_codes <= hi - lo + 1:
+            return lo
+    raise InputError(
+        f"{n_codes} distinct coefficient codes do not fit in a block of letters",
+        hint="use a smaller --scale or --code-start data",
+    )
 
 
 @lru_cache(maxsize=1)

@@ -174,3 +174,22 @@ def test_stats_counts_and_drops_nan_chunks(run_cli, tmp_path):
     assert r["n_chunks"] == 97 - 4 and r["decode_failures"] == 0
     code, _, err = run_cli("stats", path, "--horizon", "4steps", "--strict")
     assert code == 2 and one_line_error(err)
+
+
+def test_train_on_a_single_episode_warns_and_skips_validation(run_cli, tmp_path):
+    path = tmp_path / "one.npy"
+    np.save(path, np.cumsum(np.random.default_rng(0).normal(0, 0.1, (300, 3)), axis=0))
+    code, out, err = run_cli("train", path, "--horizon", "8", "--fps", "10", "--vocab-size", "300", "-o", tmp_path / "t", "--json")
+    assert code == 0, err
+    assert "nothing to hold out" in err and json.loads(out)["val"] is None
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--vocab-size", "100"], "vocab-size"),
+    (["--scale", "0"], "scale"),
+    (["--val-episodes", "1.5"], "val-episodes"),
+    (["--code-start", "middle"], "code-start"),
+])
+def test_train_validates_options_before_reading(run_cli, tmp_path, args, needle):
+    code, _, err = run_cli("train", tmp_path / "never-read.npz", "-o", tmp_path / "t", *args)
+    assert code == 2 and one_line_error(err) and needle in err

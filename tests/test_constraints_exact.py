@@ -93,7 +93,13 @@ def test_decodable_predicts_decode_exactly(which):
     np.testing.assert_array_equal(tables.decodable(state), result.valid)
     np.testing.assert_array_equal(tables.with_mode("exact").admits(seqs), result.valid)
     if tables.manifest["code_point_range"][1] >= 0x80:  # multi-byte characters: the capacity-only rule fails
-        assert 0 < result.valid.mean() < 1
+        assert result.valid.mean() < 1
+    # with canonical encodings mixed in, both outcomes occur and the exact replay still predicts decode
+    enc = [s for s in tok.encode(smooth_chunks(rng, 200, 4, 3, noise=0.1)) if len(s) <= 14]
+    mixed = seqs + enc
+    mixed_valid = tok.decode(mixed, horizon=4, action_dim=3).valid
+    assert mixed_valid.any() and mixed_valid[len(seqs):].all()
+    np.testing.assert_array_equal(tables.with_mode("exact").admits(mixed), mixed_valid)
 
 
 def test_capacity_only_fails_on_fast_plus_exact_does_not():

@@ -87,8 +87,37 @@ def test_encode_rejects_nan(fast_plus):
 
 def test_surrogate_codes_are_refused():
     rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, (50, 64, 2))
     with pytest.raises(InputError, match="surrogate"):
-        FastTokenizer.fit(rng.uniform(-1, 1, (50, 64, 2)), vocab_size=300, scale=20000)
+        FastTokenizer.fit(x, vocab_size=300, scale=20000, code_start="data")
+    with pytest.raises(InputError, match="block of letters"):
+        FastTokenizer.fit(x, vocab_size=300, scale=20000)
+    with pytest.raises(InputError, match="scale"):
+        FastTokenizer.fit(x, vocab_size=300, scale=0)
+
+
+def test_letter_code_start_compresses_better_than_the_reference_offset():
+    """Characters in a block of letters keep a chunk one regex word, so merges span it."""
+    from pathlib import Path
+
+    from fasttok.fitting import sample_chunks
+    from fasttok.normalize import compute_norm_stats
+    from fasttok.readers import open_source
+
+    episodes = open_source(Path(__file__).parents[1] / "datasets/samples/metaworld-demo.npz")
+    train_eps, test_eps = episodes.split(0.2, seed=0)
+    norm = compute_norm_stats(train_eps)
+    train = sample_chunks(train_eps, 32, norm).chunks
+    test = sample_chunks(test_eps, 32, norm).chunks
+    letters = FastTokenizer.fit(train, vocab_size=800)
+    data = FastTokenizer.fit(train, vocab_size=800, code_start="data")
+    assert data.min_token == data.min_coefficient  # the reference recipe's offset
+    assert letters.min_token == letters.min_coefficient - 0x100
+    assert letters.coef_range() == data.coef_range() == (data.min_token, data.max_token)
+    mean = lambda t: np.mean([len(s) for s in t.encode(test)])  # noqa: E731
+    assert mean(letters) < 0.9 * mean(data)
+    for t in (letters, data):
+        assert t.decode(t.encode(test)).valid.all()
 
 
 def test_trailing_min_token_character_survives(fast_plus):
@@ -155,4 +184,5 @@ def test_coef_range_rules(fast_plus):
     assert fast_plus.coef_range(6) == (-35, 35)  # round(10·√12) = 35
     assert fast_plus.coef_range(50) == (-100, 100)
     tok = FastTokenizer.fit(smooth_chunks(np.random.default_rng(0), 200, 4, 2), vocab_size=300)
-    assert tok.coef_range(4) == tok.coef_range(100) == (tok.min_token, tok.max_token)
+    assert tok.coef_range(4) == tok.coef_range(100) == (tok.min_coefficient, tok.max_token)
+    assert tok.min_token < tok.min_coefficient  # characters start in a block of letters

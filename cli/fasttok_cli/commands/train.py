@@ -29,6 +29,12 @@ def register(app: typer.Typer) -> None:
             "bytelevel", "--alphabet",
             help="bytelevel: 256 byte symbols + merges, like FAST+; reference: chr(0..max-min), adds dead ids.",
         ),
+        code_start: str = typer.Option(
+            "letters", "--code-start",
+            help="letters: characters start in a block of letters (U+0100 / U+4E00) so a chunk stays one "
+            "pre-tokenizer word, as with FAST+ (≈25 % fewer tokens on Meta-World); data: the reference "
+            "recipe (min_token = the data's minimum, codes from chr(0)).",
+        ),
         min_frequency: int = typer.Option(2, "--min-frequency", help="BPE merges need at least this many occurrences."),
         max_train_chunks: int = typer.Option(200_000, "--max-train-chunks", help="Subsample (seeded) to at most this many chunks."),
         fps: Optional[float] = typer.Option(None, "--fps", help=FPS_HELP),
@@ -53,12 +59,23 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--norm must be quantile or zscore, got '{norm}'")
         if alphabet not in ("bytelevel", "reference"):
             raise InputError(f"--alphabet must be bytelevel or reference, got '{alphabet}'")
+        if code_start not in ("letters", "data"):
+            raise InputError(f"--code-start must be letters or data, got '{code_start}'")
+        if vocab_size <= 256:
+            raise InputError(f"--vocab-size must exceed the 256 byte-level symbols, got {vocab_size}")
+        if not scale > 0:
+            raise InputError(f"--scale must be positive, got {scale}")
+        if stride < 1 or max_train_chunks < 1 or min_frequency < 1:
+            raise InputError("--stride, --max-train-chunks and --min-frequency must be ≥ 1")
+        if not 0.0 <= val_episodes < 1.0:
+            raise InputError(f"--val-episodes must be in [0, 1), got {val_episodes}")
         episodes = open_cli_source(source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict)
         steps = resolve_steps(horizon, episodes.fps)
         result = train_tokenizer(
             episodes, steps, vocab_size=vocab_size, scale=scale, norm_mode=norm, val_fraction=val_episodes,
             seed=seed, stride=stride, alphabet=alphabet, min_frequency=min_frequency,
             max_train_chunks=max_train_chunks, horizon_text=horizon, on_stage=console.info,
+            code_start=code_start, on_warning=console.warn,
         )
         tok = result.tokenizer
         tok.save(out, seed=seed, source=str(source), horizon=horizon, horizon_steps=steps, fps=episodes.fps,
@@ -75,6 +92,7 @@ def register(app: typer.Typer) -> None:
             "tokenizer_sha256": tok.sha256,
             **result.info,
             "min_token": tok.min_token,
+            "min_coefficient": tok.min_coefficient,
             "max_token": tok.max_token,
             "train": result.train.to_dict(),
             "val": result.val.to_dict() if result.val else None,
@@ -86,6 +104,7 @@ def register(app: typer.Typer) -> None:
         labels = ["train episodes"] + (["held-out episodes"] if result.val else [])
         console.out.print(stats_table(results, labels, title=f"tokenizer {out} at {horizon}"))
         console.out.print(
-            f"alphabet: {summary['alphabet_size']} codes ({tok.min_token}..{tok.max_token}), "
+            f"alphabet: {summary['alphabet_size']} coefficient values ({tok.min_coefficient}..{tok.max_token}) "
+            f"as characters from U+{summary['first_code_point']:04X} (min_token {tok.min_token}), "
             f"vocab {tok.vocab_size} ids, {summary['dead_ids']} dead, sha256 {tok.sha256[:12]}…"
         )
