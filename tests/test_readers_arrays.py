@@ -164,3 +164,38 @@ def test_parquet_nonfinite_counted_on_selected_dims(tmp_path):
     assert open_source(path, keys=("act",), dims=(0,)).metadata["nonfinite_values"] == 0
     with pytest.raises(SourceError, match="episode 1"):
         open_source(path, keys=("act",), strict=True)
+
+
+# ------------------------------------------------------------------ empty sources
+
+
+@pytest.mark.parametrize(
+    "save",
+    [
+        lambda p: np.savez(p / "e.npz", ep0=np.zeros((0, 3))),
+        lambda p: np.savez(p / "e.npz", actions=np.zeros((0, 3))),
+        lambda p: np.save(p / "e.npy", np.zeros((0, 3))),
+    ],
+)
+def test_zero_steps_is_an_empty_dataset(tmp_path, save):
+    save(tmp_path)
+    (path,) = list(tmp_path.iterdir())
+    with pytest.raises(SourceError, match=r"holds no steps \(empty dataset"):
+        open_source(path)
+
+
+def test_empty_npz_through_the_cli(tmp_path, run_cli):
+    np.savez(tmp_path / "e.npz", ep0=np.zeros((0, 3)))
+    code, _out, err = run_cli("stats", tmp_path / "e.npz", "--horizon", "5steps")
+    assert code == 2
+    (line,) = err.strip().splitlines()
+    assert line.startswith("fasttok: error:") and "holds no steps (empty dataset" in line
+    assert "normalization" not in line
+
+
+def test_nonfinite_warning_says_chunks_are_dropped(tmp_path):
+    a = np.zeros((5, 2))
+    a[1, 1] = np.nan
+    np.savez(tmp_path / "n.npz", first=a)
+    (warning,) = open_source(tmp_path / "n.npz").warnings
+    assert "stats/train drop the chunks" in warning and "rows" not in warning

@@ -232,3 +232,13 @@ def test_nonfinite_counted_or_refused(tmp_path):
         open_source(tmp_path / "ds", strict=True)
     # dims that avoid the bad values are clean
     assert open_source(tmp_path / "ds", dims=(0,)).metadata["nonfinite_values"] == 1
+
+
+def test_dataset_without_rows_holds_no_steps(tmp_path):
+    root = tmp_path / "empty"
+    (root / "meta").mkdir(parents=True)
+    info = json.loads((FIXTURE / "meta" / "info.json").read_text())
+    info.update(total_episodes=0, total_frames=0)
+    (root / "meta" / "info.json").write_text(json.dumps(info))
+    with pytest.raises(SourceError, match=r"holds no steps \(empty dataset"):
+        open_source(root)

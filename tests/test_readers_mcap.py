@@ -266,3 +266,82 @@ def test_shrinking_array_is_not_broadcast(tmp_path: Path):
                       {"delta": [1.0, 2.0, 3.0] if k != 2 else [1.0], "gripper": 0.0}) for k in range(10)]
     with pytest.raises(SourceError, match="message 2 has 2 values"):
         open_source(write_mcap_json(tmp_path / "shrink2.mcap", bad))
+
+
+SAMPLE = Path(__file__).resolve().parents[1] / "datasets" / "samples" / "mcap-ros2" / "pick-place-v3.mcap"
+
+
+def test_cut_inside_the_only_chunk_says_so(tmp_path: Path):
+    data = SAMPLE.read_bytes()
+    cut = tmp_path / "half.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(SourceError) as err:
+        open_source(cut)
+    text = _one_line(err)
+    assert "truncated inside a chunk" in text and "no complete message could be recovered" in text
+    assert f"of {len(data) // 2} bytes readable" in text and "0 complete chunk(s)" in text
+    assert "no readable channels" not in text
+
+
+def test_cut_multi_chunk_file_keeps_complete_chunks_with_a_warning(tmp_path: Path):
+    path = tmp_path / "full.mcap"
+    write_mcap_ros2(path, make_log(), chunk_size=1024)
+    total = open_source(path).n_steps
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    eps = open_source(cut)
+    assert 0 < eps.n_steps < total
+    assert any("truncated" in w and "complete chunk(s)" in w for w in eps.warnings), eps.warnings
+    assert eps.metadata["truncated"]["complete_chunks"] > 1
+    assert eps.metadata["truncated"]["readable_bytes"] < len(data) // 2
+
+
+def test_empty_log_holds_no_steps(tmp_path: Path):
+    path = write_mcap_ros2(tmp_path / "empty.mcap", [])
+    with pytest.raises(SourceError) as err:
+        open_source(path)
+    assert "holds no steps (empty dataset" in _one_line(err)
+
+
+def test_nan_warning_says_chunks_are_dropped(tmp_path: Path):
+    msgs = make_log(n_eps=1, distractors=False)
+    bad = msgs[5]
+    msgs[5] = LogMessage(bad.topic, bad.msgtype, bad.log_ns, {**bad.data, "gripper": math.nan})
+    eps = open_source(write_mcap_json(tmp_path / "nan.mcap", msgs))
+    (warning,) = [w for w in eps.warnings if "NaN" in w]
+    assert "chunks" in warning and "stats/train" in warning and "--strict" in warning
+
+
+def test_log_readers_share_the_topic_choice():
+    from fasttok.readers import mcap_reader, messages, rosbag
+
+    assert mcap_reader.choose_topic is messages.choose_topic
+    assert rosbag.choose_topic is messages.choose_topic
+    for mod in (mcap_reader, rosbag):  # no private copies of the probing left behind
+        assert not hasattr(mod, "rank_topics") and not hasattr(mod, "select_topic")
+
+
+def test_choose_topic_probes_candidates_only():
+    from fasttok.readers import ReadOptions
+    from fasttok.readers.messages import choose_topic
+
+    probed: list[str] = []
+
+    def first(topic: str):
+        probed.append(topic)
+        if topic == "/broken/cmd":
+            raise ValueError("bad bytes")
+        return {"data": [1.0, 2.0]} if topic == "/arm/cmd" else {"data": [0.0]}
+
+    topics = [("/arm/cmd", "std_msgs/msg/Float64MultiArray", 10), ("/rosout", "rcl_interfaces/msg/Log", 3),
+              ("/broken/cmd", "std_msgs/msg/Float64MultiArray", 10), ("/arm/state", "std_msgs/msg/Float64MultiArray", 0)]
+    choice = choose_topic(topics, first, ReadOptions(), "log")
+    assert choice.topic == "/arm/cmd" and choice.extractor.dims == 2
+    assert sorted(probed) == ["/arm/cmd", "/broken/cmd"]  # excluded and empty topics are not decoded
+    notes = {r["topic"]: r["reason"] for r in choice.ranking}
+    assert "cannot decode (ValueError)" in notes["/broken/cmd"]
+    with pytest.raises(SourceError, match="cannot decode topic /broken/cmd"):
+        choose_topic(topics, first, ReadOptions(topic="/broken/cmd"), "log")
+    with pytest.raises(SourceError, match="holds no steps"):
+        choose_topic([("/a", "std_msgs/msg/Float64MultiArray", 0)], first, ReadOptions(), "log")

@@ -65,3 +65,15 @@ def test_no_candidate_in_bag(tmp_path: Path):
     path = write_rosbag1(tmp_path / "state.bag", msgs)
     with pytest.raises(SourceError, match="no action topic.*/joint_states"):
         open_source(path)
+
+
+def test_truncated_ros1_bag_is_one_clean_line(tmp_path: Path):
+    path = write_rosbag1(tmp_path / "full.bag", make_log())
+    data = path.read_bytes()
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(SourceError) as err:
+        open_source(cut)
+    text = str(err.value)
+    assert "\n" not in text and "('" not in text and ",)" not in text
+    assert "damaged or truncated" in text and "reindex" in text

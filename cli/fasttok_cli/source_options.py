@@ -19,8 +19,10 @@ Signatures::
 
 ``key`` is comma-separated (``--key action,observation.state`` concatenates);
 ``dims`` is ``fasttok_cli.options.parse_dims`` syntax (``0:7,8``). With
-``announce`` the source summary goes to stderr (hidden by -q); the source's
-warnings and its ``metadata["topic_ranking"]`` are always printed on stderr.
+``announce`` the source summary goes to stderr (hidden by -q); so does the
+count of episode splits at time gaps and, for an auto-detected log topic,
+``metadata["topic_ranking"]`` (at -v only when ``--topic`` chose it; -v also
+prints the rate facts). The source's warnings always print.
 Errors are :class:`fasttok.errors.FasttokError` (the app prints one line, exit 2).
 """
 
@@ -85,21 +87,71 @@ def _ranking_lines(ranking: Any) -> list[str]:
     lines = []
     for item in ranking or []:
         if isinstance(item, dict):
-            lines.append("  " + ", ".join(f"{k}={v}" for k, v in item.items()))
+            lines.append("  " + ", ".join(
+                f"{k}={'not probed' if k == 'dims' and v is None else v}" for k, v in item.items()))
         else:
             lines.append(f"  {item}")
     return lines
 
 
+def gap_split_line(episodes: Episodes) -> str | None:
+    """"split the log into 4 episodes at 3 time gap(s) > 5× the median period (12.5 ms)", or None."""
+    n = episodes.metadata.get("splits_at_gaps")
+    if not isinstance(n, int) or n <= 0:
+        return None
+    factor = episodes.metadata.get("gap_factor")
+    rate = episodes.metadata.get("rate") or {}
+    period = rate.get("period_s") if isinstance(rate, dict) else None
+    n_eps = episodes.n_episodes if episodes.n_episodes is not None else n + 1
+    line = f"split the log into {n_eps} episode(s) at {n} time gap(s)"
+    if isinstance(factor, (int, float)):
+        line += f" > {factor:g}× the median period"
+        if isinstance(period, (int, float)) and period > 0:
+            line += f" ({period * 1e3:.4g} ms)"
+    return line + " (--gap-factor sets the threshold)"
+
+
+def rate_line(episodes: Episodes) -> str | None:
+    """The rate facts of a timed log: median-period and count/span rates, snapped or not."""
+    rate = episodes.metadata.get("rate")
+    if not isinstance(rate, dict) or rate.get("median_rate_hz") is None:
+        return None
+    parts = [f"median period {rate['median_rate_hz']:.6g} Hz"]
+    if rate.get("count_rate_hz") is not None:
+        parts.append(f"count/span {rate['count_rate_hz']:.6g} Hz")
+    fps = episodes.fps
+    if rate.get("snapped"):
+        parts.append(f"snapped to the standard rate {fps:g} Hz" if fps is not None else "snapped")
+    else:
+        parts.append("not snapped (no standard rate within 2%)")
+    stamps = episodes.metadata.get("timestamps")
+    return f"rate ({stamps}): " + ", ".join(parts) if stamps else "rate: " + ", ".join(parts)
+
+
 def report_source(episodes: Episodes, announce: bool = True) -> None:
-    """Print the summary (if ``announce``), the topic ranking and the warnings on stderr."""
+    """Report a source on stderr: the summary (if ``announce``), gap splits and warnings.
+
+    The topic ranking of a log prints at normal verbosity when the topic was
+    auto-detected, only at -v when ``--topic`` chose it; -q hides it, the
+    summary, the gap-split line and the rate facts (shown at -v). Warnings
+    always print.
+    """
     if announce:
         console.info(escape(describe(episodes)))
+    rate = rate_line(episodes)
+    if rate:
+        console.debug(escape(rate))
     ranking = episodes.metadata.get("topic_ranking")
     if ranking:
-        console.info("topic ranking:")
-        for line in _ranking_lines(ranking):
-            console.err.print(line, markup=False, highlight=False)
+        show = console.info if episodes.metadata.get("topic_auto", True) else console.debug
+        lines = _ranking_lines(ranking)
+        show(escape("topic ranking (auto-detected action topic first):" if show is console.info
+                    else "topic ranking (--topic chose the topic):"))
+        for line in lines:
+            show(escape(line))
+    split = gap_split_line(episodes)
+    if split:
+        console.info(escape(split))
     for line in episodes.warnings:
         console.warn(escape(line))
 

@@ -119,7 +119,7 @@ def _nonfinite_warning(total: int, per_episode: dict[Any, int]) -> str:
     listed = ", ".join(f"episode {k}: {v}" for k, v in worst)
     return (
         f"{total} NaN/inf value(s) in {len(per_episode)} episode(s) ({listed}); kept as-is, "
-        "the statistics drop the affected rows (--strict refuses them)"
+        "stats/train drop the chunks that contain them (--strict refuses them)"
     )
 
 
@@ -130,7 +130,7 @@ def _check_finite(a: np.ndarray, label: Any, strict: bool, where: str, counts: d
     if strict:
         raise SourceError(
             f"episode {label} of {where} has {bad} NaN/inf value(s)",
-            hint="clean the data, or drop --strict to keep them (the statistics then skip those rows)",
+            hint="clean the data, or drop --strict to keep them (stats/train then drop the chunks that contain them)",
         )
     counts[label] = counts.get(label, 0) + bad
 
@@ -141,6 +141,16 @@ def _finish(ep: Episodes, counts: dict[Any, int]) -> Episodes:
     if total:
         ep.warnings.append(_nonfinite_warning(total, counts))
     return ep
+
+
+def _refuse_empty(path: Any, lengths: Sequence[int]) -> None:
+    """SourceError for a source whose episodes hold zero steps in total."""
+    if int(sum(int(n) for n in lengths)) == 0:
+        n = len(lengths)
+        raise SourceError(
+            f"{path} holds no steps (empty dataset: {n} episode(s) of 0 steps)",
+            hint="record or export some data first",
+        )
 
 
 # ---------------------------------------------------------------- npz / npy
@@ -284,6 +294,7 @@ def _open_npz(path: Path, options: ReadOptions) -> Episodes:
                     a = z[k].astype(np.float64, copy=False)
                     yield a if idx is None else a[:, idx]
 
+    _refuse_empty(path, lengths)
     fps = _npz_fps(path, headers)
     names = _npz_names(path, headers, d) or [f"a{i}" for i in range(d)]
     idx, names = select_dims(options.dims, d, names, str(path))
@@ -317,6 +328,7 @@ def _open_npy(path: Path, options: ReadOptions) -> Episodes:
     if not (np.issubdtype(arr.dtype, np.number) or arr.dtype == np.bool_):
         raise SourceError(f"{path}: holds {arr.dtype}, not numbers")
     t, d = arr.shape
+    _refuse_empty(path, [t])
     idx, names = select_dims(options.dims, d, [f"a{i}" for i in range(d)], str(path))
     del arr
 
@@ -461,7 +473,8 @@ def _open_parquet(path: Path, options: ReadOptions) -> Episodes:
         if not np.isfinite(a).all():
             bad_per_dim[label] = bad_per_dim.get(label, 0) + np.count_nonzero(~np.isfinite(a), axis=0)
     if d is None or not lengths:
-        raise SourceError(f"{path}: no rows", hint="the parquet file(s) hold no data")
+        raise SourceError(f"{path} holds no steps (empty dataset: no rows)", hint="the parquet file(s) hold no data")
+    _refuse_empty(path, lengths)
     # per-key widths for names
     first = pq.ParquetFile(files[0])
     sample = first.read_row_group(0, columns=list(keys)) if first.metadata.num_row_groups else None
@@ -480,7 +493,7 @@ def _open_parquet(path: Path, options: ReadOptions) -> Episodes:
         if n_bad and options.strict:
             raise SourceError(
                 f"episode {label} of {path} has {n_bad} NaN/inf value(s)",
-                hint="clean the data, or drop --strict to keep them (the statistics then skip those rows)",
+                hint="clean the data, or drop --strict to keep them (stats/train then drop the chunks that contain them)",
             )
         if n_bad:
             counts[label] = n_bad

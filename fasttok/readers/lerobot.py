@@ -263,7 +263,8 @@ def open_lerobot(path: Path, options: ReadOptions) -> Episodes:
         )
     total_episodes = info.get("total_episodes")
     if not files or total_episodes == 0 or info.get("total_frames") == 0:
-        raise SourceError(f"{root}: the dataset has no episodes", hint="record or download some episodes first")
+        raise SourceError(f"{root} holds no steps (empty dataset: meta/info.json lists no episodes or frames)",
+                          hint="record or download some episodes first")
     missing = [f for f in files if not f.is_file()]
     if missing:
         raise SourceError(
@@ -310,7 +311,8 @@ def open_lerobot(path: Path, options: ReadOptions) -> Episodes:
         lengths.append(a.shape[0])
         _check_finite(a if idx is None else a[:, idx], label, options.strict, where, counts)
     if not episode_ids or sum(lengths) == 0:
-        raise SourceError(f"{root}: the dataset has no episodes (no rows in its data files)", hint="record or download some episodes first")
+        raise SourceError(f"{root} holds no steps (empty dataset: no episodes with rows in its data files)",
+                          hint="record or download some episodes first")
 
     warnings: list[str] = []
     if len(set(episode_ids)) != len(episode_ids):

@@ -17,7 +17,9 @@ by header stamps (else log time) and split at gaps into episodes.
 Truncated files (a crash while recording): the summary is missing, so the
 file is scanned linearly and every complete record before the cut is used —
 messages of a chunk cut in half are lost. The reader says how many messages
-it recovered in a warning and in ``metadata["truncated"]``.
+and complete chunks it recovered (a warning and ``metadata["truncated"]``);
+a file cut inside its first chunk is refused with where the cut is and how
+many bytes/records were readable.
 """
 
 from __future__ import annotations
@@ -30,15 +32,7 @@ from typing import Any, Callable, Iterator
 from fasttok.episodes import Episodes
 from fasttok.errors import SourceError
 from fasttok.readers import ReaderSpec, ReadOptions, register
-from fasttok.readers.messages import (
-    TopicInfo,
-    build_extractor,
-    collect,
-    episodes_from_arrays,
-    is_excluded,
-    rank_topics,
-    select_topic,
-)
+from fasttok.readers.messages import choose_topic, collect, episodes_from_arrays
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -198,6 +192,59 @@ def _messages(path: Path, scan: _Scan, channel_ids: set[int], topic: str) -> Ite
             return
 
 
+_OP_NAMES = {0x01: "header", 0x02: "footer", 0x03: "schema", 0x04: "channel", 0x05: "message",
+             0x06: "chunk", 0x07: "message index", 0x08: "chunk index", 0x09: "attachment",
+             0x0A: "attachment index", 0x0B: "statistics", 0x0C: "metadata", 0x0D: "metadata index",
+             0x0E: "summary offset", 0x0F: "data end"}
+
+
+@dataclass
+class _Cut:
+    """Where a truncated MCAP ends: the top-level records before the cut and the one it falls in."""
+
+    size: int
+    good_bytes: int  # bytes up to the end of the last complete top-level record
+    records: int  # complete top-level records (chunks count as one)
+    chunks: int  # complete chunks
+    opcode: int | None  # the record the cut falls in (None: between records)
+    length: int  # its declared length (0 when its header is cut too)
+
+    def where(self) -> str:
+        if self.opcode is None:
+            return f"after {self.records} complete record(s)"
+        name = _OP_NAMES.get(self.opcode, f"record 0x{self.opcode:02x}")
+        if self.length:
+            have = self.size - self.good_bytes - 9
+            return f"inside a {name} ({max(have, 0)} of its {self.length} bytes present)"
+        return f"inside a {name} record header"
+
+    def readable(self) -> str:
+        return (f"{self.good_bytes} of {self.size} bytes readable: {self.records} complete record(s), "
+                f"{self.chunks} complete chunk(s)")
+
+
+def _cut_point(path: Path) -> _Cut:
+    """Walk the top-level record headers (no payloads read) to find where a truncated file ends."""
+    import struct
+
+    size = path.stat().st_size
+    pos, records, chunks = len(MAGIC), 0, 0
+    with open(path, "rb") as fh:
+        while True:
+            fh.seek(pos)
+            head = fh.read(9)
+            if len(head) < 9:
+                return _Cut(size, pos, records, chunks, head[0] if head else None, 0)
+            opcode, length = struct.unpack("<BQ", head)
+            if pos + 9 + length > size:
+                return _Cut(size, pos, records, chunks, opcode, length)
+            pos += 9 + length
+            records += 1
+            chunks += opcode == 0x06
+            if opcode == 0x02:  # footer: the trailing magic is what is missing
+                return _Cut(size, pos, records, chunks, None, 0)
+
+
 # --------------------------------------------------------------------------- reader
 
 
@@ -233,50 +280,32 @@ def open_mcap(path: Path, options: ReadOptions) -> Episodes:
     scan = _scan(path)
     decoders = _DecoderCache(scan)
     warnings: list[str] = []
-    if scan.truncated:
-        n = sum(scan.counts.values())
-        warnings.append(f"{path.name} is truncated ({scan.error or 'no footer'}); "
-                        f"recovered {n} readable message(s), the rest is lost")
+    cut = _cut_point(path) if scan.truncated else None
+    n_recovered = sum(scan.counts.values())
+    if cut is not None and n_recovered == 0:
+        raise SourceError(f"{path} is truncated {cut.where()}: no complete message could be recovered "
+                          f"({cut.readable()})", hint="the recording stopped inside its first chunk, whose messages cannot be recovered")
     if not scan.channels:
-        raise SourceError(f"{path} holds no readable channels (empty or truncated at the start)")
+        raise SourceError(f"{path} holds no steps (empty dataset: no channels)", hint="record some data first")
+    if cut is not None:
+        chunks = f" from {cut.chunks} complete chunk(s)" if cut.chunks else ""
+        warnings.append(f"{path.name} is truncated {cut.where()} ({scan.error or 'no footer'}); recovered "
+                        f"{n_recovered} message(s){chunks}, the rest is lost")
 
     by_topic: dict[str, list[Any]] = {}
     for ch in scan.channels.values():
         by_topic.setdefault(ch.topic, []).append(ch)
+    topics = [(t, _type_name(scan, chans[0]), sum(scan.counts.get(c.id, 0) for c in chans))
+              for t, chans in by_topic.items()]
 
-    infos: list[TopicInfo] = []
-    samples: dict[str, tuple[Any, Any]] = {}
-    for topic, chans in sorted(by_topic.items()):
-        ch = chans[0]
-        msgtype = _type_name(scan, ch)
-        n = sum(scan.counts.get(c.id, 0) for c in chans)
-        info = TopicInfo(topic, msgtype, n)
-        wanted = options.topic is None or options.topic == topic
-        if wanted and (options.topic == topic or is_excluded(topic, msgtype) is None) and n > 0:
-            try:
-                first = _first_message(path, scan, ch)
-                sample = decoders(ch)(first.data)
-                ex = build_extractor(sample, msgtype, options.field if options.topic == topic else None)
-                info.dims = ex.dims
-                samples[topic] = (ch, sample)
-            except SourceError as exc:
-                if options.topic == topic:
-                    raise
-                info.note = f"cannot decode ({exc.message})"
-            except Exception as exc:  # noqa: BLE001 - an undecodable topic is just not a candidate
-                if options.topic == topic:
-                    raise SourceError(f"cannot decode topic {topic} ({msgtype}): {exc}") from None
-                info.note = f"cannot decode ({type(exc).__name__})"
-        infos.append(info)
-    ranking = rank_topics(infos)
-    topic = select_topic(ranking, infos, str(path), options.topic)
-    if topic not in samples:
-        raise SourceError(f"topic {topic} in {path} has no readable messages", hint="pick another --topic")
-    channel, sample = samples[topic]
-    msgtype = _type_name(scan, channel)
-    extractor = build_extractor(sample, msgtype, options.field)
-    if extractor.dims == 0:
-        raise SourceError(f"topic {topic} ({msgtype}) has no numeric fields", hint="pick another --topic or --field")
+    def first_message(topic: str) -> Any:
+        ch = by_topic[topic][0]
+        first = _first_message(path, scan, ch)
+        return None if first is None else decoders(ch)(first.data)
+
+    choice = choose_topic(topics, first_message, options, str(path))
+    topic, msgtype, extractor, ranking = choice.topic, choice.msgtype, choice.extractor, choice.ranking
+    channel = by_topic[topic][0]
 
     channel_ids = {c.id for c in by_topic[topic]}
     n_hint = sum(scan.counts.get(c, 0) for c in channel_ids)
@@ -296,9 +325,10 @@ def open_mcap(path: Path, options: ReadOptions) -> Episodes:
 
     values, log_ns, header_ns = collect(stream(), extractor, topic=topic, n_hint=n_hint)
     meta: dict[str, Any] = {}
-    if scan.truncated:
-        meta["truncated"] = {"recovered_messages": int(sum(scan.counts.values())),
-                             "recovered_on_topic": int(len(values)), "error": scan.error}
+    if cut is not None:
+        meta["truncated"] = {"recovered_messages": int(n_recovered), "recovered_on_topic": int(len(values)),
+                             "error": scan.error, "complete_chunks": cut.chunks,
+                             "readable_bytes": cut.good_bytes, "file_bytes": cut.size}
     schema = scan.schemas.get(channel.schema_id) if channel.schema_id else None
     meta["encoding"] = f"{channel.message_encoding}/{schema.encoding if schema is not None else 'none'}"
     return episodes_from_arrays(

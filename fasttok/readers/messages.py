@@ -11,7 +11,9 @@ namespaces (arrays as lists), protobuf messages, and JSON objects (dicts).
   flattened generically — numeric fields and numeric arrays in definition
   order, skipping headers/time stamps and strings.
 * :func:`rank_topics` scores topics as action candidates; :func:`select_topic`
-  applies ``--topic``, refuses ties and explains an empty choice.
+  applies ``--topic``, refuses ties and explains an empty choice;
+  :func:`choose_topic` runs the whole probe → rank → select → extractor step
+  for a reader that can list its topics and fetch a topic's first message.
 * :func:`collect` streams (log_ns, message) pairs of one topic into a (T, d)
   float64 array; :func:`episodes_from_arrays` times it (``rate.py``), splits it
   at gaps and wraps it as :class:`~fasttok.episodes.Episodes`.
@@ -585,6 +587,68 @@ def select_topic(
     return str(cands[0]["topic"])
 
 
+@dataclass
+class TopicChoice:
+    """What :func:`choose_topic` settled on: the action topic, its type, first message and plan."""
+
+    topic: str
+    msgtype: str
+    sample: Any
+    extractor: Extractor
+    ranking: list[dict[str, Any]]
+
+
+def choose_topic(
+    topics: Sequence[tuple[str, str, int]],
+    first_message: Callable[[str], Any],
+    options: ReadOptions,
+    source: str,
+) -> TopicChoice:
+    """Probe, rank and pick the action topic of a log; build its extractor (shared by MCAP and rosbag).
+
+    ``topics``: (topic, message type, message count) per topic. ``first_message(topic)``
+    returns the topic's first decoded message (or None); it may raise, which
+    makes the topic a non-candidate (or a SourceError when ``--topic`` named it).
+    Only candidates (not excluded, with messages) and the ``--topic`` topic are
+    decoded. Raises SourceError for a log without messages, no or tied candidates,
+    a topic without readable messages or without numbers.
+    """
+    if sum(n for _t, _m, n in topics) == 0:
+        what = "no messages on any topic" if topics else "no topics"
+        raise SourceError(f"{source} holds no steps (empty dataset: {what})",
+                          hint="record some data first")
+    infos: list[TopicInfo] = []
+    samples: dict[str, Any] = {}
+    for topic, msgtype, n in sorted(topics):
+        info = TopicInfo(topic, msgtype, n)
+        given = options.topic == topic
+        if (options.topic is None or given) and n > 0 and (given or is_excluded(topic, msgtype) is None):
+            try:
+                sample = first_message(topic)
+                if sample is None:
+                    raise SourceError(f"topic {topic} has no readable messages")
+                info.dims = build_extractor(sample, msgtype, options.field if given else None).dims
+                samples[topic] = sample
+            except SourceError as exc:
+                if given:
+                    raise
+                info.note = f"cannot decode ({exc.message})"
+            except Exception as exc:  # noqa: BLE001 - an undecodable topic is just not a candidate
+                if given:
+                    raise SourceError(f"cannot decode topic {topic} ({msgtype}): {exc}") from None
+                info.note = f"cannot decode ({type(exc).__name__})"
+        infos.append(info)
+    ranking = rank_topics(infos)
+    topic = select_topic(ranking, infos, source, options.topic)
+    if topic not in samples:
+        raise SourceError(f"topic {topic} in {source} has no readable messages", hint="pick another --topic")
+    msgtype = next(i.type for i in infos if i.topic == topic)
+    extractor = build_extractor(samples[topic], msgtype, options.field)
+    if extractor.dims == 0:
+        raise SourceError(f"topic {topic} ({msgtype}) has no numeric fields", hint="pick another --topic or --field")
+    return TopicChoice(topic, msgtype, samples[topic], extractor, ranking)
+
+
 # --------------------------------------------------------------------------- collecting
 
 
@@ -696,7 +760,8 @@ def episodes_from_arrays(
     """
     warnings = list(warnings or [])
     if len(values) == 0:
-        raise SourceError(f"topic {topic} in {source} has no messages", hint="pick another --topic")
+        raise SourceError(f"topic {topic} in {source} holds no steps (empty dataset: no messages on the topic)",
+                          hint="pick another --topic")
     stamps, stamp_label, w = choose_stamps(header_ns, log_ns)
     warnings += w
     est, index = analyze(stamps, gap_factor=options.gap_factor, source=stamp_label)
@@ -730,8 +795,10 @@ def episodes_from_arrays(
         "timestamps": stamp_label,
         "rate": est.to_dict(),
         "splits_at_gaps": est.n_gaps,
+        "gap_factor": float(options.gap_factor),
         "n_messages": int(len(values)),
         "topic_ranking": ranking,
+        "topic_auto": options.topic is None,
         **(metadata or {}),
     }
     if n_bad:
@@ -743,8 +810,8 @@ def episodes_from_arrays(
             )
         meta["nonfinite_values"] = n_bad
         meta["nonfinite_messages"] = int(len(rows))
-        warnings.append(f"topic {topic}: {n_bad} NaN/inf value(s) in {len(rows)} message(s); "
-                        "chunks containing them are dropped from stats")
+        warnings.append(f"topic {topic}: {n_bad} NaN/inf value(s) in {len(rows)} message(s); kept as-is, "
+                        "stats/train drop the chunks that contain them (--strict refuses them)")
     segments = est.segments
     n_segments = len(segments)
 

@@ -10,21 +10,14 @@ chosen topic's connections are read.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any, Iterator
 
 from fasttok.episodes import Episodes
 from fasttok.errors import SourceError
 from fasttok.readers import ReaderSpec, ReadOptions, register
-from fasttok.readers.messages import (
-    TopicInfo,
-    build_extractor,
-    collect,
-    episodes_from_arrays,
-    is_excluded,
-    rank_topics,
-    select_topic,
-)
+from fasttok.readers.messages import choose_topic, collect, episodes_from_arrays
 
 ROS1_MAGIC = b"#ROSBAG V2.0"
 
@@ -63,6 +56,28 @@ def _deserializer(reader: Any, msgtype: str, ros1: bool) -> Any:
     return cdr
 
 
+def _error_text(exc: BaseException) -> str:
+    """One clean line from a rosbags error: ``Bag index looks damaged: ('Header could not ...',)`` →
+    ``Bag index looks damaged: Header could not ...``."""
+    text = str(exc) or type(exc).__name__
+    m = re.fullmatch(r"(.*?):\s*\((?P<q>['\"])(?P<inner>.*)(?P=q),?\)", text, re.S)
+    if m:
+        text = f"{m.group(1)}: {m.group('inner')}"
+    return " ".join(text.split()).rstrip(".")
+
+
+def _open_error(path: Path, ros1: bool, exc: BaseException) -> SourceError:
+    detail = _error_text(exc)
+    if ros1 and "index looks damaged" in detail.lower():
+        inner = detail.split(":", 1)[1].strip() if ":" in detail else detail
+        return SourceError(
+            f"{path} is damaged or truncated: its index (at the end of a ROS1 bag) cannot be read "
+            f"({inner[:1].lower() + inner[1:]})",
+            hint="a bag cut short while recording loses its index; rebuild it with `rosbag reindex`",
+        )
+    return SourceError(f"{path} cannot be read as a {'ROS1 bag' if ros1 else 'rosbag2'}: {detail}")
+
+
 def open_rosbag(path: Path, options: ReadOptions) -> Episodes:
     """Read the action topic of a ROS1 bag or rosbag2 directory as episodes."""
     from rosbags.highlevel import AnyReader
@@ -82,7 +97,7 @@ def open_rosbag(path: Path, options: ReadOptions) -> Episodes:
     except SourceError:
         raise
     except Exception as exc:  # noqa: BLE001 - rosbags raises several error types
-        raise SourceError(f"{path} cannot be read as a {'ROS1 bag' if ros1 else 'rosbag2'}: {exc}") from None
+        raise _open_error(path, ros1, exc) from None
     try:
         return _read(reader, path, options, ros1, fmt)
     finally:
@@ -93,37 +108,17 @@ def _read(reader: Any, path: Path, options: ReadOptions, ros1: bool, fmt: str) -
     by_topic: dict[str, list[Any]] = {}
     for conn in reader.connections:
         by_topic.setdefault(conn.topic, []).append(conn)
-    infos: list[TopicInfo] = []
-    samples: dict[str, Any] = {}
-    for topic, conns in sorted(by_topic.items()):
-        msgtype = conns[0].msgtype
-        n = sum(c.msgcount for c in conns)
-        info = TopicInfo(topic, msgtype, n)
-        wanted = options.topic is None or options.topic == topic
-        if wanted and n > 0 and (options.topic == topic or is_excluded(topic, msgtype) is None):
-            try:
-                _conn, _t, raw = next(iter(reader.messages(connections=conns)))
-                sample = _deserializer(reader, msgtype, ros1)(raw)
-                info.dims = build_extractor(sample, msgtype, options.field if options.topic == topic else None).dims
-                samples[topic] = sample
-            except SourceError:
-                if options.topic == topic:
-                    raise
-                info.note = "cannot decode"
-            except Exception as exc:  # noqa: BLE001 - an undecodable topic is not a candidate
-                if options.topic == topic:
-                    raise SourceError(f"cannot decode topic {topic} ({msgtype}): {exc}") from None
-                info.note = f"cannot decode ({type(exc).__name__})"
-        infos.append(info)
-    ranking = rank_topics(infos)
-    topic = select_topic(ranking, infos, str(path), options.topic)
-    if topic not in samples:
-        raise SourceError(f"topic {topic} in {path} has no readable messages", hint="pick another --topic")
+    topics = [(t, conns[0].msgtype, sum(c.msgcount for c in conns)) for t, conns in by_topic.items()]
+
+    def first_message(topic: str) -> Any:
+        conns = by_topic[topic]
+        for _conn, _t, raw in reader.messages(connections=conns):
+            return _deserializer(reader, conns[0].msgtype, ros1)(raw)
+        return None
+
+    choice = choose_topic(topics, first_message, options, str(path))
+    topic, msgtype, extractor, ranking = choice.topic, choice.msgtype, choice.extractor, choice.ranking
     conns = by_topic[topic]
-    msgtype = conns[0].msgtype
-    extractor = build_extractor(samples[topic], msgtype, options.field)
-    if extractor.dims == 0:
-        raise SourceError(f"topic {topic} ({msgtype}) has no numeric fields", hint="pick another --topic or --field")
     deser = _deserializer(reader, msgtype, ros1)
 
     def stream() -> Iterator[tuple[int, Any]]:

@@ -2,13 +2,15 @@
 
 ``write_episodes(episodes, out, format=None)`` picks the writer from
 ``format`` (``"lerobot"`` or ``"npz"``) or, when None, from ``out``: a path
-ending in ``.npz`` gets an ``.npz``, anything else a LeRobot v3.0 directory.
+ending in ``.npz`` gets an ``.npz``, a name without a file suffix a LeRobot
+v3.0 directory; another file suffix (``.parquet``, ``.txt``) is refused.
 Every writer writes atomically (a temporary sibling renamed into place), so an
 interrupted conversion leaves nothing behind.
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -38,9 +40,29 @@ class WriteResult:
         return asdict(self)
 
 
+_FILE_SUFFIX = re.compile(r"\.[A-Za-z][A-Za-z0-9_]{0,9}")
+
+
 def infer_format(out: str | Path) -> str:
-    """``.npz`` → ``"npz"``; anything else → ``"lerobot"`` (a v3.0 directory)."""
-    return "npz" if str(out).lower().endswith(".npz") else "lerobot"
+    """``.npz`` → ``"npz"``; a name without a file suffix (or an existing directory) → ``"lerobot"``.
+
+    Any other file suffix (``out.parquet``, ``out.txt``) is refused with an
+    :class:`InputError`: a LeRobot dataset is a directory, and writing one
+    under a file-like name is almost always a mistake (pass the format
+    explicitly to mean it). Suffixes that are not file-like, such as the
+    ``.0`` of ``pusht-v3.0``, do not count.
+    """
+    p = Path(out)
+    if p.name.lower().endswith(".npz"):
+        return "npz"
+    suffix = p.suffix
+    if suffix and _FILE_SUFFIX.fullmatch(suffix) and not p.is_dir():
+        raise InputError(
+            f"cannot tell the output format from '{p.name}': {suffix} is neither .npz nor a directory name",
+            hint=f"use a .npz name for an array file, a name without {suffix} for a LeRobot directory, "
+                 "or pass --format lerobot / --format npz",
+        )
+    return "lerobot"
 
 
 def write_episodes(

@@ -14,7 +14,8 @@ HELP = (
     "Convert any source to a LeRobot v3.0 dataset or an .npz, so a slow log is parsed once.\n\n"
     "Converts a source (LeRobot v3.0/v2.1 dataset, .npz, .npy, .parquet, MCAP, ROS bag) to a LeRobot v3.0 "
     "dataset directory or an .npz (actions + episode_ends + fps + dim_names). The format follows OUT's "
-    "suffix (.npz → npz, else LeRobot) unless --format says. LeRobot stores float32 actions and needs "
+    "suffix (.npz → npz, no suffix → LeRobot; another file suffix such as .parquet is refused) unless "
+    "--format says. LeRobot stores float32 actions and needs "
     "a control rate (--fps when the source has none). Writes atomically."
 )
 
