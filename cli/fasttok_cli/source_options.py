@@ -108,7 +108,7 @@ def gap_split_line(episodes: Episodes) -> str | None:
         line += f" > {factor:g}× the median period"
         if isinstance(period, (int, float)) and period > 0:
             line += f" ({period * 1e3:.4g} ms)"
-    return line + " (--gap-factor sets the threshold)"
+    return line
 
 
 def rate_line(episodes: Episodes) -> str | None:
