@@ -29,11 +29,25 @@ def sha256_file(path: str | os.PathLike) -> str:
     return digest.hexdigest()
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _umask()
+FILE_MODE = 0o666 & ~_UMASK
+DIR_MODE = 0o777 & ~_UMASK
+
+
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename."""
-    path = Path(path)
+    """Write ``data`` to ``path`` through a temporary file and a rename (mode as the umask says)."""
+    path = Path(os.path.abspath(path))
+    if path.is_dir():
+        raise ArtifactError(f"{path} is a directory", hint="give a file name")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.chmod(tmp, FILE_MODE)  # mkstemp makes 0600; artifacts are ordinary files
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
@@ -52,19 +66,32 @@ def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
 
 
 @contextlib.contextmanager
-def atomic_directory(path: str | os.PathLike, overwrite: bool = True) -> Iterator[Path]:
+def atomic_directory(
+    path: str | os.PathLike, overwrite: bool = True, marker: str | None = None, what: str = "artifact"
+) -> Iterator[Path]:
     """Yield a temporary directory that replaces ``path`` when the block succeeds.
 
     An existing directory at ``path`` is replaced only after the new one is
-    complete; on error nothing at ``path`` changes.
+    complete, and only if it is empty or holds ``marker`` (a file every
+    artifact of this kind has, e.g. ``manifest.json``): fasttok never deletes
+    a directory it did not write. On error nothing at ``path`` changes.
     """
-    path = Path(path)
+    path = Path(os.path.abspath(path))
     if path.exists() and not path.is_dir():
         raise ArtifactError(f"{path} exists and is not a directory", hint="choose another -o")
-    if path.exists() and not overwrite:
-        raise ArtifactError(f"{path} already exists", hint="remove it or pass --force")
+    if path.exists():
+        if not overwrite:
+            raise ArtifactError(f"{path} already exists", hint="remove it or choose another -o")
+        entries = sorted(p.name for p in path.iterdir())
+        if entries and (marker is None or marker not in entries):
+            shown = ", ".join(entries[:3]) + (", …" if len(entries) > 3 else "")
+            raise ArtifactError(
+                f"{path} exists and is not a fasttok {what} (it holds {shown}); refusing to replace it",
+                hint="choose another -o or remove that directory yourself",
+            )
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    os.chmod(tmp, DIR_MODE)  # mkdtemp makes 0700; artifacts are ordinary directories
     try:
         yield tmp
         if path.exists():

@@ -186,7 +186,7 @@ class FastTokenizer:
         meta = dict(config.get("fasttok", {}))
         meta.update({"format": TOKENIZER_FORMAT, **provenance(), **fasttok_meta})
         config["fasttok"] = meta
-        with atomic_directory(directory) as tmp:
+        with atomic_directory(directory, marker="processor_config.json", what="tokenizer directory") as tmp:
             (tmp / "tokenizer.json").write_text(self._tokenizer_json, encoding="utf-8")
             write_json_atomic(tmp / "processor_config.json", config)
             write_json_atomic(

@@ -193,3 +193,14 @@ def test_train_on_a_single_episode_warns_and_skips_validation(run_cli, tmp_path)
 def test_train_validates_options_before_reading(run_cli, tmp_path, args, needle):
     code, _, err = run_cli("train", tmp_path / "never-read.npz", "-o", tmp_path / "t", *args)
     assert code == 2 and one_line_error(err) and needle in err
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["stats", "x.npz", "--horizon", "8", "--nope"], "No such option"),
+    (["nosuch"], "No such command"),
+    (["build-dp", "--B", "20"], "Missing option"),
+    (["inspect", "fast-plus", "abc"], "Invalid value"),
+])
+def test_usage_errors_exit_2_with_one_line(run_cli, argv, needle):
+    code, _, err = run_cli(*argv)
+    assert code == 2 and one_line_error(err) and needle in err

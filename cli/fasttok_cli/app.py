@@ -88,9 +88,14 @@ def main(argv: list[str] | None = None) -> int:
     except typer.Abort:
         console.err.print("fasttok: aborted")
         return 130
-    except _click_errors() as exc:  # usage errors: bad option, missing argument
-        exc.show(file=sys.stderr)
-        return 2
+    except _click_errors() as exc:  # usage errors: bad option, missing argument, no command
+        if type(exc).__name__ == "NoArgsIsHelpError":
+            exc.show(file=sys.stderr)  # prints the help
+            return 2
+        ctx = getattr(exc, "ctx", None)
+        where = f"'{ctx.command_path} --help'" if ctx is not None else "'fasttok --help'"
+        console.err.print(f"fasttok: error: {exc.format_message()} (see {where})", markup=False, highlight=False)
+        return 2 if isinstance(exc, _usage_errors()) else int(getattr(exc, "exit_code", 2) or 2)
     except KeyboardInterrupt:
         console.err.print("fasttok: interrupted")
         return 130
@@ -105,10 +110,35 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _click_errors():
-    import click
+def _click_module():
+    """The click that typer runs on (typer ≥ 0.26 bundles its own copy as ``typer._click``)."""
+    try:
+        from typer._click import exceptions as click  # type: ignore[import-not-found]
+    except ImportError:  # pragma: no cover - older typer uses the click package
+        import click
+    return click
 
-    return click.ClickException
+
+def _click_errors():
+    errors = [_click_module().ClickException]
+    try:
+        import click
+
+        errors.append(click.ClickException)
+    except ImportError:  # pragma: no cover
+        pass
+    return tuple(errors)
+
+
+def _usage_errors():
+    errors = [_click_module().UsageError]
+    try:
+        import click
+
+        errors.append(click.UsageError)
+    except ImportError:  # pragma: no cover
+        pass
+    return tuple(errors)
 
 
 if __name__ == "__main__":  # pragma: no cover

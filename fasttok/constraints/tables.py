@@ -321,7 +321,7 @@ class ConstraintTables:
         directory = Path(directory)
         manifest = dict(self.manifest)
         manifest["mode"] = self.mode
-        with atomic_directory(directory) as tmp:
+        with atomic_directory(directory, marker="manifest.json", what="constraint-table directory") as tmp:
             with open(tmp / TABLES_NAME, "wb") as fh:
                 np.savez_compressed(
                     fh,

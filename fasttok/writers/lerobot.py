@@ -263,7 +263,7 @@ def write_lerobot(
     ep_rows: list[dict[str, Any]] = []
     total = 0
     out = Path(out)
-    with atomic_directory(out) as tmp:
+    with atomic_directory(out, marker="meta", what="LeRobot dataset") as tmp:
         data_file = tmp / V3_DATA_PATH.format(chunk_index=0, file_index=0)
         data_file.parent.mkdir(parents=True)
         writer = None
@@ -374,7 +374,7 @@ def write_lerobot_v21(
     stat_lines: list[str] = []
     total = 0
     out = Path(out)
-    with atomic_directory(out) as tmp:
+    with atomic_directory(out, marker="meta", what="LeRobot dataset") as tmp:
         n = 0
         for a32, text in zip(_iter_float32(episodes), _episode_tasks(episodes, task)):
             if a32.shape[0] == 0:
