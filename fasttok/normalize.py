@@ -183,36 +183,43 @@ def compute_norm_stats(
     mean = m2 = lo = hi = None
     kept: list[np.ndarray] | None = []
     kept_size = 0
-    for ep in factory():
-        a = np.asarray(ep, dtype=np.float64)
-        if a.ndim != 2 or a.shape[0] == 0:
-            continue
-        if not np.isfinite(a).all():
-            a = a[np.isfinite(a).all(axis=1)]
-            if a.shape[0] == 0:
+    with np.errstate(over="ignore", invalid="ignore"):  # huge values are reported below, not warned
+        for ep in factory():
+            a = np.asarray(ep, dtype=np.float64)
+            if a.ndim != 2 or a.shape[0] == 0:
                 continue
-        n_b = a.shape[0]
-        mean_b = a.mean(axis=0)
-        m2_b = ((a - mean_b) ** 2).sum(axis=0)
-        if mean is None:
-            mean, m2, lo, hi, count = mean_b, m2_b, a.min(axis=0), a.max(axis=0), n_b
-        else:
-            if a.shape[1] != mean.shape[0]:
-                raise InputError(f"episodes have varying action dimension ({mean.shape[0]} and {a.shape[1]})")
-            total = count + n_b
-            delta = mean_b - mean
-            mean = mean + delta * n_b / total
-            m2 = m2 + m2_b + delta**2 * count * n_b / total
-            lo, hi = np.minimum(lo, a.min(axis=0)), np.maximum(hi, a.max(axis=0))
-            count = total
-        if kept is not None:
-            kept.append(a)
-            kept_size += a.size
-            if kept_size > in_memory_limit:
-                kept = None
+            if not np.isfinite(a).all():
+                a = a[np.isfinite(a).all(axis=1)]
+                if a.shape[0] == 0:
+                    continue
+            n_b = a.shape[0]
+            mean_b = a.mean(axis=0)
+            m2_b = ((a - mean_b) ** 2).sum(axis=0)
+            if mean is None:
+                mean, m2, lo, hi, count = mean_b, m2_b, a.min(axis=0), a.max(axis=0), n_b
+            else:
+                if a.shape[1] != mean.shape[0]:
+                    raise InputError(f"episodes have varying action dimension ({mean.shape[0]} and {a.shape[1]})")
+                total = count + n_b
+                delta = mean_b - mean
+                mean = mean + delta * n_b / total
+                m2 = m2 + m2_b + delta**2 * count * n_b / total
+                lo, hi = np.minimum(lo, a.min(axis=0)), np.maximum(hi, a.max(axis=0))
+                count = total
+            if kept is not None:
+                kept.append(a)
+                kept_size += a.size
+                if kept_size > in_memory_limit:
+                    kept = None
     if mean is None or count == 0:
         raise InputError("no finite actions to compute normalization statistics from")
-    std = np.sqrt(m2 / count)
+    with np.errstate(over="ignore", invalid="ignore"):
+        std = np.sqrt(m2 / count)
+    if not (np.isfinite(std).all() and np.isfinite(mean).all()):
+        raise InputError(
+            "actions are too large for float64 statistics (the variance overflows)",
+            hint="check the units of the source, or select other --dims",
+        )
     if kept is not None:
         allv = np.concatenate(kept)
         q01, q99 = np.quantile(allv, [0.01, 0.99], axis=0)

@@ -120,3 +120,29 @@ def test_help_documents_the_ceil_rule(capsys):
     assert main(["build-dp", "--help"]) == 0
     text = capsys.readouterr().out
     assert "ceil" in text and "floor" in text
+
+
+def test_tables_refuse_a_tokenizer_whose_config_changed(tmp_path):
+    """Same tokenizer.json (same sha256) but another max_token: the exact guarantee would break."""
+    import json
+    import shutil
+
+    from fasttok.constraints import ConstraintTables, build_tables
+    from fasttok.errors import ArtifactError
+    from fasttok.tokenizer import FastTokenizer
+
+    rng = np.random.default_rng(0)
+    tok = FastTokenizer.fit(np.clip(np.cumsum(rng.normal(0, 0.2, (800, 6, 2)), axis=1), -1, 1), vocab_size=300)
+    src = tok.save(tmp_path / "tok")
+    build_tables(tok, B=20, horizon_steps=6, action_dim=2).save(tmp_path / "dp")
+    ConstraintTables.load(tmp_path / "dp", tokenizer=FastTokenizer.load(src))  # the right one loads
+    shutil.copytree(src, tmp_path / "tok2")
+    cfg = json.loads((tmp_path / "tok2" / "processor_config.json").read_text())
+    cfg["max_token"] = cfg["max_token"] - 3
+    (tmp_path / "tok2" / "processor_config.json").write_text(json.dumps(cfg))
+    other = FastTokenizer.load(tmp_path / "tok2")
+    assert other.sha256 == tok.sha256
+    with pytest.raises(ArtifactError, match="coef_range"):
+        ConstraintTables.load(tmp_path / "dp", tokenizer=other)
+    with pytest.raises(ArtifactError, match="coef_range"):
+        ConstraintTables.load(tmp_path / "dp").check_tokenizer(other)

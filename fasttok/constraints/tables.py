@@ -307,14 +307,22 @@ class ConstraintTables:
 
     # ------------------------------------------------------------------ artifacts
     def check_tokenizer(self, tok) -> None:
-        """Refuse (ArtifactError) a tokenizer whose tokenizer.json hash differs from the one these tables were built for."""
+        """Refuse (ArtifactError) a tokenizer these tables were not built for.
+
+        Compares the sha256 of tokenizer.json and the config values the tables
+        depend on: ``scale``, ``min_token``, the vocab size and the coefficient
+        range at this horizon (a changed ``max_token`` alone changes which
+        sequences decode).
+        """
+        manifest = self.manifest or {"format": CONSTRAINTS_FORMAT}
         check_header(
-            self.manifest or {"format": CONSTRAINTS_FORMAT},
+            {"kind": CONSTRAINTS_KIND, **manifest},
             kind=CONSTRAINTS_KIND,
             format_version=CONSTRAINTS_FORMAT,
             tokenizer_sha256=tok.sha256,
             where="constraint tables",
         )
+        check_tokenizer_config(manifest, tok, where="constraint tables")
 
     def save(self, directory: str | Path) -> Path:
         """Write ``constraints.npz`` + ``manifest.json`` atomically (the directory appears complete or not at all)."""
@@ -365,6 +373,8 @@ class ConstraintTables:
         )
         if manifest.get("kind") != CONSTRAINTS_KIND:
             raise ArtifactError(f"{directory} is not a constraint-tables artifact (kind {manifest.get('kind')!r})")
+        if tokenizer is not None:
+            check_tokenizer_config(manifest, tokenizer, where=str(directory))
         try:
             with np.load(tpath, allow_pickle=False) as z:
                 arrays = {k: z[k] for k in _ARRAYS if k in z.files}
@@ -411,6 +421,28 @@ class ConstraintTables:
         if not tables.feasible():
             raise InfeasibleBError(B, C, chosen, tables.min_B())
         return tables
+
+
+def check_tokenizer_config(manifest: dict, tok, where: str) -> None:
+    """Refuse a tokenizer whose scale, min_token, vocab size or coefficient range differ from the manifest's."""
+    m = manifest.get("horizon_steps")
+    have = {
+        "scale": float(tok.scale),
+        "min_token": int(tok.min_token),
+        "vocab_size": int(tok.vocab_size),
+        "coef_range": [int(x) for x in tok.coef_range(m)] if m else None,
+    }
+    for key, value in have.items():
+        want = manifest.get(key)
+        if want is None or value is None:
+            continue
+        if key == "scale":
+            want = float(want)
+        if want != value:
+            raise ArtifactError(
+                f"{where} were built for {key} = {want}, but the tokenizer has {key} = {value}",
+                hint="rebuild them with `fasttok build-dp` for this tokenizer",
+            )
 
 
 def code_range(tok, horizon_steps: int) -> tuple[int, int]:

@@ -85,6 +85,10 @@ def register(app: typer.Typer) -> None:
                 "give exactly one of --B, --auto-B, --latency-profile" + (f" (got {', '.join(chosen)})" if chosen else ""),
                 hint="e.g. --B 20, or --auto-B 0.99 --coverage DATA",
             )
+        if auto_B is not None and not 0.0 < auto_B <= 1.0:
+            raise InputError(f"--auto-B is a share of chunks in (0, 1], got {auto_B:g}", hint="e.g. --auto-B 0.99")
+        if stride < 1:
+            raise InputError(f"--stride must be ≥ 1, got {stride}")
         if auto_B is not None and coverage is None:
             raise InputError("--auto-B needs --coverage SOURCE (the real chunks whose lengths it covers)")
         if stride <= 0:
@@ -165,10 +169,12 @@ def register(app: typer.Typer) -> None:
                 console.warn(f"{refused} real encoding(s) of ≤ B tokens are refused by the exact constraint")
             tables.manifest["coverage"] = {"source": str(coverage), **report.to_dict(budget)}
             share = report.share(budget)
-            if latency_choice is not None and share < 0.99:
+            if share < 0.99 and auto_B is None:
+                which = "latency-chosen" if latency_choice is not None else "given"
                 console.warn(
-                    f"the latency-chosen B = {budget} covers only {share:.2%} of the real chunks (< 99 %): "
-                    f"{report.smallest_B(0.99)} tokens would be needed"
+                    f"the {which} B = {budget} covers only {share:.2%} of the real chunks (< 99 %): "
+                    f"{report.smallest_B(0.99)} tokens would cover 99 %; the rest must be decoded shorter "
+                    "than their canonical encoding"
                 )
         tables.save(output)
 

@@ -6,6 +6,7 @@ from typing import Optional
 
 import numpy as np
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from fasttok_cli import console
@@ -21,7 +22,7 @@ def tokenizer_info(tok, horizon_steps: int | None) -> dict:
     h = horizon_steps if horizon_steps is not None else tok.time_horizon
     if tok.max_token is not None:
         info["coef_range"] = list(tok.coef_range())
-        info["coef_range_rule"] = "[min_token, max_token] from processor_config.json"
+        info["coef_range_rule"] = "[max(min_token, min_coefficient), max_token] from processor_config.json"
     elif h is not None:
         info["coef_range"] = list(tok.coef_range(h))
         info["coef_range_rule"] = f"|q| <= round(scale*sqrt(2H)) at H={h}, and q >= min_token"
@@ -59,9 +60,9 @@ def register(app: typer.Typer) -> None:
         t.add_column("value")
         for key in ("sha256", "scale", "min_token", "max_token", "vocab_size", "time_horizon", "action_dim"):
             t.add_row(key, str(info[key]))
-        t.add_row("coef_range", f"{info['coef_range']}  ({info['coef_range_rule']})")
+        t.add_row("coef_range", escape(f"{info['coef_range']}  ({info['coef_range_rule']})"))
         if "coef_range_examples" in info:
-            t.add_row("", ", ".join(f"H={k}: {v}" for k, v in info["coef_range_examples"].items()))
+            t.add_row("", escape(", ".join(f"H={k}: {v}" for k, v in info["coef_range_examples"].items())))
         t.add_row("dead ids", f"{len(info['dead_ids'])}" + (f": {info['dead_ids'][:20]}" if info["dead_ids"] else ""))
         t.add_row("norm stats", "yes" if info["has_norm_stats"] else "no")
         t.add_row("C_v histogram", ", ".join(f"{k}: {v}" for k, v in info["C_v_histogram"].items()))

@@ -58,6 +58,7 @@ def register(app: typer.Typer) -> None:
         dims: Optional[str] = typer.Option(None, "--dims", help="Dimensions to keep, e.g. 0:7,8."),
         topic: Optional[str] = typer.Option(None, "--topic", help="Log topic (MCAP/bags); default: auto-detected."),
         field: Optional[str] = typer.Option(None, "--field", help="Message field path, e.g. points[0].velocities."),
+        gap_factor: float = typer.Option(5.0, "--gap-factor", help="Logs: split episodes at time gaps above this × the median period."),
         strict: bool = typer.Option(False, "--strict", help="Refuse NaN/inf actions instead of dropping the affected chunks."),
         budget: Optional[int] = typer.Option(None, "--B", help="Mark this token budget on the plot and report its coverage."),
         robot_units: bool = typer.Option(False, "--robot-units", help="Also report MSE per dim in robot units."),
@@ -75,11 +76,16 @@ def register(app: typer.Typer) -> None:
         failures and clipped values. Progress and warnings go to stderr."""
         from fasttok_cli.source_options import open_cli_source
 
+        if stride < 1:
+            raise InputError(f"--stride must be ≥ 1, got {stride}")
+        if budget is not None and budget < 1:
+            raise InputError(f"--B must be ≥ 1, got {budget}")
         tok = load_tokenizer(tokenizer)
         horizons = parse_horizon_list(horizon)
         results, labels = [], []
         for src in sources:
-            episodes = open_cli_source(src, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict)
+            episodes = open_cli_source(src, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
+                                       gap_factor=gap_factor)
             steps_per_horizon = [h.to_steps(episodes.fps) for h in horizons]  # fail fast, before any work
             norm, norm_text = choose_norm(norm_stats, tok, episodes)
             console.info(f"{src}: normalization from {norm_text}")

@@ -42,6 +42,7 @@ def register(app: typer.Typer) -> None:
         dims: Optional[str] = typer.Option(None, "--dims", help="Dimensions to keep, e.g. 0:7,8."),
         topic: Optional[str] = typer.Option(None, "--topic", help="Log topic (MCAP/bags); default: auto-detected."),
         field: Optional[str] = typer.Option(None, "--field", help="Message field path, e.g. points[0].velocities."),
+        gap_factor: float = typer.Option(5.0, "--gap-factor", help="Logs: split episodes at time gaps above this × the median period."),
         strict: bool = typer.Option(False, "--strict", help="Refuse NaN/inf actions instead of dropping affected chunks."),
         json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
     ) -> None:
@@ -69,7 +70,8 @@ def register(app: typer.Typer) -> None:
             raise InputError("--stride, --max-train-chunks and --min-frequency must be ≥ 1")
         if not 0.0 <= val_episodes < 1.0:
             raise InputError(f"--val-episodes must be in [0, 1), got {val_episodes}")
-        episodes = open_cli_source(source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict)
+        episodes = open_cli_source(source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
+                                       gap_factor=gap_factor)
         steps = resolve_steps(horizon, episodes.fps)
         result = train_tokenizer(
             episodes, steps, vocab_size=vocab_size, scale=scale, norm_mode=norm, val_fraction=val_episodes,
