@@ -51,14 +51,17 @@ def test_automaton_rejects_overlongs_and_surrogates():
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
-    which=st.sampled_from(range(len(POOL))),
+    scale=st.sampled_from([10, 100]),
+    tok_seed=st.integers(0, 2**20),
+    alphabet=st.sampled_from(["bytelevel", "reference"]),
     m=st.integers(2, 10),
     d=st.integers(1, 4),
     slack=st.integers(0, 12),
     seed=st.integers(0, 2**31 - 1),
 )
-def test_sampled_sequences_always_decode(which, m, d, slack, seed):
-    tok = trained_tokenizer(*POOL[which])
+def test_sampled_sequences_always_decode(scale, tok_seed, alphabet, m, d, slack, seed):
+    """A fresh random tokenizer per example (trained on random smooth data), random m, d, B."""
+    tok = trained_tokenizer(scale, tok_seed, alphabet)
     rng = np.random.default_rng(seed)
     probe = build_tables(tok, B=1, horizon_steps=m, action_dim=d, allow_infeasible=True)
     B = probe.min_B() + slack

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-jax = pytest.importorskip("jax")
+import jax  # the policy extra: installed by `make test` (fasttok[dev]); a missing one must fail, not skip
 import jax.numpy as jnp  # noqa: E402
 
 from constraints_helpers import trained_tokenizer  # noqa: E402

@@ -14,8 +14,8 @@ from scipy.fft import dct, idct
 from conftest import smooth_chunks
 from fasttok.tokenizer import FastTokenizer
 
-transformers = pytest.importorskip("transformers")  # a dev dependency: always installed by make test
-from transformers import PreTrainedTokenizerFast  # noqa: E402
+import transformers  # a dev dependency, pinned: a missing one must fail, not skip
+from transformers import PreTrainedTokenizerFast
 
 
 def reference_encode(ref: PreTrainedTokenizerFast, chunks: np.ndarray, scale, min_token: int) -> list[list[int]]:
