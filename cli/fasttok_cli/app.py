@@ -119,27 +119,24 @@ def _click_module():
     return click
 
 
-def _click_errors():
-    errors = [_click_module().ClickException]
+def _click_classes(name: str) -> tuple[type, ...]:
+    """``name`` (ClickException, UsageError) from typer's bundled click and the click package, if any."""
+    classes = [getattr(_click_module(), name)]
     try:
         import click
 
-        errors.append(click.ClickException)
+        classes.append(getattr(click, name))
     except ImportError:  # pragma: no cover
         pass
-    return tuple(errors)
+    return tuple(classes)
 
 
-def _usage_errors():
-    errors = [_click_module().UsageError]
-    try:
-        import click
+def _click_errors() -> tuple[type, ...]:
+    return _click_classes("ClickException")
 
-        errors.append(click.UsageError)
-    except ImportError:  # pragma: no cover
-        pass
-    return tuple(errors)
 
+def _usage_errors() -> tuple[type, ...]:
+    return _click_classes("UsageError")
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())
