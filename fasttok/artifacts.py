@@ -15,7 +15,8 @@ import shutil
 import sys
 import tempfile
 from pathlib import Path
-from typing import Any, Iterator
+from dataclasses import dataclass
+from typing import Any, Callable, Iterator
 
 from fasttok.errors import ArtifactError
 
@@ -65,30 +66,64 @@ def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
     write_bytes_atomic(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
 
 
+@dataclass(frozen=True)
+class DirectoryKind:
+    """What a kind of artifact directory may hold, and how to tell that fasttok wrote one.
+
+    ``entries``: the names such a directory may contain; ``is_ours(path)``:
+    True when the directory carries fasttok's own provenance (e.g. a
+    manifest ``kind``). fasttok replaces an existing directory only when it is
+    empty, or is ours and holds nothing but ``entries``.
+    """
+
+    what: str
+    entries: frozenset[str]
+    is_ours: Callable[[Path], bool]
+
+
+def read_json_or_none(path: Path) -> Any:
+    """The JSON in ``path``, or None when it is missing or unreadable."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def ensure_replaceable(path: str | os.PathLike, kind: DirectoryKind | None) -> Path:
+    """Refuse (ArtifactError) to write over ``path`` unless it is absent, empty, or an artifact of ``kind``.
+
+    Commands call this before any work, so a refused ``-o`` costs nothing.
+    Returns the absolute path.
+    """
+    path = Path(os.path.abspath(path))
+    if not path.exists():
+        return path
+    if not path.is_dir():
+        raise ArtifactError(f"{path} exists and is not a directory", hint="choose another -o")
+    entries = sorted(p.name for p in path.iterdir())
+    if not entries:
+        return path
+    foreign = [e for e in entries if kind is None or e not in kind.entries]
+    what = kind.what if kind is not None else "artifact"
+    if kind is None or not kind.is_ours(path) or foreign:
+        shown = ", ".join((foreign or entries)[:3]) + (", …" if len(foreign or entries) > 3 else "")
+        reason = f"it holds {shown}" if foreign else "it carries no fasttok provenance"
+        raise ArtifactError(
+            f"{path} exists and is not a fasttok {what} ({reason}); refusing to replace it",
+            hint="choose another -o or remove that directory yourself",
+        )
+    return path
+
+
 @contextlib.contextmanager
-def atomic_directory(
-    path: str | os.PathLike, overwrite: bool = True, marker: str | None = None, what: str = "artifact"
-) -> Iterator[Path]:
+def atomic_directory(path: str | os.PathLike, kind: DirectoryKind | None = None) -> Iterator[Path]:
     """Yield a temporary directory that replaces ``path`` when the block succeeds.
 
     An existing directory at ``path`` is replaced only after the new one is
-    complete, and only if it is empty or holds ``marker`` (a file every
-    artifact of this kind has, e.g. ``manifest.json``): fasttok never deletes
-    a directory it did not write. On error nothing at ``path`` changes.
+    complete, and only if :func:`ensure_replaceable` allows it: fasttok never
+    deletes a directory it did not write. On error nothing at ``path`` changes.
     """
-    path = Path(os.path.abspath(path))
-    if path.exists() and not path.is_dir():
-        raise ArtifactError(f"{path} exists and is not a directory", hint="choose another -o")
-    if path.exists():
-        if not overwrite:
-            raise ArtifactError(f"{path} already exists", hint="remove it or choose another -o")
-        entries = sorted(p.name for p in path.iterdir())
-        if entries and (marker is None or marker not in entries):
-            shown = ", ".join(entries[:3]) + (", …" if len(entries) > 3 else "")
-            raise ArtifactError(
-                f"{path} exists and is not a fasttok {what} (it holds {shown}); refusing to replace it",
-                hint="choose another -o or remove that directory yourself",
-            )
+    path = ensure_replaceable(path, kind)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
     os.chmod(tmp, DIR_MODE)  # mkdtemp makes 0700; artifacts are ordinary directories

@@ -27,11 +27,25 @@ from typing import Any, Iterable, Literal, Sequence
 import numpy as np
 import scipy.fft
 
-from fasttok.artifacts import atomic_directory, provenance, sha256_file, write_json_atomic
+from fasttok.artifacts import (
+    DirectoryKind,
+    atomic_directory,
+    provenance,
+    read_json_or_none,
+    sha256_file,
+    write_json_atomic,
+)
 from fasttok.bytelevel import bytes_to_unicode, capacity_from_bytes, entry_bytes
 from fasttok.errors import InputError, TokenizerError
 
 BUNDLED_NAMES = ("fast-plus", "fast+")
+TOKENIZER_DIR = DirectoryKind(
+    what="tokenizer directory",
+    entries=frozenset({"tokenizer.json", "processor_config.json", "tokenizer_config.json",
+                       "special_tokens_map.json", "norm_stats.json"}),
+    is_ours=lambda p: isinstance(cfg := read_json_or_none(p / "processor_config.json"), dict) and "fasttok" in cfg,
+)
+"""A tokenizer directory fasttok wrote (its processor_config.json has a ``fasttok`` block)."""
 TOKENIZER_FORMAT = 1
 SURROGATE_LO, SURROGATE_HI = 0xD800, 0xDFFF
 REPLACEMENT_CHAR = 0xFFFD
@@ -120,7 +134,8 @@ class FastTokenizer:
         self.scale = config["scale"]
         self.min_token = int(config["min_token"])
         self.max_token = None if config.get("max_token") is None else int(config["max_token"])
-        self.min_coefficient = int(config.get("min_coefficient", self.min_token) or self.min_token)
+        mc = config.get("min_coefficient")
+        self.min_coefficient = self.min_token if mc is None else int(mc)
         self.time_horizon = None if config.get("time_horizon") is None else int(config["time_horizon"])
         self.action_dim = None if config.get("action_dim") is None else int(config["action_dim"])
         self.vocab_size = int(self._bpe.get_vocab_size())
@@ -186,7 +201,7 @@ class FastTokenizer:
         meta = dict(config.get("fasttok", {}))
         meta.update({"format": TOKENIZER_FORMAT, **provenance(), **fasttok_meta})
         config["fasttok"] = meta
-        with atomic_directory(directory, marker="processor_config.json", what="tokenizer directory") as tmp:
+        with atomic_directory(directory, TOKENIZER_DIR) as tmp:
             (tmp / "tokenizer.json").write_text(self._tokenizer_json, encoding="utf-8")
             write_json_atomic(tmp / "processor_config.json", config)
             write_json_atomic(

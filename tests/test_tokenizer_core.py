@@ -186,3 +186,16 @@ def test_coef_range_rules(fast_plus):
     tok = FastTokenizer.fit(smooth_chunks(np.random.default_rng(0), 200, 4, 2), vocab_size=300)
     assert tok.coef_range(4) == tok.coef_range(100) == (tok.min_coefficient, tok.max_token)
     assert tok.min_token < tok.min_coefficient  # characters start in a block of letters
+
+
+def test_min_coefficient_of_zero_is_kept(tmp_path):
+    """Data whose lowest coefficient is 0: both code starts agree on the range [0, max]."""
+    rng = np.random.default_rng(0)
+    x = np.zeros((500, 8, 2))
+    x[:] = rng.uniform(0, 1, (500, 1, 2))  # constant chunks: only the DC coefficient is non-zero
+    letters = FastTokenizer.fit(x, vocab_size=300)
+    data = FastTokenizer.fit(x, vocab_size=300, code_start="data")
+    assert letters.min_coefficient == data.min_coefficient == 0
+    assert letters.coef_range(8) == data.coef_range(8) == (0, data.max_token)
+    reloaded = FastTokenizer.load(letters.save(tmp_path / "t"))
+    assert reloaded.coef_range(8) == (0, data.max_token)

@@ -31,7 +31,14 @@ from typing import Any, Literal, Sequence
 
 import numpy as np
 
-from fasttok.artifacts import atomic_directory, check_header, provenance, write_json_atomic
+from fasttok.artifacts import (
+    DirectoryKind,
+    atomic_directory,
+    check_header,
+    provenance,
+    read_json_or_none,
+    write_json_atomic,
+)
 from fasttok.constraints.automaton import Utf8RangeAutomaton, finish_steps, finish_table
 from fasttok.constraints.capacity import build_dp_table, capacity_from_bytes, min_tokens_capacity, token_bytes
 from fasttok.errors import ArtifactError, InputError
@@ -40,6 +47,12 @@ CONSTRAINTS_FORMAT = 1
 CONSTRAINTS_KIND = "fasttok-constraints"
 MANIFEST_NAME = "manifest.json"
 TABLES_NAME = "constraints.npz"
+CONSTRAINTS_DIR = DirectoryKind(
+    what="constraint-table directory",
+    entries=frozenset({MANIFEST_NAME, TABLES_NAME}),
+    is_ours=lambda p: isinstance(m := read_json_or_none(p / MANIFEST_NAME), dict) and m.get("kind") == CONSTRAINTS_KIND,
+)
+"""A directory written by ``fasttok build-dp``."""
 Mode = Literal["exact", "capacity"]
 MODES: tuple[str, ...] = ("exact", "capacity")
 _ARRAYS = ("C_v", "T_DP", "auto_next", "auto_finish", "auto_min_tokens", "auto_pending")
@@ -329,7 +342,7 @@ class ConstraintTables:
         directory = Path(directory)
         manifest = dict(self.manifest)
         manifest["mode"] = self.mode
-        with atomic_directory(directory, marker="manifest.json", what="constraint-table directory") as tmp:
+        with atomic_directory(directory, CONSTRAINTS_DIR) as tmp:
             with open(tmp / TABLES_NAME, "wb") as fh:
                 np.savez_compressed(
                     fh,

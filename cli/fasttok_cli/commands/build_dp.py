@@ -8,6 +8,8 @@ from typing import Optional
 import typer
 from rich.markup import escape
 
+from fasttok.artifacts import ensure_replaceable
+from fasttok.constraints.tables import CONSTRAINTS_DIR
 from fasttok_cli import console
 
 _HELP = """Build constraint tables so every decode ends within B tokens with a valid chunk.
@@ -79,6 +81,7 @@ def register(app: typer.Typer) -> None:
 
         if mode not in ("exact", "capacity"):
             raise InputError(f"unknown --mode '{mode}'", hint="use exact or capacity")
+        ensure_replaceable(output, CONSTRAINTS_DIR)  # before any work
         chosen = [name for name, v in (("--B", B), ("--auto-B", auto_B), ("--latency-profile", latency_profile)) if v is not None]
         if len(chosen) != 1:
             raise InputError(

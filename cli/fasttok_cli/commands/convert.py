@@ -41,6 +41,11 @@ def convert(
         raise InputError(f"unknown --format '{format}'", hint=f"use one of: {', '.join(FORMATS)}")
     if Path(out).resolve() == Path(source).resolve() or Path(source).resolve() in Path(out).resolve().parents:
         raise InputError(f"-o {out} would overwrite the source", hint="choose another output path")
+    if fmt == "lerobot":
+        from fasttok.artifacts import ensure_replaceable
+        from fasttok.writers.lerobot import LEROBOT_DIR
+
+        ensure_replaceable(out, LEROBOT_DIR)  # before reading anything
 
     episodes = open_cli_source(source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict)
     total = episodes.n_episodes

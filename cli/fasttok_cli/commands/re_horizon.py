@@ -11,7 +11,8 @@ from fasttok.errors import InputError
 from fasttok.fitting import sample_chunks
 from fasttok.normalize import compute_norm_stats
 from fasttok.rehorizon import compare_horizons, old_horizon_steps, rehorizon
-from fasttok.tokenizer import FastTokenizer
+from fasttok.artifacts import ensure_replaceable
+from fasttok.tokenizer import TOKENIZER_DIR, FastTokenizer
 from fasttok_cli import console
 from fasttok_cli.common import FPS_HELP, HORIZON_HELP, TOKENIZER_HELP, load_tokenizer, resolve_steps, stats_table
 
@@ -41,6 +42,7 @@ def register(app: typer.Typer) -> None:
         unchanged). With --on, reports token lengths and reconstruction MSE at the
         old horizon (the config's time_horizon, or 1 s when it is null) and the new
         one side by side; with --retrain also the tokenizer refit at the new horizon."""
+        ensure_replaceable(out, TOKENIZER_DIR)  # before any work
         tok = load_tokenizer(tokenizer)
         if retrain and on is None:
             raise InputError("--retrain needs data", hint="pass --on SOURCE")

@@ -7,7 +7,9 @@ from typing import Optional
 
 import typer
 
+from fasttok.artifacts import ensure_replaceable
 from fasttok.errors import InputError
+from fasttok.tokenizer import TOKENIZER_DIR
 from fasttok.fitting import train_tokenizer
 from fasttok_cli import console
 from fasttok_cli.common import FPS_HELP, HORIZON_HELP, resolve_steps, stats_table
@@ -70,6 +72,7 @@ def register(app: typer.Typer) -> None:
             raise InputError("--stride, --max-train-chunks and --min-frequency must be ≥ 1")
         if not 0.0 <= val_episodes < 1.0:
             raise InputError(f"--val-episodes must be in [0, 1), got {val_episodes}")
+        ensure_replaceable(out, TOKENIZER_DIR)  # before any work
         episodes = open_cli_source(source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
                                        gap_factor=gap_factor)
         steps = resolve_steps(horizon, episodes.fps)
