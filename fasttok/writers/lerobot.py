@@ -45,7 +45,7 @@ from typing import Any, Iterator, Literal
 
 import numpy as np
 
-from fasttok.artifacts import atomic_directory, write_json_atomic
+from fasttok.artifacts import DirectoryKind, atomic_directory, read_json_or_none, write_json_atomic
 from fasttok.episodes import Episodes
 from fasttok.errors import InputError
 from fasttok.writers import ProgressCallback, WriteResult
@@ -53,6 +53,12 @@ from fasttok.writers import ProgressCallback, WriteResult
 QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
 DEFAULT_TASK = "unspecified task"
 V3_DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+LEROBOT_DIR = DirectoryKind(
+    what="LeRobot dataset written by fasttok",
+    entries=frozenset({"meta", "data"}),
+    is_ours=lambda p: isinstance(i := read_json_or_none(p / "meta" / "info.json"), dict) and "fasttok" in i,
+)
+"""A dataset directory ``fasttok convert`` wrote (its meta/info.json has a ``fasttok`` block)."""
 V21_DATA_PATH = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
 
 
@@ -263,7 +269,7 @@ def write_lerobot(
     ep_rows: list[dict[str, Any]] = []
     total = 0
     out = Path(out)
-    with atomic_directory(out, marker="meta", what="LeRobot dataset") as tmp:
+    with atomic_directory(out, LEROBOT_DIR) as tmp:
         data_file = tmp / V3_DATA_PATH.format(chunk_index=0, file_index=0)
         data_file.parent.mkdir(parents=True)
         writer = None
@@ -374,7 +380,7 @@ def write_lerobot_v21(
     stat_lines: list[str] = []
     total = 0
     out = Path(out)
-    with atomic_directory(out, marker="meta", what="LeRobot dataset") as tmp:
+    with atomic_directory(out, LEROBOT_DIR) as tmp:
         n = 0
         for a32, text in zip(_iter_float32(episodes), _episode_tasks(episodes, task)):
             if a32.shape[0] == 0:
