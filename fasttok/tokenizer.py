@@ -382,7 +382,7 @@ class FastTokenizer:
         return self._bpe_whole
 
     def _single_word_rows(self, codes: np.ndarray) -> np.ndarray:
-        """(N, L) code points → (N,) True where every character is a letter below U+0800."""
+        """(N, L) code points → (N,) True where every character is a letter below U+A000."""
         table = _letter_table()
         inside = codes < table.size
         safe = np.where(inside, codes, 0)
@@ -693,10 +693,16 @@ def letter_block_start(n_codes: int) -> int:
 
 @lru_cache(maxsize=1)
 def _letter_table() -> np.ndarray:
-    """is_letter[c] for code points c < U+0800 (Unicode category L*; long-stable assignments)."""
+    """is_letter[c] for code points c < U+A000 (Unicode category L*).
+
+    Covers both blocks ``fit`` places characters in (U+0100…, U+4E00…). A code
+    point Python's Unicode tables leave unassigned counts as not a letter, so a
+    newer Unicode in the Rust regex can only send rows down the regex path,
+    never change ids.
+    """
     import unicodedata
 
-    return np.array([unicodedata.category(chr(c)).startswith("L") for c in range(0x800)], dtype=bool)
+    return np.array([unicodedata.category(chr(c)).startswith("L") for c in range(0xA000)], dtype=bool)
 
 
 def _check_finite(x: np.ndarray) -> None:

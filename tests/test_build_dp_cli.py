@@ -146,3 +146,16 @@ def test_tables_refuse_a_tokenizer_whose_config_changed(tmp_path):
         ConstraintTables.load(tmp_path / "dp", tokenizer=other)
     with pytest.raises(ArtifactError, match="coef_range"):
         ConstraintTables.load(tmp_path / "dp").check_tokenizer(other)
+
+
+def test_build_dp_warns_when_the_source_rate_differs_from_the_tokenizers(tmp_path, capsys):
+    from pathlib import Path
+
+    samples = Path(__file__).parents[1] / "datasets" / "samples"
+    assert main(["re-horizon", "fast-plus", "--horizon", "400ms", "--fps", "15", "--action-dim", "4",
+                 "-o", str(tmp_path / "fp400")]) == 0
+    capsys.readouterr()
+    code = main(["build-dp", "--tokenizer", str(tmp_path / "fp400"), "--auto-B", "0.99", "--coverage",
+                 str(samples / "npz" / "push-v3.npz"), "-o", str(tmp_path / "dp")])
+    err = capsys.readouterr().err
+    assert code == 0 and "set at 15 Hz (400 ms)" in err and "80 Hz" in err

@@ -204,3 +204,51 @@ def test_train_validates_options_before_reading(run_cli, tmp_path, args, needle)
 def test_usage_errors_exit_2_with_one_line(run_cli, argv, needle):
     code, _, err = run_cli(*argv)
     assert code == 2 and one_line_error(err) and needle in err
+
+
+def test_stats_keeps_horizons_that_have_chunks(run_cli):
+    code, out, err = run_cli("stats", SAMPLES / "lerobot" / "push-v3", "--horizon", "200ms,400ms,1s", "--json")
+    assert code == 0, err
+    res = json.loads(out)["results"]
+    assert [r["horizon"] for r in res] == ["200ms", "400ms"] and "1s: no full chunk" in err
+    code, _, err = run_cli("stats", SAMPLES / "lerobot" / "push-v3", "--horizon", "5s")
+    assert code == 2 and one_line_error(err)
+
+
+def test_stats_numbers_match_an_independent_computation(run_cli, tmp_path):
+    """Chunks, lengths, percentiles, MSE, compression and clipping recomputed with numpy + the reference tokenizer."""
+    from scipy.fft import dct, idct
+    from transformers import PreTrainedTokenizerFast
+
+    rng = np.random.default_rng(4)
+    eps = [np.cumsum(rng.normal(0, 0.05, (int(rng.integers(20, 90)), 3)), axis=0) for _ in range(12)]
+    path = tmp_path / "e.npz"
+    np.savez(path, **{f"episode_{i}": e for i, e in enumerate(eps)}, fps=np.array(10.0))
+    h, stride = 6, 2
+    code, out, err = run_cli("stats", path, "--horizon", f"{h}steps", "--stride", str(stride), "--json")
+    assert code == 0, err
+    r = json.loads(out)
+    allv = np.concatenate(eps)
+    q01, q99 = np.quantile(allv, [0.01, 0.99], axis=0)
+    raw = [2 * (e - q01) / (q99 - q01 + 1e-6) - 1 for e in eps]
+    clipped = sum(int(((x < -1) | (x > 1)).sum()) for x in raw if len(x) >= h)
+    chunks = np.array([np.clip(x, -1, 1)[s:s + h] for x in raw for s in range(0, len(x) - h + 1, stride)])
+    ref = PreTrainedTokenizerFast(tokenizer_file=str(FastTokenizer.load("fast-plus").path / "tokenizer.json"))
+    coef = np.around(dct(chunks, axis=1, norm="ortho") * 10)
+    lengths = np.array([len(ref("".join(map(chr, (c.flatten() + 354).astype(int))))["input_ids"]) for c in coef])
+    recon = idct(coef / 10, axis=1, norm="ortho")
+    assert r["n_chunks"] == len(chunks) and r["clipped"]["normalization"] == clipped
+    assert r["token_length"]["mean"] == pytest.approx(lengths.mean())
+    assert r["token_length"]["max"] == lengths.max() and r["token_length"]["min"] == lengths.min()
+    for q, key in ((0.5, "p50"), (0.9, "p90"), (0.99, "p99")):
+        assert r["token_length"][key] == int(np.quantile(lengths, q, method="inverted_cdf"))
+    assert r["suggested_B"]["0.95"] == int(np.quantile(lengths, 0.95, method="inverted_cdf"))
+    assert r["mse"] == pytest.approx(((recon - chunks) ** 2).mean(), rel=1e-9)
+    np.testing.assert_allclose(r["mse_per_dim"], ((recon - chunks) ** 2).mean(axis=(0, 1)), rtol=1e-9)
+    assert r["compression_ratio"] == pytest.approx(h * 3 / lengths.mean())
+    assert r["max_abs_error"] == pytest.approx(np.abs(recon - chunks).max())
+
+
+def test_quiet_and_verbose_flags_work_after_the_subcommand(run_cli):
+    code, out, err = run_cli("stats", LEROBOT_V3, "--horizon", "8steps", "--json", "-q")
+    assert code == 0 and json.loads(out)["n_chunks"] > 0 and "source:" not in err

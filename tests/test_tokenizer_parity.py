@@ -107,3 +107,16 @@ def test_trained_tokenizer_layout_matches_fast_plus(trained, fast_plus):
     assert tok.dead_ids().size == 0  # bytelevel alphabet: 256 symbols + merges
     assert tok.vocab_size - 256 == len(json.loads(tok.tokenizer_json)["model"]["merges"])
     assert fast_plus.vocab_size == 2048 and fast_plus.dead_ids().size == 0
+
+
+@pytest.mark.parametrize("code_start", ["letters", "data"])
+def test_scale_100_tokenizers_match_reference(code_start):
+    """Scale 100 spreads coefficients over hundreds of codes: CJK (3-byte) characters with letters, mixed with data."""
+    rng = np.random.default_rng(13)
+    chunks = smooth_chunks(rng, 1500, 6, 3)
+    tok = FastTokenizer.fit(chunks, vocab_size=700, scale=100, code_start=code_start)
+    ref = PreTrainedTokenizerFast(tokenizer_file=None, tokenizer_object=tok.bpe)
+    if code_start == "letters":
+        assert tok.min_coefficient - tok.min_token == 0x4E00
+    fresh = smooth_chunks(rng, 400, 6, 3)
+    assert tok.encode(fresh) == reference_encode(ref, fresh, tok.scale, tok.min_token)

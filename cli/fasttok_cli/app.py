@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``fasttok`` console script; returns the exit code."""
     from fasttok.artifacts import set_command_line
 
-    args = list(sys.argv[1:] if argv is None else argv)
+    args = _global_flags_first(list(sys.argv[1:] if argv is None else argv))
     set_command_line(["fasttok", *args])
     try:
         app(args=args, standalone_mode=False)
@@ -108,6 +108,22 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 1
     return 0
+
+
+_GLOBAL_FLAGS = {"-q", "--quiet", "-v", "-vv", "-vvv", "--verbose"}
+
+
+def _global_flags_first(args: list[str]) -> list[str]:
+    """Let -q/-v stand anywhere (``fasttok stats F -q``): move them before the subcommand.
+
+    Only whole tokens before a ``--`` move; none of fasttok's options takes such a value.
+    """
+    end = args.index("--") if "--" in args else len(args)
+    flags = [a for a in args[:end] if a in _GLOBAL_FLAGS]
+    if not flags:
+        return args
+    rest = [a for a in args[:end] if a not in _GLOBAL_FLAGS] + args[end:]
+    return flags + rest
 
 
 def _click_module():

@@ -7,7 +7,7 @@ random walks.
 
 Usage::
 
-    dev = DeviceTables.from_tables(ConstraintTables.load(DIR))
+    dev = DeviceTables.from_tables(ConstraintTables.load(DIR, tokenizer=tok))  # refuses other tokenizers
     state = initial_state(n)
     mask = allowed_mask(dev, state)            # (n, V) bool, EOS excluded
     state = advance(dev, state, token_ids)     # token_ids (n,) int32

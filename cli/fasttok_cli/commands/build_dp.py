@@ -118,6 +118,13 @@ def register(app: typer.Typer) -> None:
             m = parse_horizon(horizon).to_steps(rate)
         elif tok.time_horizon is not None:
             m = int(tok.time_horizon)
+            tok_fps = (tok.config.get("fasttok") or {}).get("fps")
+            if tok_fps and rate and abs(float(tok_fps) - float(rate)) > 1e-6 * float(tok_fps):
+                console.warn(
+                    f"the tokenizer's horizon of {m} steps was set at {float(tok_fps):g} Hz "
+                    f"({m / float(tok_fps) * 1000:g} ms), but the source runs at {float(rate):g} Hz, "
+                    f"where {m} steps are {m / float(rate) * 1000:g} ms; pass --horizon to choose"
+                )
         else:
             raise InputError("the chunk length is unknown", hint="pass --horizon 400ms --fps 15 or --steps 6")
         # action dim d

@@ -29,7 +29,13 @@ def register(app: typer.Typer) -> None:
         retrain: bool = typer.Option(False, "--retrain", help="Refit the merges on the new horizon's chunks (needs --on); DIR gets the retrained tokenizer."),
         vocab_size: Optional[int] = typer.Option(None, "--vocab-size", help="Vocab size for --retrain (default: the old tokenizer's)."),
         stride: int = typer.Option(1, "--stride", help="Steps between consecutive measured windows."),
-        seed: int = typer.Option(0, "--seed", help="Seed for --retrain's chunk subsampling."),
+        val_episodes: float = typer.Option(
+            0.1, "--val-episodes",
+            help="With --retrain: share of --on's episodes held out (by episode); every column is then measured "
+            "on the held-out episodes, so the retrained tokenizer is not judged on its own training data.",
+        ),
+        code_start: str = typer.Option("letters", "--code-start", help="With --retrain: letters or data (see `fasttok train --help`)."),
+        seed: int = typer.Option(0, "--seed", help="Seed of --retrain's episode split and chunk subsampling."),
         key: str = typer.Option("action", "--key", help="Feature(s) of --on to read."),
         dims: Optional[str] = typer.Option(None, "--dims", help="Dimensions of --on to keep, e.g. 0:7,8."),
         json_out: bool = typer.Option(False, "--json", help="Print the comparison as JSON on stdout."),
@@ -41,11 +47,25 @@ def register(app: typer.Typer) -> None:
         directory whose config has the new time_horizon/action_dim (the BPE file is
         unchanged). With --on, reports token lengths and reconstruction MSE at the
         old horizon (the config's time_horizon, or 1 s when it is null) and the new
-        one side by side; with --retrain also the tokenizer refit at the new horizon."""
+        one side by side; with --retrain also the tokenizer refit at the new horizon
+        (trained on all but --val-episodes of the episodes, all columns measured on
+        the held-out ones).
+
+        When the tokenizer has no norm_stats.json (FAST+ has none), the exact
+        quantile stats of --on are used and saved as DIR/norm_stats.json, so the
+        output tokenizer normalizes the way it was measured. The control rate is
+        recorded in the config's fasttok block, so build-dp can warn about a
+        source at another rate."""
         ensure_replaceable(out, TOKENIZER_DIR)  # before any work
-        tok = load_tokenizer(tokenizer)
         if retrain and on is None:
             raise InputError("--retrain needs data", hint="pass --on SOURCE")
+        if not 0.0 <= val_episodes < 1.0:
+            raise InputError(f"--val-episodes must be in [0, 1), got {val_episodes}")
+        if code_start not in ("letters", "data"):
+            raise InputError(f"--code-start must be letters or data, got '{code_start}'")
+        if stride < 1:
+            raise InputError(f"--stride must be ≥ 1, got {stride}")
+        tok = load_tokenizer(tokenizer)
         episodes = None
         if on is not None:
             from fasttok_cli.source_options import open_cli_source
@@ -58,13 +78,23 @@ def register(app: typer.Typer) -> None:
         report: dict = {"tokenizer": tokenizer, "tokenizer_sha256": tok.sha256, "horizon": horizon,
                         "horizon_steps": new_steps, "action_dim": d, "out": str(out)}
         if episodes is not None:
+            train_eps = eval_eps = episodes
+            if retrain and val_episodes > 0:
+                if episodes.count() >= 2:
+                    train_eps, eval_eps = episodes.split(val_episodes, seed=seed)
+                    console.info(f"retraining on {train_eps.count()} episodes; every column is measured on the "
+                                 f"{eval_eps.count()} held-out episodes")
+                else:
+                    console.warn(f"{on} has {episodes.count()} episode(s): nothing to hold out; measuring in-sample")
             norm = tok.norm_stats
             normalization = "the tokenizer's norm_stats.json"
             if norm is None:
-                norm = compute_norm_stats(episodes, names=episodes.dim_names, source=episodes.source)
-                normalization = f"quantile stats computed exactly from {on}"
+                norm = compute_norm_stats(train_eps, names=episodes.dim_names, source=episodes.source)
+                normalization = f"quantile stats computed exactly from {on}" + (" (training episodes)" if train_eps is not episodes else "")
                 new_tok.norm_stats = norm
-            console.info(f"normalization: {normalization}")
+                console.info(f"normalization: {normalization}; saved with the output as norm_stats.json")
+            else:
+                console.info(f"normalization: {normalization}")
             old_steps, old_text = old_horizon_steps(tok, episodes.fps)
             columns = []
             if old_steps is not None:
@@ -73,22 +103,22 @@ def register(app: typer.Typer) -> None:
                 console.warn(old_text)
             columns.append((f"new: {new_steps} steps", new_tok, new_steps, horizon))
             if retrain:
-                sample = sample_chunks(episodes, new_steps, norm, stride=stride, seed=seed)
+                sample = sample_chunks(train_eps, new_steps, norm, stride=stride, seed=seed)
                 console.info(f"retraining the merges on {len(sample.chunks)} chunks of {new_steps} steps")
                 retrained = FastTokenizer.fit(
                     sample.chunks, vocab_size=vocab_size or tok.vocab_size, scale=tok.scale, norm_stats=norm,
-                    action_dim=d,
+                    action_dim=d, code_start=code_start,
                 )
                 columns.append((f"retrained: {new_steps} steps", retrained, new_steps, horizon))
                 new_tok = retrained
-            comparison = compare_horizons(columns, episodes, norm, normalization, stride=stride)
+            comparison = compare_horizons(columns, eval_eps, norm, normalization, stride=stride)
             for w in comparison.warnings:
                 console.warn(w)
             report["old_horizon"] = old_text
             report["normalization"] = normalization
             report["results"] = [{"label": l, **r.to_dict()} for l, r in zip(comparison.labels, comparison.results)]
         new_tok.save(out, source_tokenizer=tokenizer, source_tokenizer_sha256=tok.sha256, horizon=horizon,
-                     horizon_steps=new_steps, retrained=retrain)
+                     horizon_steps=new_steps, fps=rate, retrained=retrain)
         report["out_tokenizer_sha256"] = new_tok.sha256
         if json_out:
             console.emit_json(report)

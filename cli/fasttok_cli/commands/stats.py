@@ -101,13 +101,16 @@ def register(app: typer.Typer) -> None:
                 if res.n_short_episodes:
                     console.warn(f"{src} @ {h.text}: {res.n_short_episodes} episode(s) shorter than {steps} steps were skipped")
                 if res.n_chunks == 0:
-                    raise InputError(
-                        f"{src} has no full chunk of {steps} steps ({h.text})", hint="use a shorter --horizon"
-                    )
+                    console.warn(f"{src} @ {h.text}: no full chunk of {steps} steps; left out of the results")
+                    continue
                 if res.nonfinite_chunks_dropped:
                     console.warn(f"{src}: dropped {res.nonfinite_chunks_dropped} chunk(s) holding NaN/inf")
                 results.append(res)
                 labels.append(f"{src.name} @ {h.text}")
+        if not results:
+            raise InputError(
+                f"no source has a full chunk at {horizon}", hint="use a shorter --horizon"
+            )
         if plot is not None:
             from fasttok.plots import token_length_histogram
 
