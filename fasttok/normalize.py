@@ -11,8 +11,11 @@ Z-score::
 q01/q99 are computed *exactly* over all actions of the source (numpy's
 default linear interpolation between order statistics), in bounded memory: a
 source with at most ``in_memory_limit`` values is quantiled in memory; larger
-ones take three streaming passes (moments, a fine histogram that locates the
-needed order statistics, then the values inside the located bins).
+ones are streamed again: a fine histogram locates the needed order statistics,
+then the values inside the located bins are gathered, after further histogram
+passes restricted to any bin too full to gather (see
+:func:`streamed_quantiles`), so one outlier cannot pull a whole column into
+memory.
 
 A constant dimension (q99 == q01 or std == 0) maps to 0 and back to its value.
 
@@ -160,6 +163,71 @@ class NormStats:
         return cls(mode="quantile", count=count, names=names or [], source="meta/stats.json", **arrays)
 
 
+DEFAULT_GATHER_LIMIT = 1_000_000  # values (8 MB of float64) gathered per streamed-quantile pass, at least
+
+
+class RunningMoments:
+    """Streaming count, mean, variance, min and max of (n, d) blocks, with the values kept while small.
+
+    Blocks are merged with Chan et al.'s parallel update (numerically stable,
+    exact for the first block). ``keep_limit``: the values (float64) are kept
+    in :attr:`kept` while they number at most this many, so that small sources
+    get in-memory quantiles; beyond it ``kept`` becomes None.
+
+    Attributes: ``count`` (rows), ``mean``/``m2``/``lo``/``hi`` ((d,) float64,
+    None before the first row; ``m2`` is the sum of squared deviations, in
+    squared action units).
+    """
+
+    def __init__(self, keep_limit: int) -> None:
+        self.count = 0
+        self.mean: np.ndarray | None = None
+        self.m2: np.ndarray | None = None
+        self.lo: np.ndarray | None = None
+        self.hi: np.ndarray | None = None
+        self.kept: list[np.ndarray] | None = []
+        self.kept_size = 0
+        self.keep_limit = keep_limit
+
+    def add(self, a: np.ndarray) -> None:
+        """Add one (n, d) float64 block of finite rows (the caller drops NaN/inf rows)."""
+        n_b = a.shape[0]
+        if n_b == 0:
+            return
+        with np.errstate(over="ignore", invalid="ignore"):  # huge values are reported by the caller
+            mean_b = a.mean(axis=0)
+            m2_b = ((a - mean_b) ** 2).sum(axis=0)
+            if self.mean is None:
+                self.mean, self.m2, self.lo, self.hi = mean_b, m2_b, a.min(axis=0), a.max(axis=0)
+            else:
+                if a.shape[1] != self.mean.shape[0]:
+                    raise InputError(f"episodes have varying action dimension ({self.mean.shape[0]} and {a.shape[1]})")
+                total = self.count + n_b
+                delta = mean_b - self.mean
+                self.mean = self.mean + delta * n_b / total
+                self.m2 = self.m2 + m2_b + delta**2 * self.count * n_b / total
+                self.lo, self.hi = np.minimum(self.lo, a.min(axis=0)), np.maximum(self.hi, a.max(axis=0))
+        self.count += n_b
+        if self.kept is not None:
+            self.kept.append(a)
+            self.kept_size += a.size
+            if self.kept_size > self.keep_limit:
+                self.kept = None
+
+    @property
+    def std(self) -> np.ndarray:
+        """(d,) population standard deviation (ddof 0), action units."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            return np.sqrt(self.m2 / self.count)
+
+    def quantiles(self, factory: Callable[[], Iterator[np.ndarray]], qs: tuple[float, ...], *,
+                  gather_limit: int = DEFAULT_GATHER_LIMIT) -> tuple[np.ndarray, ...]:
+        """Exact (d,) quantiles per q: in memory if the values were kept, else :func:`streamed_quantiles` over ``factory``."""
+        if self.kept is not None:
+            return tuple(np.quantile(np.concatenate(self.kept), list(qs), axis=0))
+        return streamed_quantiles(factory, self.count, self.lo, self.hi, tuple(qs), gather_limit=gather_limit)
+
+
 def compute_norm_stats(
     episodes: Iterable[np.ndarray] | Callable[[], Iterator[np.ndarray]],
     mode: Mode = "quantile",
@@ -167,120 +235,235 @@ def compute_norm_stats(
     names: list[str] | None = None,
     source: str | None = None,
     in_memory_limit: int = 8_000_000,
+    gather_limit: int | None = None,
 ) -> NormStats:
     """Exact statistics over all actions of ``episodes``.
 
     ``episodes``: a re-iterable of (T_i, d) arrays (an :class:`Episodes`, a
-    list) or a zero-argument factory returning a fresh iterator. Sources
-    larger than ``in_memory_limit`` values are streamed three times.
+    list) or a zero-argument factory returning a fresh iterator. Rows holding
+    NaN/inf are left out. Sources of at most ``in_memory_limit`` values are
+    quantiled in memory; larger ones are streamed again (usually twice) by
+    :func:`streamed_quantiles`, gathering at most ``gather_limit`` values per
+    pass (default ``max(1_000_000, in_memory_limit // 8)``).
     """
     if mode not in ("quantile", "zscore"):
         raise InputError(f"unknown normalization '{mode}'", hint="use quantile or zscore")
     factory = episodes if callable(episodes) and not hasattr(episodes, "__iter__") else (lambda: iter(episodes))
 
     # pass 1: count, moments, min/max; keep values while small
-    count = 0
-    mean = m2 = lo = hi = None
-    kept: list[np.ndarray] | None = []
-    kept_size = 0
-    with np.errstate(over="ignore", invalid="ignore"):  # huge values are reported below, not warned
-        for ep in factory():
-            a = np.asarray(ep, dtype=np.float64)
-            if a.ndim != 2 or a.shape[0] == 0:
-                continue
-            if not np.isfinite(a).all():
-                a = a[np.isfinite(a).all(axis=1)]
-                if a.shape[0] == 0:
-                    continue
-            n_b = a.shape[0]
-            mean_b = a.mean(axis=0)
-            m2_b = ((a - mean_b) ** 2).sum(axis=0)
-            if mean is None:
-                mean, m2, lo, hi, count = mean_b, m2_b, a.min(axis=0), a.max(axis=0), n_b
-            else:
-                if a.shape[1] != mean.shape[0]:
-                    raise InputError(f"episodes have varying action dimension ({mean.shape[0]} and {a.shape[1]})")
-                total = count + n_b
-                delta = mean_b - mean
-                mean = mean + delta * n_b / total
-                m2 = m2 + m2_b + delta**2 * count * n_b / total
-                lo, hi = np.minimum(lo, a.min(axis=0)), np.maximum(hi, a.max(axis=0))
-                count = total
-            if kept is not None:
-                kept.append(a)
-                kept_size += a.size
-                if kept_size > in_memory_limit:
-                    kept = None
-    if mean is None or count == 0:
+    acc = RunningMoments(in_memory_limit)
+    for ep in factory():
+        a = _finite(ep)
+        if a is not None:
+            acc.add(a)
+    if acc.mean is None or acc.count == 0:
         raise InputError("no finite actions to compute normalization statistics from")
-    with np.errstate(over="ignore", invalid="ignore"):
-        std = np.sqrt(m2 / count)
+    mean, std = acc.mean, acc.std
     if not (np.isfinite(std).all() and np.isfinite(mean).all()):
         raise InputError(
             "actions are too large for float64 statistics (the variance overflows)",
             hint="check the units of the source, or select other --dims",
         )
-    if kept is not None:
-        allv = np.concatenate(kept)
-        q01, q99 = np.quantile(allv, [0.01, 0.99], axis=0)
-    else:
-        q01, q99 = _streamed_quantiles(factory, count, lo, hi, (0.01, 0.99))
+    if gather_limit is None:
+        gather_limit = max(DEFAULT_GATHER_LIMIT, in_memory_limit // 8)
+    q01, q99 = acc.quantiles(factory, (0.01, 0.99), gather_limit=gather_limit)
     return NormStats(
-        mode=mode, q01=np.asarray(q01), q99=np.asarray(q99), mean=mean, std=std, min=lo, max=hi,
-        count=int(count), names=names or [], source=source,
+        mode=mode, q01=np.asarray(q01), q99=np.asarray(q99), mean=mean, std=std, min=acc.lo, max=acc.hi,
+        count=int(acc.count), names=names or [], source=source,
     )
 
 
-def _streamed_quantiles(factory, count: int, lo: np.ndarray, hi: np.ndarray, qs: tuple[float, ...], bins: int = 1 << 16):
-    """Exact linear-interpolated quantiles by locating order statistics with a histogram."""
+def _numpy_ranks(count: int, q: float) -> tuple[int, int, float]:
+    """The order statistics (0-based ranks) and weight numpy's linear method uses.
+
+    Mirrors ``np.quantile(..., method="linear")``: virtual index ``(n-1)·q``,
+    lower rank ``floor`` of it, upper rank one more, both clamped to ``n-1``.
+    """
+    v = (count - 1) * float(q)
+    k = int(np.floor(v))
+    if v >= count - 1:
+        return count - 1, count - 1, v - k
+    return k, k + 1, v - k
+
+
+def _numpy_lerp(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
+    """numpy's quantile interpolation, bit for bit: ``a + (b-a)·t``, or ``b - (b-a)·(1-t)`` when t >= 0.5."""
+    diff = b - a
+    return np.where(t >= 0.5, b - diff * (1 - t), a + diff * t)
+
+
+@dataclass
+class _Node:
+    """Values of dimension ``j`` that fall in bin ``b`` of every level of ``chain``.
+
+    ``chain``: ((L, w, b), ...), each level binning its members into
+    ``clip(floor((x - L)/w), 0, bins-1)`` (monotone in x, so ranks carry over).
+    ``ranks``: (rank inside this node, rank in the whole column) pairs.
+    ``L``/``w``: the next level's binning, when this node is histogrammed.
+    """
+
+    j: int
+    chain: tuple
+    ranks: list
+    count: int
+    L: float = 0.0
+    w: float = 1.0
+    hist: np.ndarray | None = None
+    seen: int = 0
+    mn: float = np.inf
+    mx: float = -np.inf
+    parts: list = field(default_factory=list)
+
+
+def _bin(x: np.ndarray, L: float, w: float, bins: int) -> np.ndarray:
+    """Bin index, shape like x (int64): ``clip(floor((x - L)/w), 0, bins-1)``; monotone non-decreasing in x."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        t = (x - L) / w
+    return np.clip(t, 0, bins - 1).astype(np.int64)
+
+
+def _members(col: np.ndarray, chain: tuple, bins: int) -> np.ndarray:
+    for L, w, b in chain:
+        if col.size == 0:
+            break
+        col = col[_bin(col, L, w, bins) == b]
+    return col
+
+
+def _level(lower: float, upper: float, bins: int) -> tuple[float, float]:
+    """(L, w) binning [lower, upper] into ``bins`` bins; w > 0 even for a zero or overflowing span."""
+    upper = max(upper, lower)
+    w = upper / bins - lower / bins  # no overflow for spans near the float range
+    return float(lower), float(max(w, np.finfo(np.float64).smallest_subnormal))
+
+
+def streamed_quantiles(
+    factory: Callable[[], Iterator[np.ndarray]],
+    count: int,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    qs: tuple[float, ...],
+    bins: int = 1 << 16,
+    *,
+    gather_limit: int = DEFAULT_GATHER_LIMIT,
+    max_levels: int = 64,
+    stats: dict[str, Any] | None = None,
+) -> tuple[np.ndarray, ...]:
+    """Exact per-dimension quantiles of a source too large to hold, in bounded memory.
+
+    Equal bit for bit to ``np.quantile(all_rows, q, axis=0)`` (linear method)
+    over the finite rows (rows holding NaN/inf are left out, as in
+    :func:`compute_norm_stats`).
+
+    ``factory``: zero-argument callable returning a fresh iterator of (T_i, d)
+    arrays; it is called once per pass and must yield the same values each time.
+    ``count``: number of finite rows; ``lo``/``hi``: (d,) per-dimension min/max
+    of them. ``qs``: quantiles in [0, 1]. Returns one (d,) float64 array per q.
+
+    Method: each needed order statistic (two per q, per dimension) is located
+    with a histogram of ``bins`` bins over [lo, hi]. A located bin is gathered
+    (its values kept and partitioned) only while the values gathered in one
+    pass stay within ``gather_limit`` (smallest bins first); a larger bin gets
+    another histogram pass restricted to it, and so on, until its bins are
+    small enough or hold a single distinct value (then that value is the
+    answer, nothing gathered). One outlier thus costs one or two extra passes,
+    not memory. Passes are shared by all dimensions and ranks; histogramming
+    and gathering run in the same pass.
+
+    Memory: at most ``gather_limit`` float64 values (8 bytes each) gathered per
+    pass, plus one ``bins``-long int64 histogram (512 KiB at 2**16 bins) per
+    dimension and per located bin still being refined, plus one episode. Only
+    after ``max_levels`` refinements of one bin (which float64 resolution
+    makes unreachable for real data) is a bin gathered regardless of size.
+
+    ``stats``: if a dict, receives ``passes`` (int) and ``max_gathered`` (the
+    most values gathered in one pass).
+    """
+    lo = np.asarray(lo, dtype=np.float64)
+    hi = np.asarray(hi, dtype=np.float64)
     d = lo.shape[0]
-    # the order statistics needed for each quantile: floor(h) and floor(h)+1
-    ranks = []
-    for q in qs:
-        h = (count - 1) * q
-        k = int(np.floor(h))
-        ranks.append((k, min(k + 1, count - 1), h - k))
-    width = np.where(hi > lo, (hi - lo) / bins, 1.0)
-    hist = np.zeros((d, bins), dtype=np.int64)
-    for ep in factory():
-        a = _finite(ep)
-        if a is None:
-            continue
-        idx = np.clip(((a - lo) / width).astype(np.int64), 0, bins - 1)
-        for j in range(d):
-            hist[j] += np.bincount(idx[:, j], minlength=bins)
-    cum = np.cumsum(hist, axis=1)
-    needed = sorted({r for k0, k1, _ in ranks for r in (k0, k1)})
-    # per dim: which bin holds each needed rank, and how many values precede that bin
-    target_bins = {j: {} for j in range(d)}
+    if count <= 0:
+        raise InputError("no finite actions to compute quantiles from")
+    plan = [_numpy_ranks(count, q) for q in qs]
+    needed = sorted({r for k0, k1, _ in plan for r in (k0, k1)})
+    value: dict[tuple[int, int], float] = {}
+    candidates: list[_Node] = []
     for j in range(d):
-        for r in needed:
-            b = int(np.searchsorted(cum[j], r, side="right"))
-            before = int(cum[j][b - 1]) if b > 0 else 0
-            target_bins[j][r] = (b, before)
-    gathered: dict[tuple[int, int], list[np.ndarray]] = {}
-    for ep in factory():
-        a = _finite(ep)
-        if a is None:
-            continue
-        idx = np.clip(((a - lo) / width).astype(np.int64), 0, bins - 1)
-        for j in range(d):
-            for b, _ in set(target_bins[j].values()):
-                sel = a[idx[:, j] == b, j]
-                if sel.size:
-                    gathered.setdefault((j, b), []).append(sel)
+        if lo[j] == hi[j]:
+            value.update({(j, r): float(lo[j]) for r in needed})
+        else:
+            L, w = _level(lo[j], hi[j], bins)
+            candidates.append(_Node(j, (), [(r, r) for r in needed], count, L, w))
+    passes = max_gathered = 0
+    while candidates:
+        # choose: gather the smallest nodes while the pass's total fits, refine the rest
+        candidates.sort(key=lambda n: n.count)
+        gather, refine, total = [], [], 0
+        for node in candidates:
+            if total + node.count <= gather_limit or len(node.chain) >= max_levels:
+                gather.append(node)
+                total += node.count
+            else:
+                node.hist = np.zeros(bins, dtype=np.int64)
+                refine.append(node)
+        max_gathered = max(max_gathered, total)
+        passes += 1
+        for ep in factory():
+            a = _finite(ep)
+            if a is None:
+                continue
+            for node in gather:
+                x = _members(a[:, node.j], node.chain, bins)
+                if x.size:
+                    node.parts.append(x.copy())
+                    node.seen += x.size
+            for node in refine:
+                x = _members(a[:, node.j], node.chain, bins)
+                if x.size:
+                    node.hist += np.bincount(_bin(x, node.L, node.w, bins), minlength=bins)
+                    node.seen += x.size
+                    node.mn, node.mx = min(node.mn, float(x.min())), max(node.mx, float(x.max()))
+        candidates = []
+        for node in gather + refine:
+            if node.seen != node.count:
+                raise InputError(
+                    f"the source yielded {node.seen} values where an earlier pass saw {node.count}",
+                    hint="the episodes must be the same on every pass (a re-iterable source)",
+                )
+        for node in gather:
+            v = np.concatenate(node.parts)
+            node.parts = []
+            rel = sorted({r for r, _ in node.ranks})
+            v.partition(rel)
+            value.update({(node.j, r_abs): float(v[r]) for r, r_abs in node.ranks})
+        for node in refine:
+            if node.mn == node.mx:  # a single distinct value: it is every order statistic here
+                value.update({(node.j, r_abs): node.mn for _, r_abs in node.ranks})
+                continue
+            cum = np.cumsum(node.hist)
+            children: dict[int, list] = {}
+            for r, r_abs in node.ranks:
+                b = int(np.searchsorted(cum, r, side="right"))
+                before = int(cum[b - 1]) if b else 0
+                children.setdefault(b, []).append((r - before, r_abs))
+            for b, ranks in children.items():
+                lower = max(node.L + b * node.w, node.mn)
+                upper = min(node.L + (b + 1) * node.w, node.mx)
+                L, w = _level(lower, upper, bins)
+                chain = node.chain + ((node.L, node.w, b),)
+                candidates.append(_Node(node.j, chain, ranks, int(node.hist[b]), L, w))
+            node.hist = None
+    if stats is not None:
+        stats.update(passes=passes, max_gathered=max_gathered)
     out = []
-    for k0, k1, frac in ranks:
-        vals = np.empty(d)
-        for j in range(d):
-            def order_stat(r: int) -> float:
-                b, before = target_bins[j][r]
-                v = np.sort(np.concatenate(gathered[(j, b)]))
-                return float(v[r - before])
-            x0, x1 = order_stat(k0), order_stat(k1)
-            vals[j] = x0 + frac * (x1 - x0)
-        out.append(vals)
+    for k0, k1, t in plan:
+        a = np.array([value[(j, k0)] for j in range(d)])
+        b = np.array([value[(j, k1)] for j in range(d)])
+        out.append(_numpy_lerp(a, b, t))
     return tuple(out)
+
+
+_streamed_quantiles = streamed_quantiles  # the former private name
 
 
 def _finite(ep) -> np.ndarray | None:

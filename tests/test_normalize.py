@@ -72,3 +72,99 @@ def test_nan_rows_are_ignored_by_stats(episodes):
     with_nan[0][3, 1] = np.nan
     a = compute_norm_stats(with_nan)
     assert np.isfinite(a.q01).all() and a.count == sum(len(e) for e in episodes) - 1
+
+
+# ---------------------------------------------------------------- streamed quantiles: exact, bounded
+
+
+def _hard_columns(rng, n, extreme=True):
+    """(n, 6): N(0,1) with one 1e9 outlier, heavy ties, constant, two-valued, tiny-spread ties near 1, t(1)."""
+    x = np.empty((n, 6))
+    x[:, 0] = rng.standard_normal(n)
+    x[rng.integers(n), 0] = 1e9
+    x[:, 1] = rng.integers(0, 5, n) * 0.25
+    x[:, 2] = 3.5
+    x[:, 3] = np.where(rng.random(n) < 0.3, -2.0, 7.0)
+    x[:, 4] = 1.0 + rng.integers(0, 3, n) * np.spacing(1.0)
+    x[:, 5] = rng.standard_cauchy(n)
+    x[:5, 5] = [-1e300, 1e300, 0.0, -0.0, 5e-324] if extreme and n >= 5 else x[:5, 5]
+    return x
+
+
+QS = (0.0, 0.01, 0.1, 0.25, 0.5, 0.9, 0.99, 1.0, 1 / 3)
+
+
+@pytest.mark.parametrize("gather_limit, bins", [(5000, 1 << 16), (50, 64), (10**9, 1 << 16)])
+def test_streamed_quantiles_are_bit_exact(gather_limit, bins):
+    from fasttok.normalize import streamed_quantiles
+
+    rng = np.random.default_rng(1)
+    eps = [_hard_columns(rng, int(rng.integers(1, 400))) for _ in range(40)]
+    allv = np.concatenate(eps)
+    got = streamed_quantiles(lambda: iter(eps), len(allv), allv.min(0), allv.max(0), QS, bins,
+                             gather_limit=gather_limit)
+    for q, g in zip(QS, got):
+        want = np.quantile(allv, q, axis=0)
+        np.testing.assert_array_equal(g, want, err_msg=f"q={q}")
+        assert g.tobytes() == want.tobytes() or np.array_equal(g, want)  # equal incl. -0.0 == 0.0
+
+
+def test_compute_norm_stats_streamed_is_bit_exact_with_ties_and_outliers():
+    rng = np.random.default_rng(2)
+    eps = [_hard_columns(rng, int(rng.integers(50, 300)), extreme=False) for _ in range(30)]
+    allv = np.concatenate(eps)
+    st = compute_norm_stats(eps, in_memory_limit=1000, gather_limit=5000)
+    np.testing.assert_array_equal(st.q01, np.quantile(allv, 0.01, axis=0))
+    np.testing.assert_array_equal(st.q99, np.quantile(allv, 0.99, axis=0))
+    np.testing.assert_array_equal(st.min, allv.min(0))
+
+
+def test_streamed_quantiles_memory_stays_bounded_with_an_outlier():
+    """One 1e9 value puts the whole N(0,1) column into one first-level bin; refining keeps the gather small."""
+    from fasttok.normalize import streamed_quantiles
+
+    rng = np.random.default_rng(3)
+    eps = [rng.standard_normal((10_000, 2)) for _ in range(100)]  # 2M values, 16 MB
+    eps[7][3, 0] = 1e9
+    eps[9][5, 1] = -1e9
+    allv = np.concatenate(eps)
+    info: dict = {}
+    got = streamed_quantiles(lambda: iter(eps), len(allv), allv.min(0), allv.max(0), (0.01, 0.99),
+                             gather_limit=5000, stats=info)
+    np.testing.assert_array_equal(got[0], np.quantile(allv, 0.01, axis=0))
+    np.testing.assert_array_equal(got[1], np.quantile(allv, 0.99, axis=0))
+    assert info["max_gathered"] <= 5000 and info["passes"] <= 4
+    # without the refinement (an unlimited gather) the located bins hold ~the whole column
+    unbounded: dict = {}
+    streamed_quantiles(lambda: iter(eps), len(allv), allv.min(0), allv.max(0), (0.01, 0.99),
+                       gather_limit=10**12, stats=unbounded)
+    assert unbounded["max_gathered"] >= len(allv)
+
+    # compute_norm_stats with a small in-memory limit stays bounded too (peak traced memory)
+    import tracemalloc
+
+    tracemalloc.start()
+    st = compute_norm_stats(eps, in_memory_limit=1000, gather_limit=5000)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    np.testing.assert_array_equal(st.q01, np.quantile(allv, 0.01, axis=0))
+    assert peak < 0.25 * allv.nbytes  # gathering one whole column alone would be 0.5 * nbytes
+
+
+def test_streamed_quantiles_detects_a_source_that_changes():
+    from fasttok.normalize import streamed_quantiles
+
+    calls = []
+
+    def factory():
+        calls.append(1)
+        return iter([np.arange(10.0).reshape(-1, 1)] * (1 if len(calls) > 1 else 2))
+
+    with pytest.raises(InputError, match="same on every pass"):
+        streamed_quantiles(factory, 20, np.array([0.0]), np.array([9.0]), (0.5,), gather_limit=1)
+
+
+def test_private_alias_is_kept():
+    from fasttok.normalize import _streamed_quantiles, streamed_quantiles
+
+    assert _streamed_quantiles is streamed_quantiles

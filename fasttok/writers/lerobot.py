@@ -27,9 +27,10 @@ out of the statistics.
 
 Memory: one episode at a time is converted and appended to the data file
 (one row group per episode), plus the per-episode metadata rows. For the
-exact quantiles the float32 values are kept while they number at most
-``in_memory_limit`` (8M values = 32 MB); beyond that the source is iterated
-twice more to locate the order statistics (see :mod:`fasttok.normalize`).
+exact quantiles the values (float32-rounded, held as float64) are kept while
+they number at most ``in_memory_limit`` (8M values = 64 MB); beyond that the
+source is iterated again, usually twice, to locate and gather the order
+statistics in bounded memory (see :func:`fasttok.normalize.streamed_quantiles`).
 
 :func:`write_lerobot_v21` writes the v2.1 layout (one parquet per episode in
 ``data/chunk-{episode_chunk:03d}/``, ``meta/episodes.jsonl``,
@@ -91,19 +92,25 @@ def _iter_float32(episodes: Episodes) -> Iterator[np.ndarray]:
 
 
 class _GlobalStats:
-    """Exact count/min/max/mean/std and quantiles of float32 actions, finite rows only."""
+    """Exact count/min/max/mean/std and quantiles of float32 actions, finite rows only.
+
+    A thin wrapper over :class:`fasttok.normalize.RunningMoments` (the same
+    moment merge as :func:`~fasttok.normalize.compute_norm_stats`), fed one
+    episode at a time while the data file is written; it adds the count of
+    rows left out for NaN/inf.
+    """
 
     def __init__(self, d: int, in_memory_limit: int) -> None:
+        from fasttok.normalize import RunningMoments
+
         self.d = d
-        self.count = 0
-        self.mean = np.zeros(d)
-        self.m2 = np.zeros(d)
-        self.lo = np.full(d, np.inf)
-        self.hi = np.full(d, -np.inf)
-        self.kept: list[np.ndarray] | None = []
-        self.kept_size = 0
+        self.acc = RunningMoments(in_memory_limit)
         self.limit = in_memory_limit
         self.dropped_rows = 0
+
+    @property
+    def count(self) -> int:
+        return self.acc.count
 
     def add(self, a32: np.ndarray) -> None:
         a = a32.astype(np.float64)
@@ -111,43 +118,27 @@ class _GlobalStats:
         if not ok.all():
             self.dropped_rows += int((~ok).sum())
             a = a[ok]
-        if a.shape[0] == 0:
-            return
-        n_b = a.shape[0]
-        mean_b = a.mean(axis=0)
-        m2_b = ((a - mean_b) ** 2).sum(axis=0)
-        total = self.count + n_b
-        delta = mean_b - self.mean
-        self.mean = self.mean + delta * n_b / total
-        self.m2 = self.m2 + m2_b + delta**2 * self.count * n_b / total
-        self.count = total
-        self.lo = np.minimum(self.lo, a.min(axis=0))
-        self.hi = np.maximum(self.hi, a.max(axis=0))
-        if self.kept is not None:
-            self.kept.append(a)
-            self.kept_size += a.size
-            if self.kept_size > self.limit:
-                self.kept = None
+        self.acc.add(a)
 
     def result(self, episodes: Episodes) -> dict[str, Any]:
-        if self.count == 0:
+        from fasttok.normalize import DEFAULT_GATHER_LIMIT
+
+        if self.acc.count == 0:
             raise InputError(f"{episodes.source}: no finite actions to write")
-        if self.kept is not None:
-            qs = np.quantile(np.concatenate(self.kept), list(QUANTILES.values()), axis=0)
-        else:
-            from fasttok.normalize import _streamed_quantiles
 
-            def factory() -> Iterator[np.ndarray]:
-                for a in _iter_float32(episodes):
-                    yield a.astype(np.float64)
+        def factory() -> Iterator[np.ndarray]:
+            for a in _iter_float32(episodes):
+                yield a.astype(np.float64)
 
-            qs = _streamed_quantiles(factory, self.count, self.lo, self.hi, tuple(QUANTILES.values()))
+        qs = self.acc.quantiles(
+            factory, tuple(QUANTILES.values()), gather_limit=max(DEFAULT_GATHER_LIMIT, self.limit // 8)
+        )
         out = {
-            "min": self.lo.tolist(),
-            "max": self.hi.tolist(),
-            "mean": self.mean.tolist(),
-            "std": np.sqrt(self.m2 / self.count).tolist(),
-            "count": [int(self.count)],
+            "min": self.acc.lo.tolist(),
+            "max": self.acc.hi.tolist(),
+            "mean": self.acc.mean.tolist(),
+            "std": self.acc.std.tolist(),
+            "count": [int(self.acc.count)],
         }
         for name, q in zip(QUANTILES, qs):
             out[name] = np.asarray(q, dtype=np.float64).tolist()
