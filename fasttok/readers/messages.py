@@ -767,7 +767,9 @@ def episodes_from_arrays(
     est, index = analyze(stamps, gap_factor=options.gap_factor, source=stamp_label)
     warnings += est.warnings
     if len(index) != len(values) or np.any(index[:-1] > index[1:]):
-        values = values[index]
+        from fasttok.readers.spool import take_rows
+
+        values = take_rows(values, index)  # block by block for a memmap: no full copy in RAM
     names = list(extractor.names)
     dims: list[int] | None = None
     if options.dims is not None:

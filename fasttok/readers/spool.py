@@ -69,3 +69,26 @@ class Spool:
         finally:
             os.unlink(self._path)  # the mapping keeps the data until the array is released
             self._file = None
+
+
+def take_rows(values: np.ndarray, index: np.ndarray, *, block_rows: int = 1 << 16,
+              spill_bytes: int | None = None) -> np.ndarray:
+    """``values[index]`` (rows gathered in ``index`` order) in bounded memory.
+
+    ``values``: (n, *row) array, possibly a ``np.memmap``; ``index``: (m,)
+    integer row numbers. A small in-memory ``values`` is fancy-indexed at once.
+    A memmap, or a result larger than ``spill_bytes`` (default
+    :data:`DEFAULT_SPILL_BYTES`, read at call time), is gathered ``block_rows``
+    rows at a time into a :class:`Spool`, so at most one block of rows (plus
+    the spool's in-memory limit) is held in RAM; the result is then itself a
+    memmap once it spills. Returns an (m, *row) array of ``values.dtype``.
+    """
+    limit = DEFAULT_SPILL_BYTES if spill_bytes is None else spill_bytes
+    index = np.asarray(index)
+    row_bytes = max(1, int(np.prod(values.shape[1:], dtype=np.int64)) * values.dtype.itemsize)
+    if not isinstance(values, np.memmap) and len(index) * row_bytes <= limit:
+        return values[index]
+    out = Spool(values.shape[1:], values.dtype, limit)
+    for a in range(0, len(index), block_rows):
+        out.append(values[index[a : a + block_rows]])
+    return out.finish()
