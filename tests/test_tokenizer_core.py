@@ -59,7 +59,10 @@ def test_decode_flags_crafted_bad_sequences(fast_plus):
     assert res.valid.tolist() == [True] + [False] * (len(seqs) - 1)
     assert (res.actions[1:] == 0).all()  # documented fallback: zeros
     assert all(r is not None for r in res.reasons[1:])
-    assert "U+FFFD" in res.reasons[4] or "expected" in res.reasons[4]
+    assert "expected 24" in res.reasons[1] and "expected 24" in res.reasons[4]  # wrong lengths
+    if last_cv == 1:  # the partial character replaces one whole character: right length, but U+FFFD
+        assert "U+FFFD" in res.reasons[3]
+        assert "outside the tokenizer's range" in res.reasons[5]
 
 
 def test_decode_needs_shape(fast_plus):
