@@ -345,3 +345,30 @@ def test_choose_topic_probes_candidates_only():
         choose_topic(topics, first, ReadOptions(topic="/broken/cmd"), "log")
     with pytest.raises(SourceError, match="holds no steps"):
         choose_topic([("/a", "std_msgs/msg/Float64MultiArray", 0)], first, ReadOptions(), "log")
+
+
+def test_out_of_order_topic_is_reordered_into_a_spool_when_spilled(tmp_path: Path, monkeypatch):
+    """Sorting a spilled (memory-mapped) topic gathers it block by block into a new spool, not into RAM."""
+    rng = np.random.default_rng(5)
+    n = 400
+    order = np.arange(n)
+    for i in range(0, n - 1, 7):  # local swaps: non-monotonic file order
+        order[i], order[i + 1] = order[i + 1], order[i]
+    msgs = [LogMessage("/action", "std_msgs/msg/Float64MultiArray", T0 + int(i) * 20_000_000,
+                       {"data": [float(i), float(rng.normal())]}) for i in order]
+    for i in (10, 200, 201):  # duplicated stamps
+        msgs.append(LogMessage("/action", "std_msgs/msg/Float64MultiArray", T0 + i * 20_000_000,
+                               {"data": [float(i), 0.0]}))
+    path = write_mcap_json(tmp_path / "unordered.mcap", msgs)
+    ref_eps = open_source(path)
+    ref = [e.copy() for e in ref_eps]
+    assert ref_eps.metadata["rate"]["n_nonmonotonic"] > 0 and ref_eps.metadata["rate"]["n_duplicates"] == 3
+    assert not any(isinstance(e, np.memmap) for e in ref)
+
+    monkeypatch.setattr("fasttok.readers.spool.DEFAULT_SPILL_BYTES", 256)
+    got = list(open_source(path))
+    assert len(got) == len(ref)
+    for a, b in zip(ref, got):
+        assert isinstance(b, np.memmap) or isinstance(b.base, np.memmap)
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(np.concatenate(got)[:, 0], np.arange(n, dtype=float))

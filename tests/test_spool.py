@@ -32,3 +32,24 @@ def test_reader_results_identical_when_spilled(monkeypatch):
     assert any(isinstance(e.base, np.memmap) or isinstance(e, np.memmap) for e in got)
     for a, b in zip(ref, got):
         np.testing.assert_array_equal(a, b)
+
+
+def test_take_rows_in_blocks_matches_fancy_indexing(tmp_path):
+    from fasttok.readers.spool import take_rows
+
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(103, 3))
+    index = np.concatenate([rng.permutation(103), [5, 5, 0]])
+    small = take_rows(a, index)  # small in-memory source: plain fancy indexing
+    assert not isinstance(small, np.memmap)
+    np.testing.assert_array_equal(small, a[index])
+    path = tmp_path / "a.bin"
+    a.tofile(path)
+    mm = np.memmap(path, dtype=np.float64, mode="r", shape=a.shape)
+    for spill in (64, 1 << 30):
+        got = take_rows(mm, index, block_rows=7, spill_bytes=spill)
+        np.testing.assert_array_equal(got, a[index])
+        assert isinstance(got, np.memmap) == (spill == 64)
+    # an in-memory source whose result exceeds the limit is spooled too
+    assert isinstance(take_rows(a, index, block_rows=10, spill_bytes=64), np.memmap)
+    assert take_rows(mm, index[:0]).shape == (0, 3)
