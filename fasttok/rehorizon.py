@@ -8,6 +8,7 @@ change. ``--retrain`` refits the merges on the new horizon's chunks instead.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 from fasttok.episodes import Episodes
 from fasttok.horizon import seconds_to_steps
@@ -52,14 +53,18 @@ def compare_horizons(
     norm: NormStats,
     normalization: str,
     stride: int = 1,
+    on_episode: Callable[[int], None] | None = None,
 ) -> HorizonComparison:
-    """``tokenizers``: (label, tokenizer, horizon_steps, horizon_text) per column."""
+    """``tokenizers``: (label, tokenizer, horizon_steps, horizon_text) per column.
+
+    ``on_episode(n_steps)`` is called after each episode of each column (progress bars).
+    """
     labels, results, warnings = [], [], []
     for label, tok, steps, text in tokenizers:
         res = token_stats(
             tok, episodes, steps, norm=norm, normalization=normalization, stride=stride,
             source=episodes.source, horizon=text, fps=episodes.fps, fps_source=episodes.fps_source,
-            dim_names=episodes.dim_names,
+            dim_names=episodes.dim_names, on_episode=on_episode,
         )
         if res.n_chunks < TOO_FEW_CHUNKS:
             warnings.append(

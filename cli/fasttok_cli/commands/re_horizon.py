@@ -111,7 +111,11 @@ def register(app: typer.Typer) -> None:
                 )
                 columns.append((f"retrained: {new_steps} steps", retrained, new_steps, horizon))
                 new_tok = retrained
-            comparison = compare_horizons(columns, eval_eps, norm, normalization, stride=stride)
+            with console.progress() as bar:
+                total = eval_eps.count() * len(columns)
+                job = bar.add_task("measuring", total=total)
+                comparison = compare_horizons(columns, eval_eps, norm, normalization, stride=stride,
+                                              on_episode=lambda _n: bar.advance(job))
             for w in comparison.warnings:
                 console.warn(w)
             report["old_horizon"] = old_text
