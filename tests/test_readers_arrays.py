@@ -199,3 +199,57 @@ def test_nonfinite_warning_says_chunks_are_dropped(tmp_path):
     np.savez(tmp_path / "n.npz", first=a)
     (warning,) = open_source(tmp_path / "n.npz").warnings
     assert "stats/train drop the chunks" in warning and "rows" not in warning
+
+
+def test_npz_actions_are_decompressed_once_when_small(tmp_path, monkeypatch):
+    import fasttok.readers.arrays as arrays
+
+    eps = _eps(n=5, d=3, seed=4)
+    path = tmp_path / "cache.npz"
+    np.savez_compressed(path, actions=np.concatenate(eps), episode_ends=np.cumsum([len(a) for a in eps]))
+    loads = []
+    real = arrays._load_npz_value
+    monkeypatch.setattr(arrays, "_load_npz_value", lambda p, k: loads.append(k) or real(p, k))
+
+    got = open_source(path)  # opening validates: one pass
+    for _ in range(3):  # e.g. stats passes, then windowing
+        for a, b in zip(eps, got, strict=True):
+            np.testing.assert_array_equal(a, b)
+    assert loads.count("actions") == 1
+    assert not next(iter(got)).flags.writeable  # the cached array is shared, so read-only
+
+    # above the cache size the array is re-read on every pass (bounded memory)
+    monkeypatch.setattr(arrays, "NPZ_CACHE_BYTES", 64)
+    loads.clear()
+    big = open_source(path)
+    for _ in range(3):
+        for a, b in zip(eps, big, strict=True):
+            np.testing.assert_array_equal(a, b)
+    assert loads.count("actions") == 4
+
+
+def test_npz_per_episode_with_string_tasks_and_scalars(tmp_path):
+    eps = _eps(n=3)
+    path = tmp_path / "tasks.npz"
+    np.savez(path, **{f"ep{i}": a for i, a in enumerate(eps)}, tasks=np.array(["pick", "place", "push"]),
+             robot=np.array("arm"), seed=np.int64(7), fps=np.float64(10))
+    got = open_source(path)
+    assert got.metadata["episode_ids"] == ["ep0", "ep1", "ep2"] and got.fps == 10.0
+    assert got.metadata["tasks"] == {"ep0": "pick", "ep1": "place", "ep2": "push"}
+    assert got.metadata["npz_extra_arrays"] == ["robot", "seed", "tasks"]
+    for a, b in zip(eps, got, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+    one = tmp_path / "one_task.npz"
+    np.savez(one, ep0=eps[0], ep1=eps[1], task=np.array("wipe"))
+    assert open_source(one).metadata["tasks"] == {"ep0": "wipe", "ep1": "wipe"}
+
+    odd = tmp_path / "odd.npz"
+    np.savez(odd, ep0=eps[0], ep1=eps[1], tasks=np.array(["a", "b", "c"]))
+    got = open_source(odd)
+    assert "tasks" not in got.metadata and any("not used as tasks" in w for w in got.warnings)
+
+    # the per-episode tasks reach a LeRobot export
+    from fasttok.writers.lerobot import _episode_tasks
+
+    assert [t for t, _ in zip(_episode_tasks(open_source(path), None), range(3))] == ["pick", "place", "push"]

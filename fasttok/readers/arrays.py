@@ -13,7 +13,17 @@ Layouts
     episode, taken in natural key order (``episode_2`` before ``episode_10``).
     ``actions`` without ``episode_ends`` is one episode; ``--key NAME`` picks
     another array in place of ``actions``. Optional: a scalar ``fps`` (Hz)
-    and ``dim_names`` (d strings).
+    and ``dim_names`` (d strings). Other non-numeric arrays and 0-d scalars
+    are metadata, not episodes: a string ``tasks`` (or ``task``) array with
+    one entry per episode (or a single one for all) becomes
+    ``metadata["tasks"]`` (episode id -> text); the names of all such arrays
+    are listed in ``metadata["npz_extra_arrays"]``.
+
+    The ``actions`` array is decompressed once and cached in the episodes'
+    factory when it takes at most :data:`NPZ_CACHE_BYTES` (256 MiB) as
+    float64, so validation, the quantile passes and windowing do not
+    decompress it again; a larger one is re-read on every pass (bounded
+    memory rather than speed).
 ``.npy``
     a single (T, d) episode.
 ``.parquet`` (a file, or a directory of them that is not a LeRobot dataset)
@@ -47,6 +57,8 @@ from fasttok.readers import ReaderSpec, ReadOptions, register
 
 NPZ_RESERVED = {"fps", "dim_names", "episode_ends", "actions", "action"}
 DEFAULT_KEYS = ("action",)
+NPZ_CACHE_BYTES = 256 << 20  # cache a decompressed .npz actions array up to this size (float64 bytes)
+NPZ_TASK_KEYS = ("tasks", "task")
 
 
 # ---------------------------------------------------------------- helpers
@@ -210,6 +222,45 @@ def _npz_names(path: Path, headers: dict, d: int) -> list[str] | None:
     return names
 
 
+def _is_numeric(dtype: np.dtype) -> bool:
+    return bool(np.issubdtype(dtype, np.number) or dtype == np.bool_)
+
+
+def _cached_loader(path: Path, key: str, shape: tuple[int, ...]):
+    """A zero-argument loader of ``key`` as float64 that keeps the array when it is at most NPZ_CACHE_BYTES.
+
+    The cached array is read-only (it is shared by every pass); a larger one
+    is decompressed again on each call.
+    """
+    cache: list[np.ndarray] = []
+    small = int(np.prod(shape, dtype=np.int64)) * 8 <= NPZ_CACHE_BYTES
+
+    def load() -> np.ndarray:
+        if cache:
+            return cache[0]
+        a = _load_npz_value(path, key).astype(np.float64, copy=False)
+        if small:
+            a.setflags(write=False)
+            cache.append(a)
+        return a
+
+    return load
+
+
+def _npz_tasks(path: Path, headers: dict, labels: list) -> tuple[dict | None, list[str]]:
+    """Task text per episode id from a string ``tasks``/``task`` array, and warnings."""
+    for key in NPZ_TASK_KEYS:
+        if key not in headers or headers[key][1].kind not in "US":
+            continue
+        texts = [str(x) for x in _load_npz_value(path, key).reshape(-1)]
+        if len(texts) == len(labels):
+            return dict(zip(labels, texts)), []
+        if len(texts) == 1:
+            return {label: texts[0] for label in labels}, []
+        return None, [f"{path}: '{key}' holds {len(texts)} string(s) for {len(labels)} episode(s); not used as tasks"]
+    return None, []
+
+
 def _open_npz(path: Path, options: ReadOptions) -> Episodes:
     headers = _npz_headers(path)
     keys = tuple(options.keys) if options.keys else DEFAULT_KEYS
@@ -243,9 +294,10 @@ def _open_npz(path: Path, options: ReadOptions) -> Episodes:
                 hint="episode_ends = np.cumsum(lengths)",
             )
         starts = np.concatenate([[0], ends[:-1]])
+        load = _cached_loader(path, actions_key, shape)
 
         def factory() -> Iterator[np.ndarray]:
-            data = _load_npz_value(path, actions_key).astype(np.float64, copy=False)
+            data = load()
             for s, e in zip(starts, ends):
                 a = data[s:e]
                 yield a if idx is None else a[:, idx]
@@ -262,12 +314,14 @@ def _open_npz(path: Path, options: ReadOptions) -> Episodes:
             )
         d = shape[1]
         lengths, labels = [shape[0]], [actions_key]
+        load = _cached_loader(path, actions_key, shape)
 
         def factory() -> Iterator[np.ndarray]:
-            a = _load_npz_value(path, actions_key).astype(np.float64, copy=False)
+            a = load()
             yield a if idx is None else a[:, idx]
     else:
-        ep_keys = sorted((k for k in headers if k not in NPZ_RESERVED), key=natural_key)
+        extra = [k for k in headers if k not in NPZ_RESERVED and (not _is_numeric(headers[k][1]) or headers[k][0] == ())]
+        ep_keys = sorted((k for k in headers if k not in NPZ_RESERVED and k not in extra), key=natural_key)
         if not ep_keys:
             raise SourceError(f"{path}: no episode arrays found", hint="store actions + episode_ends, or one (T, d) array per episode")
         dims_seen: dict[int, str] = {}
@@ -278,8 +332,6 @@ def _open_npz(path: Path, options: ReadOptions) -> Episodes:
                     f"{path}: '{k}' has shape {shape}, expected (T, d) per episode",
                     hint="store each episode as a 2-D array (a[:, None] for one dimension)",
                 )
-            if not (np.issubdtype(dtype, np.number) or dtype == np.bool_):
-                raise SourceError(f"{path}: '{k}' holds {dtype}, not numbers")
             dims_seen.setdefault(shape[1], k)
         if len(dims_seen) > 1:
             detail = ", ".join(f"{k}: d={d}" for d, k in dims_seen.items())
@@ -301,6 +353,13 @@ def _open_npz(path: Path, options: ReadOptions) -> Episodes:
     counts: dict[Any, int] = {}
     for label, a in zip(labels, factory()):
         _check_finite(a, label, options.strict, str(path), counts)
+    metadata: dict[str, Any] = {"episode_ids": list(labels)}
+    extra_arrays = sorted(k for k in headers if k not in NPZ_RESERVED and k not in labels and k != actions_key)
+    if extra_arrays:
+        metadata["npz_extra_arrays"] = extra_arrays
+    tasks, task_warnings = _npz_tasks(path, headers, list(labels))
+    if tasks is not None:
+        metadata["tasks"] = tasks
     ep = Episodes(
         source=str(path),
         fps=fps,
@@ -310,8 +369,9 @@ def _open_npz(path: Path, options: ReadOptions) -> Episodes:
         n_episodes=len(lengths),
         n_steps=int(sum(lengths)),
         format="npz",
-        metadata={"episode_ids": list(labels)},
+        metadata=metadata,
     )
+    ep.warnings.extend(task_warnings)
     return _finish(ep, counts)
 
 
