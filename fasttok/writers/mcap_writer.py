@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Callable, Iterable
 
 import numpy as np
 
@@ -78,28 +78,49 @@ def write_mcap_ros2(
     Header stamps are whatever the messages' ``header.stamp`` fields say; the
     log time is ``LogMessage.log_ns``.
     """
-    from mcap.writer import Writer
-
     if schema_encoding not in ("ros2msg", "ros2idl"):
         raise ValueError(f"schema_encoding must be ros2msg or ros2idl, got {schema_encoding!r}")
     ts = typestore(ros1=False)
+
+    def schema(msgtype: str) -> bytes:
+        text = ts.generate_msgdef(msgtype, ros_version=2)[0] if schema_encoding == "ros2msg" else idl_text(ts, msgtype)
+        return text.encode()
+
+    def encode(m: LogMessage) -> bytes:
+        return bytes(ts.serialize_cdr(to_ros(ts, m.msgtype, m.data), m.msgtype))
+
+    return _write_mcap(path, messages, profile="ros2", schema_encoding=schema_encoding, schema=schema,
+                       message_encoding="cdr", encode=encode, chunk_size=chunk_size)
+
+
+def _write_mcap(
+    path: str | Path,
+    messages: Iterable[LogMessage],
+    *,
+    profile: str,
+    schema_encoding: str,
+    schema: Callable[[str], bytes],
+    message_encoding: str,
+    encode: Callable[[LogMessage], bytes],
+    chunk_size: int,
+) -> Path:
+    """The MCAP writing loop: one schema per message type, one channel per topic, log time = publish time."""
+    from mcap.writer import Writer
+
     path = Path(path)
     channels: dict[str, int] = {}
     schemas: dict[str, int] = {}
     with open(path, "wb") as fh:
         w = Writer(fh, chunk_size=chunk_size)
-        w.start(profile="ros2", library="fasttok")
+        w.start(profile=profile, library="fasttok")
         for m in messages:
             cid = channels.get(m.topic)
             if cid is None:
                 sid = schemas.get(m.msgtype)
                 if sid is None:
-                    text = ts.generate_msgdef(m.msgtype, ros_version=2)[0] if schema_encoding == "ros2msg" \
-                        else idl_text(ts, m.msgtype)
-                    sid = schemas[m.msgtype] = w.register_schema(m.msgtype, schema_encoding, text.encode())
-                cid = channels[m.topic] = w.register_channel(m.topic, "cdr", sid)
-            data = bytes(ts.serialize_cdr(to_ros(ts, m.msgtype, m.data), m.msgtype))
-            w.add_message(cid, log_time=int(m.log_ns), data=data, publish_time=int(m.log_ns))
+                    sid = schemas[m.msgtype] = w.register_schema(m.msgtype, schema_encoding, schema(m.msgtype))
+                cid = channels[m.topic] = w.register_channel(m.topic, message_encoding, sid)
+            w.add_message(cid, log_time=int(m.log_ns), data=encode(m), publish_time=int(m.log_ns))
         w.finish()
     return path
 
@@ -121,26 +142,11 @@ def write_mcap_json(path: str | Path, messages: Iterable[LogMessage], *, chunk_s
 
     NaN/inf are written as the JSON extensions ``NaN``/``Infinity`` (Python's json reads them).
     """
-    from mcap.writer import Writer
-
-    path = Path(path)
-    channels: dict[str, int] = {}
-    schemas: dict[str, int] = {}
-    with open(path, "wb") as fh:
-        w = Writer(fh, chunk_size=chunk_size)
-        w.start(profile="", library="fasttok")
-        for m in messages:
-            cid = channels.get(m.topic)
-            if cid is None:
-                sid = schemas.get(m.msgtype)
-                if sid is None:
-                    schema = json.dumps({"title": m.msgtype, "type": "object"}).encode()
-                    sid = schemas[m.msgtype] = w.register_schema(m.msgtype, "jsonschema", schema)
-                cid = channels[m.topic] = w.register_channel(m.topic, "json", sid)
-            w.add_message(cid, log_time=int(m.log_ns), data=json.dumps(_jsonable(m.data)).encode(),
-                          publish_time=int(m.log_ns))
-        w.finish()
-    return path
+    return _write_mcap(
+        path, messages, profile="", schema_encoding="jsonschema",
+        schema=lambda msgtype: json.dumps({"title": msgtype, "type": "object"}).encode(),
+        message_encoding="json", encode=lambda m: json.dumps(_jsonable(m.data)).encode(), chunk_size=chunk_size,
+    )
 
 
 # protobuf ------------------------------------------------------------------------------------
