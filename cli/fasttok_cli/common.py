@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import typer
 from rich.table import Table
 
 from fasttok.errors import InputError
@@ -14,6 +15,15 @@ from fasttok.tokenizer import FastTokenizer
 TOKENIZER_HELP = "Tokenizer: 'fast-plus' (bundled FAST+) or a directory with tokenizer.json + processor_config.json."
 HORIZON_HELP = "Chunk length: 400ms, 0.4s, 6steps or a bare integer (steps). Seconds need the rate (--fps or the source's)."
 FPS_HELP = "Control rate in Hz (overrides what the source records)."
+
+
+# Source options shared by the commands that read episodes (one definition, one help text).
+KEY_OPTION = typer.Option("action", "--key", help="Feature(s)/column(s) to read; comma-separated to concatenate.")
+DIMS_OPTION = typer.Option(None, "--dims", help="Dimensions to keep after concatenation, e.g. 0:7,8.")
+TOPIC_OPTION = typer.Option(None, "--topic", help="Log topic (MCAP/bags); default: auto-detected from a ranking.")
+FIELD_OPTION = typer.Option(None, "--field", help="Message field path, e.g. points[0].velocities.")
+GAP_FACTOR_OPTION = typer.Option(5.0, "--gap-factor", help="Logs: split episodes at time gaps above this × the median period.")
+STRICT_OPTION = typer.Option(False, "--strict", help="Refuse NaN/inf actions instead of dropping the chunks that hold them.")
 
 
 def load_tokenizer(name: str) -> FastTokenizer:

@@ -11,6 +11,7 @@ from rich.markup import escape
 from fasttok.artifacts import ensure_replaceable
 from fasttok.constraints.tables import CONSTRAINTS_DIR
 from fasttok_cli import console
+from fasttok_cli.common import KEY_OPTION, DIMS_OPTION, TOPIC_OPTION, FIELD_OPTION
 
 _HELP = """Build constraint tables so every decode ends within B tokens with a valid chunk.
 
@@ -61,10 +62,10 @@ def register(app: typer.Typer) -> None:
         coverage: Optional[Path] = typer.Option(
             None, "--coverage", help="Data source: report the share of real chunks encoded in ≤ B tokens."
         ),
-        key: str = typer.Option("action", "--key", help="Feature/column name(s) in the source, comma-separated."),
-        dims: Optional[str] = typer.Option(None, "--dims", help="Dimensions to keep, e.g. 0:7,8."),
-        topic: Optional[str] = typer.Option(None, "--topic", help="Message topic (logs)."),
-        field: Optional[str] = typer.Option(None, "--field", help="Message field path (logs)."),
+        key: str = KEY_OPTION,
+        dims: Optional[str] = DIMS_OPTION,
+        topic: Optional[str] = TOPIC_OPTION,
+        field: Optional[str] = FIELD_OPTION,
         stride: int = typer.Option(1, "--stride", help="Window stride for coverage chunks (steps)."),
         control_period: Optional[str] = typer.Option(
             None, "--control-period", help="Control period Δt, e.g. 66.7ms (default 1/fps)."

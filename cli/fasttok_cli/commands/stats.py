@@ -12,7 +12,7 @@ from fasttok.horizon import parse_horizon_list
 from fasttok.normalize import NormStats, compute_norm_stats
 from fasttok.stats import token_stats
 from fasttok_cli import console
-from fasttok_cli.common import FPS_HELP, TOKENIZER_HELP, load_tokenizer, stats_table
+from fasttok_cli.common import FPS_HELP, TOKENIZER_HELP, load_tokenizer, stats_table, KEY_OPTION, DIMS_OPTION, TOPIC_OPTION, FIELD_OPTION, GAP_FACTOR_OPTION, STRICT_OPTION
 
 NORM_HELP = (
     "Normalization: auto (the tokenizer's norm_stats.json if it has one, else exact quantiles of SOURCE), "
@@ -54,12 +54,12 @@ def register(app: typer.Typer) -> None:
         stride: int = typer.Option(1, "--stride", help="Steps between consecutive windows (1: every full window)."),
         norm_stats: str = typer.Option("auto", "--norm-stats", help=NORM_HELP),
         fps: Optional[float] = typer.Option(None, "--fps", help=FPS_HELP),
-        key: str = typer.Option("action", "--key", help="Feature(s) to read; comma-separated to concatenate."),
-        dims: Optional[str] = typer.Option(None, "--dims", help="Dimensions to keep, e.g. 0:7,8."),
-        topic: Optional[str] = typer.Option(None, "--topic", help="Log topic (MCAP/bags); default: auto-detected."),
-        field: Optional[str] = typer.Option(None, "--field", help="Message field path, e.g. points[0].velocities."),
-        gap_factor: float = typer.Option(5.0, "--gap-factor", help="Logs: split episodes at time gaps above this × the median period."),
-        strict: bool = typer.Option(False, "--strict", help="Refuse NaN/inf actions instead of dropping the affected chunks."),
+        key: str = KEY_OPTION,
+        dims: Optional[str] = DIMS_OPTION,
+        topic: Optional[str] = TOPIC_OPTION,
+        field: Optional[str] = FIELD_OPTION,
+        gap_factor: float = GAP_FACTOR_OPTION,
+        strict: bool = STRICT_OPTION,
         budget: Optional[int] = typer.Option(None, "--B", help="Mark this token budget on the plot and report its coverage."),
         robot_units: bool = typer.Option(False, "--robot-units", help="Also report MSE per dim in robot units."),
         plot: Optional[Path] = typer.Option(None, "--plot", help="Write a PNG histogram of token lengths (p99 and B marked)."),

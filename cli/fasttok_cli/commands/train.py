@@ -12,7 +12,7 @@ from fasttok.errors import InputError
 from fasttok.tokenizer import TOKENIZER_DIR
 from fasttok.fitting import train_tokenizer
 from fasttok_cli import console
-from fasttok_cli.common import FPS_HELP, HORIZON_HELP, resolve_steps, stats_table
+from fasttok_cli.common import FPS_HELP, HORIZON_HELP, resolve_steps, stats_table, KEY_OPTION, DIMS_OPTION, TOPIC_OPTION, FIELD_OPTION, GAP_FACTOR_OPTION, STRICT_OPTION
 
 
 def register(app: typer.Typer) -> None:
@@ -40,12 +40,12 @@ def register(app: typer.Typer) -> None:
         min_frequency: int = typer.Option(2, "--min-frequency", help="BPE merges need at least this many occurrences."),
         max_train_chunks: int = typer.Option(200_000, "--max-train-chunks", help="Subsample (seeded) to at most this many chunks."),
         fps: Optional[float] = typer.Option(None, "--fps", help=FPS_HELP),
-        key: str = typer.Option("action", "--key", help="Feature(s) to read, comma-separated to concatenate."),
-        dims: Optional[str] = typer.Option(None, "--dims", help="Dimensions to keep, e.g. 0:7,8."),
-        topic: Optional[str] = typer.Option(None, "--topic", help="Log topic (MCAP/bags); default: auto-detected."),
-        field: Optional[str] = typer.Option(None, "--field", help="Message field path, e.g. points[0].velocities."),
-        gap_factor: float = typer.Option(5.0, "--gap-factor", help="Logs: split episodes at time gaps above this × the median period."),
-        strict: bool = typer.Option(False, "--strict", help="Refuse NaN/inf actions instead of dropping affected chunks."),
+        key: str = KEY_OPTION,
+        dims: Optional[str] = DIMS_OPTION,
+        topic: Optional[str] = TOPIC_OPTION,
+        field: Optional[str] = FIELD_OPTION,
+        gap_factor: float = GAP_FACTOR_OPTION,
+        strict: bool = STRICT_OPTION,
         json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
     ) -> None:
         """Fit normalization stats and a FAST tokenizer on episodes.
