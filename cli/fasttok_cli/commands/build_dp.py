@@ -11,7 +11,12 @@ from rich.markup import escape
 from fasttok.artifacts import ensure_replaceable
 from fasttok.constraints.tables import CONSTRAINTS_DIR
 from fasttok_cli import console
-from fasttok_cli.common import KEY_OPTION, DIMS_OPTION, TOPIC_OPTION, FIELD_OPTION
+from fasttok_cli.common import (
+    DIMS_OPTION,
+    FIELD_OPTION,
+    KEY_OPTION,
+    TOPIC_OPTION,
+)
 
 _HELP = """Build constraint tables so every decode ends within B tokens with a valid chunk.
 

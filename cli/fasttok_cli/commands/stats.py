@@ -12,7 +12,18 @@ from fasttok.horizon import parse_horizon_list
 from fasttok.normalize import NormStats, compute_norm_stats
 from fasttok.stats import token_stats
 from fasttok_cli import console
-from fasttok_cli.common import FPS_HELP, TOKENIZER_HELP, load_tokenizer, stats_table, KEY_OPTION, DIMS_OPTION, TOPIC_OPTION, FIELD_OPTION, GAP_FACTOR_OPTION, STRICT_OPTION
+from fasttok_cli.common import (
+    DIMS_OPTION,
+    FIELD_OPTION,
+    FPS_HELP,
+    GAP_FACTOR_OPTION,
+    KEY_OPTION,
+    STRICT_OPTION,
+    TOKENIZER_HELP,
+    TOPIC_OPTION,
+    load_tokenizer,
+    stats_table,
+)
 
 NORM_HELP = (
     "Normalization: auto (the tokenizer's norm_stats.json if it has one, else exact quantiles of SOURCE), "

@@ -12,7 +12,18 @@ from fasttok.errors import InputError
 from fasttok.tokenizer import TOKENIZER_DIR
 from fasttok.fitting import train_tokenizer
 from fasttok_cli import console
-from fasttok_cli.common import FPS_HELP, HORIZON_HELP, resolve_steps, stats_table, KEY_OPTION, DIMS_OPTION, TOPIC_OPTION, FIELD_OPTION, GAP_FACTOR_OPTION, STRICT_OPTION
+from fasttok_cli.common import (
+    DIMS_OPTION,
+    FIELD_OPTION,
+    FPS_HELP,
+    GAP_FACTOR_OPTION,
+    HORIZON_HELP,
+    KEY_OPTION,
+    STRICT_OPTION,
+    TOPIC_OPTION,
+    resolve_steps,
+    stats_table,
+)
 
 
 def register(app: typer.Typer) -> None:
