@@ -252,3 +252,18 @@ def test_stats_numbers_match_an_independent_computation(run_cli, tmp_path):
 def test_quiet_and_verbose_flags_work_after_the_subcommand(run_cli):
     code, out, err = run_cli("stats", LEROBOT_V3, "--horizon", "8steps", "--json", "-q")
     assert code == 0 and json.loads(out)["n_chunks"] > 0 and "source:" not in err
+
+
+def test_stats_robot_units_mse(run_cli):
+    code, out, err = run_cli("stats", LEROBOT_V3, "--horizon", "8steps", "--robot-units", "--json")
+    assert code == 0, err
+    r = json.loads(out)
+    robot = np.array(r["mse_robot_units"])
+    # the quantile map is affine per dim: robot-unit MSE = normalized MSE × ((q99 − q01 + 1e-6) / 2)²
+    from fasttok.normalize import compute_norm_stats
+    from fasttok.readers import open_source
+
+    st = compute_norm_stats(open_source(LEROBOT_V3))
+    scale2 = ((st.q99 - st.q01 + 1e-6) / 2) ** 2
+    nonconst = st.q99 > st.q01
+    np.testing.assert_allclose(robot[nonconst], np.array(r["mse_per_dim"])[nonconst] * scale2[nonconst], rtol=1e-6)

@@ -202,3 +202,17 @@ def test_min_coefficient_of_zero_is_kept(tmp_path):
     assert letters.coef_range(8) == data.coef_range(8) == (0, data.max_token)
     reloaded = FastTokenizer.load(letters.save(tmp_path / "t"))
     assert reloaded.coef_range(8) == (0, data.max_token)
+
+
+def test_load_never_executes_code_in_the_directory(tmp_path):
+    import shutil
+
+    d = tmp_path / "tok"
+    shutil.copytree(FastTokenizer.load("fast-plus").path, d)
+    marker = tmp_path / "executed"
+    (d / "processing_action_tokenizer.py").write_text(f"open({str(marker)!r}, 'w').write('pwned')\n")
+    cfg = json.loads((d / "processor_config.json").read_text())
+    assert "auto_map" in cfg  # FAST+ advertises its remote code; we ignore it
+    tok = FastTokenizer.load(d)
+    tok.encode(np.zeros((1, 6, 2)))
+    assert not marker.exists()
