@@ -70,6 +70,21 @@ def iter_chunk_batches(
         yield np.ascontiguousarray(np.concatenate(pending))
 
 
+def batched(windows: Iterable[np.ndarray], batch_chunks: int = 65536) -> Iterator[np.ndarray]:
+    """Concatenate a stream of (n_i, H, d) window arrays into contiguous batches of ≥ ``batch_chunks`` (last: rest)."""
+    pending: list[np.ndarray] = []
+    count = 0
+    for w in windows:
+        if len(w):
+            pending.append(w)
+            count += len(w)
+        if count >= batch_chunks:
+            yield np.ascontiguousarray(np.concatenate(pending))
+            pending, count = [], 0
+    if count:
+        yield np.ascontiguousarray(np.concatenate(pending))
+
+
 def n_windows(length: int, horizon_steps: int, stride: int = 1) -> int:
     """Number of full windows in an episode of ``length`` steps."""
     return 0 if length < horizon_steps else (length - horizon_steps) // stride + 1

@@ -159,3 +159,21 @@ def test_build_dp_warns_when_the_source_rate_differs_from_the_tokenizers(tmp_pat
                  str(samples / "npz" / "push-v3.npz"), "-o", str(tmp_path / "dp")])
     err = capsys.readouterr().err
     assert code == 0 and "set at 15 Hz (400 ms)" in err and "80 Hz" in err
+
+
+def test_coverage_agrees_with_stats_and_never_stitches_across_nan_rows():
+    from fasttok.constraints.coverage import token_lengths
+    from fasttok.normalize import compute_norm_stats
+    from fasttok.stats import token_stats
+    from fasttok.tokenizer import FastTokenizer
+
+    rng = np.random.default_rng(2)
+    eps = [np.cumsum(rng.normal(0, 0.1, (60, 3)), axis=0) for _ in range(5)]
+    eps[2][30, 1] = np.nan  # one bad row: the 6 windows over it must go, nothing else
+    tok = FastTokenizer.load("fast-plus")
+    norm = compute_norm_stats(eps)
+    rep = token_lengths(tok, eps, 6, norm_stats=norm)
+    st = token_stats(tok, eps, 6, norm=norm)
+    assert rep.n_chunks == st.n_chunks == 5 * 55 - 6
+    assert rep.nonfinite_chunks_dropped == st.nonfinite_chunks_dropped == 6
+    assert rep.smallest_B(0.99) == st.suggested_B["0.99"] and rep.smallest_B(1.0) == st.suggested_B["1.0"]

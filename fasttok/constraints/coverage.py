@@ -16,7 +16,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from fasttok.chunks import iter_chunk_batches
+from fasttok.chunks import batched, normalized_windows
 from fasttok.constraints.capacity import capacity_per_id
 from fasttok.errors import InputError
 
@@ -38,6 +38,7 @@ class CoverageReport:
     clamped_coefficients: int = 0
     normalization_clipped: int = 0
     capacity_mismatches: int = 0
+    nonfinite_chunks_dropped: int = 0
     norm_source: str = "tokenizer"
     not_admitted: int | None = None
     lengths: np.ndarray | None = field(default=None, repr=False)
@@ -72,6 +73,7 @@ class CoverageReport:
             "capacity_mismatches": self.capacity_mismatches,
             "clamped_coefficients": self.clamped_coefficients,
             "normalization_clipped": self.normalization_clipped,
+            "nonfinite_chunks_dropped": self.nonfinite_chunks_dropped,
             "norm_source": self.norm_source,
         }
         if B is not None:
@@ -115,18 +117,21 @@ def token_lengths(
     all_lengths: list[np.ndarray] = []
     kept: list[list[int]] = []
 
-    def normalized() -> Iterable[np.ndarray]:
-        nonlocal clipped
+    dropped = 0
+
+    def windows() -> Iterable[np.ndarray]:
+        """Normalized windows per episode; windows holding NaN/inf are dropped (never stitched across them)."""
+        nonlocal clipped, dropped
         for ep in episodes:
             a = np.asarray(ep, dtype=np.float64)
-            if a.ndim != 2 or a.shape[0] == 0:
+            if a.ndim != 2 or a.shape[0] < int(horizon_steps):
                 continue
-            a = a[np.isfinite(a).all(axis=1)]
-            y, c = norm_stats.normalize(a)
-            clipped += int(c)
-            yield y
+            w, c, drop = normalized_windows(a, int(horizon_steps), stride, norm_stats.normalize)
+            clipped += c
+            dropped += drop
+            yield w
 
-    for batch in iter_chunk_batches(normalized(), int(horizon_steps), stride=stride):
+    for batch in batched(windows()):
         d = batch.shape[2]
         if action_dim is not None and d != action_dim:
             raise InputError(f"the source has {d} action dimension(s), the tables need {action_dim}", hint="use --dims or --action-dim")
@@ -156,6 +161,7 @@ def token_lengths(
         clamped_coefficients=clamped,
         normalization_clipped=clipped,
         capacity_mismatches=mismatches,
+        nonfinite_chunks_dropped=dropped,
         norm_source=norm_source,
         lengths=np.concatenate(all_lengths) if all_lengths else np.zeros(0, np.int64),
         sequences=kept if keep_sequences else None,
