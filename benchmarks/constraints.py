@@ -165,7 +165,7 @@ def main() -> None:
         def masked(mode_tables=tables):
             mask = mode_tables.allowed(st)
             ids = np.where(mask, logits, -np.inf).argmax(axis=1)
-            return mode_tables.advance(st, ids)
+            return mode_tables.advance(st, ids, check=False)  # ids come from the mask: skip the re-check
 
         t_plain = time_it(plain)
         t_exact = time_it(masked)

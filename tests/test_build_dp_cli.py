@@ -177,3 +177,18 @@ def test_coverage_agrees_with_stats_and_never_stitches_across_nan_rows():
     assert rep.n_chunks == st.n_chunks == 5 * 55 - 6
     assert rep.nonfinite_chunks_dropped == st.nonfinite_chunks_dropped == 6
     assert rep.smallest_B(0.99) == st.suggested_B["0.99"] and rep.smallest_B(1.0) == st.suggested_B["1.0"]
+
+
+def test_tables_refuse_a_re_horizoned_copy_with_another_shape(tmp_path, capsys):
+    from fasttok.constraints import ConstraintTables, build_tables
+    from fasttok.errors import ArtifactError
+    from fasttok.tokenizer import FastTokenizer
+
+    fp = FastTokenizer.load("fast-plus")
+    build_tables(fp, B=40, horizon_steps=32, action_dim=4).save(tmp_path / "dp")
+    assert main(["re-horizon", "fast-plus", "--horizon", "6", "--action-dim", "8", "-o", str(tmp_path / "t68")]) == 0
+    t68 = FastTokenizer.load(tmp_path / "t68")
+    assert t68.sha256 == fp.sha256  # same merges, so the hash alone cannot tell them apart
+    with pytest.raises(ArtifactError, match="time_horizon = None"):
+        ConstraintTables.load(tmp_path / "dp", tokenizer=t68)
+    ConstraintTables.load(tmp_path / "dp", tokenizer=fp)  # FAST+ itself has no configured shape

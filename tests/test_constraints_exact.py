@@ -172,3 +172,19 @@ def test_save_load_roundtrip_and_refusals(tmp_path):
         ConstraintTables.load(tmp_path / "dp")
     with pytest.raises(ArtifactError):
         ConstraintTables.load(tmp_path / "missing")
+
+
+def test_advance_refuses_forbidden_tokens_and_skips_inactive_rows():
+    tok = FastTokenizer.load("fast-plus")
+    t = build_tables(tok, B=16, horizon_steps=6, action_dim=4)
+    state = t.initial_state(3)
+    allowed = t.allowed(state)
+    ok_id = int(np.flatnonzero(allowed[0])[0])
+    bad_id = int(np.flatnonzero(~allowed[0])[0])
+    with pytest.raises(InputError, match="forbids"):
+        t.advance(state, np.array([ok_id, bad_id, ok_id]))
+    # an inactive row's token is ignored and its state kept
+    nxt = t.advance(state, np.array([ok_id, bad_id, ok_id]), active=np.array([True, False, True]))
+    assert nxt.step.tolist() == [1, 0, 1] and nxt.used[1] == 0
+    masked = t.masked_logits(state, np.zeros((3, t.vocab_size)))
+    assert np.isneginf(masked[~allowed]).all() and (masked[allowed] == 0).all()

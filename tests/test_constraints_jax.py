@@ -38,7 +38,7 @@ def test_jax_matches_numpy_on_random_walks(mode, which):
         logits = rng.standard_normal((n, tables.vocab_size))
         masked = np.where(np_mask, logits, -np.inf)
         ids = np.where(np_mask.any(1) & (rng.random(n) < 0.9), masked.argmax(1), rng.integers(0, tables.vocab_size, n))
-        np_state = tables.advance(np_state, ids)
+        np_state = tables.advance(np_state, ids, check=False)  # forbidden ids on purpose
         jx_state = advance(dev, jx_state, jnp.asarray(ids, dtype=jnp.int32))
         for a, b in zip(jx_state, (np_state.step, np_state.used, np_state.auto)):
             np.testing.assert_array_equal(np.asarray(a), b)

@@ -247,26 +247,49 @@ class ConstraintTables:
             ok = self.T_DP[left, r]
         return ok & (rem_after >= 0) & live
 
-    def advance(self, state: DecodeState, token_ids: np.ndarray, *, check: bool = False) -> DecodeState:
+    def advance(
+        self,
+        state: DecodeState,
+        token_ids: np.ndarray,
+        *,
+        active: np.ndarray | None = None,
+        check: bool = True,
+    ) -> DecodeState:
         """State after each row emits one token id (``token_ids`` (n,) int in [0, V)).
 
-        A token the mask forbids is not refused unless ``check`` (then
-        :class:`InputError`); its row may end in the dead automaton state,
-        which never completes in exact mode.
+        ``active`` (n,) bool: rows to advance; the others (finished rows in a
+        batch) keep their state and their ``token_ids`` are ignored. With
+        ``check`` (the default) a token the mask forbids raises
+        :class:`InputError`; ``check=False`` skips that O(n) test, and such a
+        row may end in the dead automaton state, which never completes.
         """
         ids = self._check_ids(token_ids, len(state))
+        rows = np.ones(len(state), dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        if rows.shape != (len(state),):
+            raise InputError(f"active must be a ({len(state)},) bool array, got shape {rows.shape}")
         if check:
-            bad = np.flatnonzero(~self.allowed_tokens(state, ids))
+            bad = np.flatnonzero(rows & ~self.allowed_tokens(state, ids))
             if bad.size:
                 raise InputError(
                     f"{bad.size} row(s) emitted a token the {self.mode} constraint forbids "
-                    f"(first: row {int(bad[0])}, token {int(ids[bad[0]])})"
+                    f"(first: row {int(bad[0])}, token {int(ids[bad[0]])})",
+                    hint="mask the logits with allowed(state), and pass active= to skip finished rows",
                 )
+        step = np.asarray(state.step)
+        used = np.asarray(state.used)
+        auto = np.asarray(state.auto)
         return DecodeState(
-            step=(np.asarray(state.step) + 1).astype(np.int32),
-            used=(np.asarray(state.used) + self.C_v[ids]).astype(np.int32),
-            auto=self.next_state[ids, np.asarray(state.auto)].astype(np.int32),
+            step=np.where(rows, step + 1, step).astype(np.int32),
+            used=np.where(rows, used + self.C_v[ids], used).astype(np.int32),
+            auto=np.where(rows, self.next_state[ids, auto], auto).astype(np.int32),
         )
+
+    def masked_logits(self, state: DecodeState, logits: np.ndarray) -> np.ndarray:
+        """(n, V) logits with −inf where :meth:`allowed` is False (a copy, float)."""
+        logits = np.asarray(logits)
+        if logits.shape != (len(state), self.vocab_size):
+            raise InputError(f"logits must be ({len(state)}, {self.vocab_size}), got {logits.shape}")
+        return np.where(self.allowed(state), logits, -np.inf)
 
     def is_complete(self, state: DecodeState) -> np.ndarray:
         """(n,) bool: capacity exactly C and, in exact mode, no continuation byte pending."""
@@ -301,7 +324,7 @@ class ConstraintTables:
             rows = lengths > j
             sub = DecodeState(state.step[rows], state.used[rows], state.auto[rows])
             ok[rows] &= self.allowed_tokens(sub, mat[rows, j])
-            nxt = self.advance(sub, mat[rows, j])
+            nxt = self.advance(sub, mat[rows, j], check=False)  # forbidden tokens are what run() reports
             state.step[rows], state.used[rows], state.auto[rows] = nxt.step, nxt.used, nxt.auto
         return state, ok
 
@@ -456,6 +479,17 @@ def check_tokenizer_config(manifest: dict, tok, where: str) -> None:
                 f"{where} were built for {key} = {want}, but the tokenizer has {key} = {value}",
                 hint="rebuild them with `fasttok build-dp` for this tokenizer",
             )
+    # re-horizoned copies share tokenizer.json (and its sha256): the configured shape must be the one built with
+    built = manifest.get("tokenizer_config")
+    if isinstance(built, dict):
+        for key in ("time_horizon", "action_dim"):
+            value, want = getattr(tok, key, None), built.get(key)
+            if value != want:
+                raise ArtifactError(
+                    f"{where} were built with a tokenizer configured for {key} = {want}, "
+                    f"this one has {key} = {value} (same tokenizer.json, another config)",
+                    hint="rebuild them with `fasttok build-dp --tokenizer` for this tokenizer, or use the matching one",
+                )
 
 
 def code_range(tok, horizon_steps: int) -> tuple[int, int]:
@@ -513,6 +547,7 @@ def build_tables(
         "tokenizer_sha256": tok.sha256,
         "scale": tok.scale,
         "min_token": int(tok.min_token),
+        "tokenizer_config": {"time_horizon": tok.time_horizon, "action_dim": tok.action_dim},
         "coef_range": [int(lo), int(hi)],
         "code_point_range": [int(a), int(b)],
         "min_B": {"exact": min_exact, "capacity": min_cap},
