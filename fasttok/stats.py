@@ -43,7 +43,7 @@ class TokenStats:
     n_chunks: int
     stride: int
     token_length: dict[str, float]
-    suggested_B: dict[str, int]
+    suggested_B: dict[str, int | None]
     histogram: dict[int, int]
     mse: float
     mse_per_dim: list[float]
@@ -58,9 +58,10 @@ class TokenStats:
     dim_names: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
+        """JSON-ready: NaN (no chunk to measure) becomes null."""
         d = asdict(self)
         d["histogram"] = {str(k): int(v) for k, v in sorted(self.histogram.items())}
-        return d
+        return _nan_to_none(d)
 
     def coverage(self, budget: int) -> float:
         """Share of chunks whose encoding has ≤ ``budget`` tokens."""
@@ -70,12 +71,22 @@ class TokenStats:
         return sum(v for k, v in self.histogram.items() if k <= budget) / total
 
 
+def _nan_to_none(obj: Any) -> Any:
+    if isinstance(obj, float) and obj != obj:
+        return None
+    if isinstance(obj, dict):
+        return {k: _nan_to_none(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_nan_to_none(v) for v in obj]
+    return obj
+
+
 def length_summary(hist: np.ndarray) -> tuple[dict[str, float], dict[str, int]]:
     """From a bincount of token lengths: (summary with mean/std/min/pXX/max, suggested_B)."""
     total = int(hist.sum())
     if total == 0:
         empty = {k: float("nan") for k in ("mean", "std", "min", "p50", "p90", "p95", "p99", "max")}
-        return empty, {f"{c}": 0 for c in COVERAGES}
+        return empty, {f"{c}": None for c in COVERAGES}
     lengths = np.arange(hist.size)
     mean = float((hist * lengths).sum() / total)
     std = float(np.sqrt((hist * (lengths - mean) ** 2).sum() / total))

@@ -210,7 +210,8 @@ def test_stats_keeps_horizons_that_have_chunks(run_cli):
     code, out, err = run_cli("stats", SAMPLES / "lerobot" / "push-v3", "--horizon", "200ms,400ms,1s", "--json")
     assert code == 0, err
     res = json.loads(out)["results"]
-    assert [r["horizon"] for r in res] == ["200ms", "400ms"] and "1s: no full chunk" in err
+    assert [r["horizon"] for r in res] == ["200ms", "400ms", "1s"] and "1s: no full chunk" in err
+    assert res[2]["n_chunks"] == 0 and res[2]["mse"] is None and res[2]["suggested_B"]["0.99"] is None
     code, _, err = run_cli("stats", SAMPLES / "lerobot" / "push-v3", "--horizon", "5s")
     assert code == 2 and one_line_error(err)
 

@@ -63,9 +63,9 @@ def stats_table(results: Sequence[TokenStats], labels: Sequence[str] | None = No
     row("episodes (short, skipped)", [f"{r.n_episodes} ({r.n_short_episodes})" for r in results])
     row("chunks", [str(r.n_chunks) for r in results])
     for key in ("mean", "std", "min", "p50", "p90", "p95", "p99", "max"):
-        row(f"tokens {key}", [fmt_float(r.token_length[key]) for r in results])
+        row(f"tokens {key}", [fmt_float(float(r.token_length[key])) for r in results])
     for cov in ("0.95", "0.99", "1.0"):
-        row(f"B for {float(cov):.0%}", [str(r.suggested_B[cov]) for r in results])
+        row(f"B for {float(cov):.0%}", ["–" if r.suggested_B[cov] is None else str(r.suggested_B[cov]) for r in results])
     row("MSE (normalized)", [fmt_float(r.mse) for r in results])
     row("max |error|", [fmt_float(r.max_abs_error) for r in results])
     row("compression (H·d/tokens)", [fmt_float(r.compression_ratio) for r in results])

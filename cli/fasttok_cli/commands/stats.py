@@ -112,20 +112,21 @@ def register(app: typer.Typer) -> None:
                 if res.n_short_episodes:
                     console.warn(f"{src} @ {h.text}: {res.n_short_episodes} episode(s) shorter than {steps} steps were skipped")
                 if res.n_chunks == 0:
-                    console.warn(f"{src} @ {h.text}: no full chunk of {steps} steps; left out of the results")
-                    continue
+                    console.warn(f"{src} @ {h.text}: no full chunk of {steps} steps (its result has n_chunks 0)")
                 if res.nonfinite_chunks_dropped:
                     console.warn(f"{src}: dropped {res.nonfinite_chunks_dropped} chunk(s) holding NaN/inf")
                 results.append(res)
                 labels.append(f"{src.name} @ {h.text}")
-        if not results:
+        if not any(r.n_chunks for r in results):
             raise InputError(
                 f"no source has a full chunk at {horizon}", hint="use a shorter --horizon"
             )
         if plot is not None:
             from fasttok.plots import token_length_histogram
 
-            token_length_histogram(results, plot, labels, budget=budget)
+            shown = [(r, l) for r, l in zip(results, labels) if r.n_chunks]
+            token_length_histogram([r for r, _ in shown], plot, [l for _, l in shown], budget=budget,
+                                   tokenizer=tokenizer)
             console.info(f"wrote {plot}")
         if json_out:
             dicts = []
