@@ -20,7 +20,7 @@ def test_auto_detected_topic_shows_ranking_and_gap_splits(run_cli, tmp_path):
     code, _out, err = _convert(run_cli, tmp_path)
     assert code == 0
     assert "topic ranking" in err and "topic=/robot/state" in err
-    assert "split the log into 4 episode(s) at 3 time gap(s) > 5× the median period" in err
+    assert "split the log into 4 episode(s) at 3 time gap(s) longer than 5 × 12.5" in err
     assert "count/span" not in err  # rate facts wait for -v
 
 

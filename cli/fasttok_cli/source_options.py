@@ -95,7 +95,7 @@ def _ranking_lines(ranking: Any) -> list[str]:
 
 
 def gap_split_line(episodes: Episodes) -> str | None:
-    """"split the log into 4 episodes at 3 time gap(s) > 5× the median period (12.5 ms)", or None."""
+    """"split the log into 4 episode(s) at 3 time gap(s) longer than 5 × 12.5 ms (the median period)", or None."""
     n = episodes.metadata.get("splits_at_gaps")
     if not isinstance(n, int) or n <= 0:
         return None
@@ -105,9 +105,10 @@ def gap_split_line(episodes: Episodes) -> str | None:
     n_eps = episodes.n_episodes if episodes.n_episodes is not None else n + 1
     line = f"split the log into {n_eps} episode(s) at {n} time gap(s)"
     if isinstance(factor, (int, float)):
-        line += f" > {factor:g}× the median period"
         if isinstance(period, (int, float)) and period > 0:
-            line += f" ({period * 1e3:.4g} ms)"
+            line += f" longer than {factor:g} × {period * 1e3:.4g} ms (the median period)"
+        else:
+            line += f" longer than {factor:g} × the median period"
     return line
 
 
@@ -116,7 +117,7 @@ def rate_line(episodes: Episodes) -> str | None:
     rate = episodes.metadata.get("rate")
     if not isinstance(rate, dict) or rate.get("median_rate_hz") is None:
         return None
-    parts = [f"median period {rate['median_rate_hz']:.6g} Hz"]
+    parts = [f"1/median period = {rate['median_rate_hz']:.6g} Hz"]
     if rate.get("count_rate_hz") is not None:
         parts.append(f"count/span {rate['count_rate_hz']:.6g} Hz")
     fps = episodes.fps

@@ -167,14 +167,15 @@ def estimate_rate(
         basis = "count/span"
     if snapped_to is not None:
         fps = snapped_to
-        how = f"{source}, {basis} {median_rate if basis == 'median period' else count_rate:.4g} Hz snapped to {fps:g} Hz"
+        measured = f"1/median period = {median_rate:.4g} Hz" if basis == "median period" else f"count/span = {count_rate:.4g} Hz"
+        how = f"{source}, {measured}, snapped to {fps:g} Hz"
     else:
         fps = float(f"{median_rate:.6g}")
-        how = f"{source}, median period ({fps:g} Hz, no standard rate within 2%)"
+        how = f"{source}, 1/median period = {fps:g} Hz (no standard rate within 2 %)"
     if abs(median_rate - count_rate) / max(median_rate, count_rate) > SNAP_TOLERANCE:
         warnings.append(
-            f"rate estimates disagree: median period says {median_rate:.4g} Hz, "
-            f"count/span says {count_rate:.4g} Hz (dropped or bursty messages?); using {fps:g} Hz"
+            f"rate estimates disagree: 1/median period = {median_rate:.4g} Hz, "
+            f"count/span = {count_rate:.4g} Hz (dropped or bursty messages?); using {fps:g} Hz"
         )
     if n_nonmonotonic:
         warnings.append(f"{n_nonmonotonic} non-monotonic timestamp(s) ({source}): messages sorted by time")
