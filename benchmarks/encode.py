@@ -17,6 +17,7 @@ Run: ``.venv/bin/python benchmarks/encode.py [--chunks 100000]``
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -107,6 +108,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--chunks", type=int, default=100_000)
     args = ap.parse_args()
+    os.environ.setdefault("TRANSFORMERS_VERBOSITY", "error")  # no "PyTorch was not found" notice
     from transformers import PreTrainedTokenizerFast
 
     tok = FastTokenizer.load("fast-plus")

@@ -147,7 +147,7 @@ def train_tokenizer(
         "alphabet_size": int(tok.max_token - tok.min_coefficient + 1),
         "first_code_point": int(tok.min_coefficient - tok.min_token),
         "distinct_coefficients_seen": int(np.unique(tok.quantize(sample.chunks)).size),
-        "dead_ids": int(tok.dead_ids().size),
+        "n_dead_ids": int(tok.dead_ids().size),
         "vocab_size": tok.vocab_size,
         "requested_vocab_size": int(vocab_size),
         "stopped_early": tok.vocab_size < vocab_size,

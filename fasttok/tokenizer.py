@@ -169,7 +169,7 @@ class FastTokenizer:
         tj, pc = p / "tokenizer.json", p / "processor_config.json"
         for f in (tj, pc):
             if not f.is_file():
-                raise TokenizerError(f"{p} has no {f.name}", hint="a FAST tokenizer directory needs both files")
+                raise TokenizerError(f"{p} has no {f.name}", hint="a FAST tokenizer directory holds tokenizer.json and processor_config.json")
         try:
             config = json.loads(pc.read_text())
         except json.JSONDecodeError as exc:
@@ -309,7 +309,7 @@ class FastTokenizer:
                 raise InputError(
                     f"{report.below_min + report.above_max} coefficient(s) fall outside the tokenizer's range "
                     f"[{lo}, {hi}] (below: {report.below_min}, above: {report.above_max})",
-                    hint="check the normalization (actions must lie in [-1, 1]) or allow clamping",
+                    hint="check the normalization (actions must lie in [-1, 1]), or encode with out_of_range='clamp' (counted)",
                 )
             bad_rows = (below | above).any(axis=1)
             report.clamped_chunks = int(bad_rows.sum())

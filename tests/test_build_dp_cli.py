@@ -84,7 +84,7 @@ def test_auto_B_with_coverage(tmp_path, capsys):
     cov = res["coverage"]
     assert res["action_dim"] == 4  # from the source: FAST+ has no action_dim of its own
     assert cov["n_chunks"] == 12 * (80 - 6 + 1)
-    assert cov["share_within_B"] >= 0.99 and cov["B"] == res["B"] == cov["B_for"]["0.99"]
+    assert cov["share_within_B"] >= 0.99 and cov["B"] == res["B"] == cov["suggested_B"]["0.99"]
     assert cov["capacity_mismatches"] == 0 and cov["not_admitted"] == 0
     # B − 1 would not reach 99 %
     man = json.loads((out / "manifest.json").read_text())

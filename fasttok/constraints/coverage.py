@@ -69,10 +69,9 @@ class CoverageReport:
             "horizon_steps": self.horizon_steps,
             "action_dim": self.action_dim,
             "max_tokens": int(np.flatnonzero(self.length_counts).max()) if self.n_chunks else None,
-            "B_for": {str(p): self.smallest_B(p) for p in (0.9, 0.95, 0.99, 1.0)} if self.n_chunks else {},
+            "suggested_B": {str(p): self.smallest_B(p) for p in (0.9, 0.95, 0.99, 1.0)} if self.n_chunks else {},
             "capacity_mismatches": self.capacity_mismatches,
-            "clamped_coefficients": self.clamped_coefficients,
-            "normalization_clipped": self.normalization_clipped,
+            "clipped": {"normalization": self.normalization_clipped, "coefficients": self.clamped_coefficients},
             "nonfinite_chunks_dropped": self.nonfinite_chunks_dropped,
             "norm_source": self.norm_source,
         }

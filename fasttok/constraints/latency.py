@@ -84,7 +84,11 @@ class LatencyProfile:
         if d.get("kind", LATENCY_KIND) != LATENCY_KIND:
             raise ArtifactError(f"{where} is a '{d.get('kind')}' file, expected '{LATENCY_KIND}'")
         if d.get("format") != LATENCY_FORMAT:
-            raise ArtifactError(f"{where} has format {d.get('format')!r}, this fasttok reads format {LATENCY_FORMAT}")
+            raise ArtifactError(
+                f"{where} has format {d.get('format')!r}, this fasttok reads format {LATENCY_FORMAT}",
+                hint='expected {"format": 1, "kind": "fasttok-latency-profile", "unit": "ms", '
+                '"latency_ms": {"1": 31.2, "2": 33.0, ...}}',
+            )
         if d.get("unit", "ms") != "ms":
             raise ArtifactError(f"{where} has unit {d.get('unit')!r}; only 'ms' is supported")
         raw = d.get("latency_ms")

@@ -28,10 +28,10 @@ the real chunks of --coverage SOURCE), or --latency-profile FILE.json (token cou
 worst end-to-end decode latency in ms, prefill and detokenization included). With a
 profile, B is the largest token count whose chunk arrives in time:
 
-    d = ceil((delta_B + eps) / dt) <= m
+    delay = ceil((delta_B + eps) / dt) <= m
 
 (dt = --control-period, default 1/fps; eps = --external-latency). The paper writes
-d = floor((delta + eps)/dt) <= m, but the queue's head is already executing when the
+delay = floor((delta + eps)/dt) <= m, but the queue's head is already executing when the
 prefix is taken, so a chunk arriving at or after tick t+m leaves that tick without an
 action: the ceil rule is the one that keeps the queue non-empty.
 
@@ -46,7 +46,7 @@ the default the policy loads.
 def register(app: typer.Typer) -> None:
     @app.command("build-dp", help=_HELP)
     def build_dp_cmd(
-        output: Path = typer.Option(..., "-o", "--output", help="Output directory (replaced atomically)."),
+        output: Path = typer.Option(..., "-o", "--output", "--out", help="Output directory (replaced atomically)."),
         B: Optional[int] = typer.Option(None, "--B", help="Token budget B (max tokens per chunk)."),
         auto_B: Optional[float] = typer.Option(
             None, "--auto-B", help="Pick the smallest B covering this share of real chunks (needs --coverage), e.g. 0.99."
@@ -170,6 +170,9 @@ def register(app: typer.Typer) -> None:
                 period_s = parse_duration(control_period, "--control-period")
             elif rate is not None:
                 period_s = 1.0 / float(rate)
+            elif (tok.config.get("fasttok") or {}).get("fps"):
+                period_s = 1.0 / float(tok.config["fasttok"]["fps"])
+                console.info(f"control period 1/{float(tok.config['fasttok']['fps']):g} Hz, the rate recorded in the tokenizer")
             else:
                 raise InputError("--latency-profile needs the control period", hint="pass --control-period 66.7ms or --fps 15")
             eps_s = parse_duration(external_latency, "--external-latency")
@@ -230,11 +233,14 @@ def register(app: typer.Typer) -> None:
         mb = man["min_B"]
         out.print(
             f"  default mode {mode}; automaton {tables.n_states} states; smallest feasible B: "
-            f"exact {mb['exact']}, capacity {mb['capacity']}"
+            f"exact {mb['exact']}, capacity {mb['capacity']} (the shortest sequence of m·d coefficients at all)"
         )
         if report is not None:
             out.print(
                 f"  coverage: {report.share(budget):.2%} of {report.n_chunks} real chunks encode in ≤ {budget} tokens "
                 f"(99 % needs {report.smallest_B(0.99)}, all need {report.smallest_B(1.0)})"
             )
+        if report is None:
+            out.print("  coverage: unknown; real chunks usually need far more tokens than the smallest feasible B "
+                      "(pass --coverage SOURCE to see the share that fits)")
         out.print(f"  built in {man['build_time_s']['total']:.3f} s")

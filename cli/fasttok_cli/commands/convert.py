@@ -22,7 +22,7 @@ HELP = (
 
 def convert(
     source: Path = typer.Argument(..., help="Dataset directory, log or array file."),
-    out: Path = typer.Option(..., "-o", "--out", help="Output: a directory (LeRobot v3.0) or a .npz file."),
+    out: Path = typer.Option(..., "-o", "--out", "--output", help="Output: a directory (LeRobot v3.0) or a .npz file."),
     format: Optional[str] = typer.Option(None, "--format", help="lerobot or npz (default: from OUT's suffix)."),
     key: str = typer.Option("action", "--key", help="Feature/column(s) to read; a,b concatenates."),
     dims: Optional[str] = typer.Option(None, "--dims", help="Dimensions to keep after concatenation, e.g. 0:7,8."),

@@ -22,7 +22,7 @@ def register(app: typer.Typer) -> None:
     def re_horizon_cmd(
         tokenizer: str = typer.Argument("fast-plus", help=TOKENIZER_HELP),
         horizon: str = typer.Option(..., "--horizon", "-H", help="New chunk length m. " + HORIZON_HELP),
-        out: Path = typer.Option(..., "-o", "--out", help="Output tokenizer directory (written atomically)."),
+        out: Path = typer.Option(..., "-o", "--out", "--output", help="Output tokenizer directory (written atomically)."),
         fps: Optional[float] = typer.Option(None, "--fps", help=FPS_HELP + " Needed for seconds without --on."),
         action_dim: Optional[int] = typer.Option(None, "--action-dim", help="Action dimension d to record (default: the data's)."),
         on: Optional[Path] = typer.Option(None, "--on", help="Episodes to measure token lengths and MSE on, at the old and the new horizon."),

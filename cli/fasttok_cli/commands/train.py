@@ -31,7 +31,7 @@ def register(app: typer.Typer) -> None:
     def train_cmd(
         source: Path = typer.Argument(..., help="Episodes: LeRobot dir, MCAP, ROS bag, .npz/.npy/.parquet."),
         horizon: str = typer.Option("1s", "--horizon", "-H", help=HORIZON_HELP),
-        out: Path = typer.Option(..., "-o", "--out", help="Output tokenizer directory (written atomically)."),
+        out: Path = typer.Option(..., "-o", "--out", "--output", help="Output tokenizer directory (written atomically)."),
         vocab_size: int = typer.Option(1024, "--vocab-size", help="Target vocab size (256 byte symbols + merges)."),
         scale: float = typer.Option(10.0, "--scale", help="Quantization scale: q = round(scale·DCT coefficient)."),
         val_episodes: float = typer.Option(0.1, "--val-episodes", help="Share of episodes held out for evaluation (by episode)."),
@@ -101,8 +101,8 @@ def register(app: typer.Typer) -> None:
                 f"training stopped at {tok.vocab_size} ids (< --vocab-size {vocab_size}): no pair occurs "
                 f"--min-frequency {min_frequency} times any more"
             )
-        if result.info["dead_ids"]:
-            console.warn(f"{result.info['dead_ids']} dead id(s): vocab entries the encoder can never emit")
+        if result.info["n_dead_ids"]:
+            console.warn(f"{result.info['n_dead_ids']} dead id(s): vocab entries the encoder can never emit")
         summary = {
             "out": str(out),
             "tokenizer_sha256": tok.sha256,
@@ -122,5 +122,5 @@ def register(app: typer.Typer) -> None:
         console.out.print(
             f"alphabet: {summary['alphabet_size']} coefficient values ({tok.min_coefficient}..{tok.max_token}) "
             f"as characters from U+{summary['first_code_point']:04X} (min_token {tok.min_token}), "
-            f"vocab {tok.vocab_size} ids, {summary['dead_ids']} dead, sha256 {tok.sha256[:12]}…"
+            f"vocab {tok.vocab_size} ids, {summary['n_dead_ids']} dead, sha256 {tok.sha256[:12]}…"
         )
