@@ -56,11 +56,21 @@ class TokenStats:
     tokenizer: dict[str, Any]
     mse_robot_units: list[float] | None = None
     dim_names: list[str] = field(default_factory=list)
+    n_values: int = 0
+    """action values normalized (steps × dims of the episodes long enough for a chunk)."""
+    source_info: dict[str, Any] = field(default_factory=dict)
+    """how the source was read: format, topic, field, rate estimates (logs)."""
+
+    @property
+    def clipped_share(self) -> float:
+        """Share of normalized values that were clipped to [-1, 1]."""
+        return self.clipped["normalization"] / self.n_values if self.n_values else 0.0
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: NaN (no chunk to measure) becomes null."""
         d = asdict(self)
         d["histogram"] = {str(k): int(v) for k, v in sorted(self.histogram.items())}
+        d["clipped"] = {**d["clipped"], "normalization_share": self.clipped_share}
         return _nan_to_none(d)
 
     def coverage(self, budget: int) -> float:
@@ -141,7 +151,7 @@ def token_stats(
     d: int | None = None
     sq_sum = sq_sum_robot = None
     max_abs = 0.0
-    n_chunks = n_eps = n_short = failures = nonfinite = clipped_norm = 0
+    n_chunks = n_eps = n_short = failures = nonfinite = clipped_norm = n_values = 0
     coef_clamped = 0
 
     pending: list[np.ndarray] = []
@@ -190,6 +200,7 @@ def token_stats(
             continue
         w, c, dropped = normalized_windows(a, h, stride, norm.normalize)
         clipped_norm += c
+        n_values += a.size
         nonfinite += dropped
         if len(w):
             pending.append(w)
@@ -230,4 +241,5 @@ def token_stats(
             [float(v) for v in sq_sum_robot / (good * h)] if robot_units and sq_sum_robot is not None and good else None
         ),
         dim_names=list(dim_names or []),
+        n_values=int(n_values),
     )

@@ -268,3 +268,14 @@ def test_stats_robot_units_mse(run_cli):
     scale2 = ((st.q99 - st.q01 + 1e-6) / 2) ** 2
     nonconst = st.q99 > st.q01
     np.testing.assert_allclose(robot[nonconst], np.array(r["mse_per_dim"])[nonconst] * scale2[nonconst], rtol=1e-6)
+
+
+def test_stats_warns_when_normalization_clips_a_lot_and_records_the_source(run_cli):
+    code, out, err = run_cli("stats", LEROBOT_V3, "--horizon", "8steps", "--norm-stats", "dataset", "--json")
+    r = json.loads(out)
+    assert code == 0 and "clipped 22" in err and 0.2 < r["clipped"]["normalization_share"] < 0.25
+    code, out, err = run_cli("stats", LEROBOT_V3, "--horizon", "8steps", "--json")
+    assert "clipped" not in err and json.loads(out)["clipped"]["normalization_share"] < 0.03
+    code, out, _ = run_cli("stats", SAMPLES / "mcap-ros2" / "push-v3.mcap", "--horizon", "8steps", "--json")
+    info = json.loads(out)["source_info"]
+    assert info["topic"] == "/robot/cmd" and info["rate"]["count_rate_hz"] == pytest.approx(80, rel=0.01)

@@ -70,7 +70,9 @@ def stats_table(results: Sequence[TokenStats], labels: Sequence[str] | None = No
     row("max |error|", [fmt_float(r.max_abs_error) for r in results])
     row("compression (H·d/tokens)", [fmt_float(r.compression_ratio) for r in results])
     row("decode failures", [str(r.decode_failures) for r in results])
-    row("clipped (norm / coef)", [f"{r.clipped['normalization']} / {r.clipped['coefficients']}" for r in results])
+    row("normalization", [r.normalization for r in results])
+    row("values clipped by normalization", [f"{r.clipped['normalization']} ({r.clipped_share:.2%})" for r in results])
+    row("coefficients clamped", [str(r.clipped["coefficients"]) for r in results])
     if any(r.nonfinite_chunks_dropped for r in results):
         row("NaN/inf chunks dropped", [str(r.nonfinite_chunks_dropped) for r in results])
     return table

@@ -14,7 +14,20 @@ from fasttok.rehorizon import compare_horizons, old_horizon_steps, rehorizon
 from fasttok.artifacts import ensure_replaceable
 from fasttok.tokenizer import TOKENIZER_DIR, FastTokenizer
 from fasttok_cli import console
-from fasttok_cli.common import FPS_HELP, HORIZON_HELP, TOKENIZER_HELP, load_tokenizer, resolve_steps, stats_table
+from fasttok_cli.common import (
+    DIMS_OPTION,
+    FIELD_OPTION,
+    FPS_HELP,
+    GAP_FACTOR_OPTION,
+    HORIZON_HELP,
+    KEY_OPTION,
+    STRICT_OPTION,
+    TOKENIZER_HELP,
+    TOPIC_OPTION,
+    load_tokenizer,
+    resolve_steps,
+    stats_table,
+)
 
 
 def register(app: typer.Typer) -> None:
@@ -36,8 +49,12 @@ def register(app: typer.Typer) -> None:
         ),
         code_start: str = typer.Option("letters", "--code-start", help="With --retrain: letters or data (see `fasttok train --help`)."),
         seed: int = typer.Option(0, "--seed", help="Seed of --retrain's episode split and chunk subsampling."),
-        key: str = typer.Option("action", "--key", help="Feature(s) of --on to read."),
-        dims: Optional[str] = typer.Option(None, "--dims", help="Dimensions of --on to keep, e.g. 0:7,8."),
+        key: str = KEY_OPTION,
+        dims: Optional[str] = DIMS_OPTION,
+        topic: Optional[str] = TOPIC_OPTION,
+        field: Optional[str] = FIELD_OPTION,
+        gap_factor: float = GAP_FACTOR_OPTION,
+        strict: bool = STRICT_OPTION,
         json_out: bool = typer.Option(False, "--json", help="Print the comparison as JSON on stdout."),
     ) -> None:
         """Use a tokenizer trained on long chunks (FAST+: 1 s) on m-step chunks.
@@ -70,7 +87,8 @@ def register(app: typer.Typer) -> None:
         if on is not None:
             from fasttok_cli.source_options import open_cli_source
 
-            episodes = open_cli_source(on, key=key, dims=dims, fps=fps)
+            episodes = open_cli_source(on, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
+                                       gap_factor=gap_factor)
         rate = episodes.fps if episodes is not None else fps
         new_steps = resolve_steps(horizon, rate)
         d = action_dim if action_dim is not None else (episodes.action_dim if episodes is not None else tok.action_dim)

@@ -32,6 +32,16 @@ NORM_HELP = (
 )
 
 
+def source_info(episodes) -> dict:
+    """How a source was read, for --json: format, and for logs topic, field, message type and rates."""
+    meta = episodes.metadata
+    info = {"format": episodes.format, "fps_source": episodes.fps_source}
+    for key in ("topic", "msgtype", "field", "timestamps", "splits_at_gaps", "rate", "codebase_version", "keys"):
+        if key in meta:
+            info[key] = meta[key]
+    return info
+
+
 def choose_norm(spec: str, tok, episodes) -> tuple[NormStats, str]:
     """The normalization for one source, and a sentence saying which it is."""
     if spec == "auto":
@@ -108,6 +118,12 @@ def register(app: typer.Typer) -> None:
                         source=str(src), horizon=h.text, fps=episodes.fps, fps_source=episodes.fps_source,
                         dim_names=episodes.dim_names, robot_units=robot_units,
                         on_episode=lambda _n: bar.advance(task),
+                    )
+                res.source_info = source_info(episodes)
+                if res.clipped_share > 0.05:  # q01/q99 clip about 2 % by construction
+                    console.warn(
+                        f"{src} @ {h.text}: normalization clipped {res.clipped_share:.1%} of the action values "
+                        f"to [-1, 1] ({res.clipped['normalization']} values; {norm_text})"
                     )
                 if res.n_short_episodes:
                     console.warn(f"{src} @ {h.text}: {res.n_short_episodes} episode(s) shorter than {steps} steps were skipped")
