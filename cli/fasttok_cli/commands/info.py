@@ -56,8 +56,8 @@ def register(app: typer.Typer) -> None:
             console.emit_json(info)
             return
         t = Table(title=f"tokenizer {info['path'] or tokenizer}", show_header=False)
-        t.add_column("key", style="bold")
-        t.add_column("value")
+        t.add_column("key", style="bold", no_wrap=True)
+        t.add_column("value", overflow="fold")
         for key in ("sha256", "scale", "min_token", "max_token", "vocab_size", "time_horizon", "action_dim"):
             t.add_row(key, str(info[key]))
         t.add_row("coef_range", escape(f"{info['coef_range']}  ({info['coef_range_rule']})"))

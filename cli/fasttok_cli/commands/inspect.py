@@ -41,6 +41,26 @@ def describe_id(tok, token_id: int) -> dict:
     }
 
 
+def char_groups(roles: list[str]) -> list[str]:
+    """Byte roles → one label per UTF-8 piece: ``ascii``, ``2-byte char``, ``lead of a 2-byte char``
+    (completed by the next token), ``cont`` (completes the previous token's character)."""
+    out: list[str] = []
+    i = 0
+    while i < len(roles):
+        role = roles[i]
+        if role.startswith("lead"):
+            need = int(role[-1]) - 1
+            j = i + 1
+            while j < len(roles) and j - i <= need and roles[j] == "cont":
+                j += 1
+            out.append(f"{need + 1}-byte char" if j - i == need + 1 else f"lead of a {need + 1}-byte char")
+            i = j
+        else:
+            out.append(role)
+            i += 1
+    return out
+
+
 def register(app: typer.Typer) -> None:
     @app.command("inspect")
     def inspect_cmd(
@@ -77,9 +97,6 @@ def register(app: typer.Typer) -> None:
         for r in rows:
             hexes = r["bytes_hex"].split()
             shown = " ".join(hexes[:12]) + (f" … ({len(hexes)} bytes)" if len(hexes) > 12 else "")
-            pairs = [f"{a}+{b}" if a.startswith("lead") and b == "cont" else None
-                     for a, b in zip(r["byte_roles"], r["byte_roles"][1:] + [""])]
-            t.add_row(str(r["id"]), shown, runs(r["byte_roles"]) if len(r["byte_roles"]) <= 6 else runs(
-                [p for p in pairs if p] or r["byte_roles"]), str(r["C_v"]), runs(r["coefficients"]),
-                "yes" if r["dead"] else "")
+            t.add_row(str(r["id"]), shown, runs(char_groups(r["byte_roles"])), str(r["C_v"]), runs(r["coefficients"]),
+                      "yes" if r["dead"] else "")
         console.out.print(t)
