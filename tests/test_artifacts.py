@@ -3,7 +3,6 @@
 import os
 import stat
 
-import numpy as np
 import pytest
 
 from fasttok.artifacts import DIR_MODE, FILE_MODE, atomic_directory, write_bytes_atomic

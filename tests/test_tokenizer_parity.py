@@ -14,7 +14,6 @@ from scipy.fft import dct, idct
 from conftest import smooth_chunks
 from fasttok.tokenizer import FastTokenizer
 
-import transformers  # a dev dependency, pinned: a missing one must fail, not skip
 from transformers import PreTrainedTokenizerFast
 
 

@@ -17,7 +17,6 @@ exactly.
 
 from __future__ import annotations
 
-from typing import Sequence
 
 import numpy as np
 

@@ -154,7 +154,7 @@ class LatencyChoice:
         r = self.row
         nxt = next((x for x in self.rows if x.tokens > self.B), None)
         lines = [
-            f"rule: d = ceil((delta_B + eps) / dt) <= m (the queue's head is executing when the prefix is taken)",
+            "rule: d = ceil((delta_B + eps) / dt) <= m (the queue's head is executing when the prefix is taken)",
             f"dt = {self.period_s * 1000:.6g} ms, eps = {self.external_latency_s * 1000:.6g} ms, m = {self.horizon_steps} "
             f"-> deadline m*dt = {self.deadline_ms:.6g} ms",
             f"B = {self.B}: worst latency {r.worst_ms:.6g} ms + eps = {r.total_ms:.6g} ms -> "

@@ -9,7 +9,7 @@ in :class:`ReadOptions`; a reader ignores options that do not apply to it.
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import operator
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
@@ -327,10 +327,10 @@ def _stamp_getter(sample: Any) -> Callable[[Any], int] | None:
     """Header stamp accessor (ns) for ROS headers, protobuf Timestamps and JSON headers."""
     names = _fields_of(sample) or []
     if "header" in names:
-        header = sample["header"] if isinstance(sample, dict) else getattr(sample, "header")
+        header = sample["header"] if isinstance(sample, dict) else sample.header
         hn = _fields_of(header) or []
         if "stamp" in hn:
-            stamp = header["stamp"] if isinstance(header, dict) else getattr(header, "stamp")
+            stamp = header["stamp"] if isinstance(header, dict) else header.stamp
             sn = _fields_of(stamp) or []
             for s_key, ns_key in (("sec", "nanosec"), ("secs", "nsecs"), ("seconds", "nanos")):
                 if s_key in sn and ns_key in sn:

@@ -78,7 +78,7 @@ def register(app: typer.Typer) -> None:
         external_latency: str = typer.Option("0ms", "--external-latency", help="External latency ε (network, sensors), e.g. 9ms."),
         json_out: bool = typer.Option(False, "--json", help="One JSON object on stdout."),
     ) -> None:
-        from fasttok.constraints import build_tables, min_tokens_capacity
+        from fasttok.constraints import build_tables
         from fasttok.constraints.coverage import check_admitted, token_lengths
         from fasttok.constraints.latency import LatencyProfile, choose_B, parse_duration
         from fasttok.errors import InputError
