@@ -11,7 +11,6 @@ The paper's analysis (its Figure 2a) on the bundled Meta-World sample: how many 
 at each horizon, which budget **B** covers 99 % of chunks, and what a tokenizer trained on the data
 itself buys over the universal FAST+. Everything runs on the CPU in a few seconds."""),
     ("code", """from pathlib import Path
-import numpy as np
 import matplotlib.pyplot as plt
 
 from fasttok.readers import open_source
