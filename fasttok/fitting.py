@@ -101,6 +101,7 @@ def train_tokenizer(
     on_stage: Callable[[str], None] | None = None,
     code_start: Literal["letters", "data"] | None = None,
     on_warning: Callable[[str], None] | None = None,
+    show_progress: bool = False,
 ) -> TrainResult:
     """Split episodes, fit normalization on the training ones, fit the BPE, evaluate both splits.
 
@@ -127,6 +128,7 @@ def train_tokenizer(
         min_frequency=min_frequency,
         alphabet=alphabet,
         code_start=code_start,
+        show_progress=show_progress,
         norm_stats=norm,
     )
     common = dict(

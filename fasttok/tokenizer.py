@@ -520,6 +520,7 @@ class FastTokenizer:
         min_frequency: int = 2,
         alphabet: Literal["bytelevel", "reference"] = "bytelevel",
         code_start: Literal["letters", "data"] | None = None,
+        show_progress: bool = False,
         time_horizon: int | None = None,
         action_dim: int | None = None,
         norm_stats: Any = None,
@@ -603,7 +604,7 @@ class FastTokenizer:
             initial_alphabet=initial,
             special_tokens=[],
             max_token_length=10000,
-            show_progress=False,
+            show_progress=bool(show_progress),
         )
         bpe.train_from_iterator(strings, trainer=trainer, length=len(strings))
         if len(shapes) == 1:

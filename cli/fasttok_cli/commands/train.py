@@ -92,6 +92,7 @@ def register(app: typer.Typer) -> None:
             seed=seed, stride=stride, alphabet=alphabet, min_frequency=min_frequency,
             max_train_chunks=max_train_chunks, horizon_text=horizon, on_stage=console.info,
             code_start=code_start, on_warning=console.warn,
+            show_progress=console.verbosity() >= 0 and console.err.is_terminal,
         )
         tok = result.tokenizer
         tok.save(out, seed=seed, source=str(source), horizon=horizon, horizon_steps=steps, fps=episodes.fps,
