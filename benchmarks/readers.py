@@ -117,7 +117,7 @@ def best_of(fn: Callable[[], int], repeat: int) -> tuple[float, int]:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description="fasttok reader throughput vs the bare library loops")
     p.add_argument("--messages", type=int, default=100_000)
-    p.add_argument("--repeat", type=int, default=2, help="best of this many runs")
+    p.add_argument("--repeat", type=int, default=3, help="best of this many runs (fasttok and bare alternate)")
     args = p.parse_args(argv)
     msgs = synthetic(args.messages)
     with tempfile.TemporaryDirectory() as tmp:
@@ -135,16 +135,20 @@ def main(argv: list[str] | None = None) -> int:
         }
         print(f"wrote {len(files)} logs of {args.messages} messages in {time.perf_counter() - t0:.1f} s",
               file=sys.stderr)
-        print(f"{'format':<16} {'fasttok msg/s':>14} {'bare msg/s':>12} {'ratio':>7}  bare loop")
+        print(f"{'format':<16} {'fasttok msg/s':>14} {'bare msg/s':>12} {'time ratio':>11}  bare loop (ratio = fasttok time / bare time; target ≤ 1.5)")
         for name, (path, bare) in files.items():
-            tf, nf = best_of(lambda: fasttok_read(path), args.repeat)
-            tb, nb = best_of(lambda: bare(path), args.repeat)
+            tf = tb = float("inf")
+            for _ in range(args.repeat):  # alternate, so load and cache effects hit both alike
+                t, nf = best_of(lambda: fasttok_read(path), 1)
+                tf = min(tf, t)
+                t, nb = best_of(lambda: bare(path), 1)
+                tb = min(tb, t)
             assert nf == nb == args.messages, (name, nf, nb)
             what = {"mcap ros2msg": "iter_decoded_messages + mcap_ros2 DecoderFactory",
                     "mcap protobuf": "iter_decoded_messages + mcap_protobuf DecoderFactory",
                     "mcap json": "iter_messages + json.loads",
                     "mcap ros2idl": "iter_messages + rosbags deserialize_cdr"}.get(name, "AnyReader + deserialize")
-            print(f"{name:<16} {nf / tf:>14,.0f} {nb / tb:>12,.0f} {tf / tb:>7.2f}  {what}")
+            print(f"{name:<16} {nf / tf:>14,.0f} {nb / tb:>12,.0f} {tf / tb:>11.2f}  {what}")
     return 0
 
 
