@@ -81,6 +81,20 @@ class DirectoryKind:
     is_ours: Callable[[Path], bool]
 
 
+def load_json_object(path: str | os.PathLike, error: type[Exception] = ArtifactError) -> dict[str, Any]:
+    """The JSON object in ``path``; ``error`` (a FasttokError subclass) says what is wrong otherwise."""
+    path = Path(path)
+    try:
+        obj = json.loads(path.read_text())
+    except OSError as exc:
+        raise error(f"cannot read {path}: {exc.strerror or exc}") from None
+    except json.JSONDecodeError as exc:
+        raise error(f"{path} is not valid JSON: {exc.msg} (line {exc.lineno})") from None
+    if not isinstance(obj, dict):
+        raise error(f"{path} must hold a JSON object")
+    return obj
+
+
 def read_json_or_none(path: Path) -> Any:
     """The JSON in ``path``, or None when it is missing or unreadable."""
     try:

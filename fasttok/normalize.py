@@ -29,14 +29,13 @@ A constant dimension (q99 == q01 or std == 0) maps to 0 and back to its value.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Literal
 
 import numpy as np
 
-from fasttok.artifacts import write_json_atomic
+from fasttok.artifacts import load_json_object, write_json_atomic
 from fasttok.errors import ArtifactError, InputError
 
 EPS = 1e-6
@@ -142,11 +141,7 @@ class NormStats:
 
     @classmethod
     def load(cls, path: str | Path) -> "NormStats":
-        try:
-            d = json.loads(Path(path).read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ArtifactError(f"cannot read {path}: {exc}") from None
-        return cls.from_dict(d, where=str(path))
+        return cls.from_dict(load_json_object(path), where=str(path))
 
     def with_mode(self, mode: Mode) -> "NormStats":
         return NormStats(mode, self.q01, self.q99, self.mean, self.std, self.min, self.max, self.count, self.names, self.source)

@@ -30,6 +30,7 @@ import scipy.fft
 from fasttok.artifacts import (
     DirectoryKind,
     atomic_directory,
+    load_json_object,
     provenance,
     read_json_or_none,
     sha256_file,
@@ -170,12 +171,7 @@ class FastTokenizer:
         for f in (tj, pc):
             if not f.is_file():
                 raise TokenizerError(f"{p} has no {f.name}", hint="a FAST tokenizer directory holds tokenizer.json and processor_config.json")
-        try:
-            config = json.loads(pc.read_text())
-        except json.JSONDecodeError as exc:
-            raise TokenizerError(f"{pc} is not valid JSON: {exc.msg} (line {exc.lineno})") from None
-        if not isinstance(config, dict):
-            raise TokenizerError(f"{pc} must hold a JSON object")
+        config = load_json_object(pc, TokenizerError)
         norm = None
         ns = p / "norm_stats.json"
         if ns.is_file():

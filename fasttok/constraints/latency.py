@@ -28,14 +28,13 @@ in ε when the latencies sit on a multiple of the period.
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from fasttok.artifacts import write_json_atomic
+from fasttok.artifacts import load_json_object, write_json_atomic
 from fasttok.errors import ArtifactError, InputError
 
 LATENCY_FORMAT = 1
@@ -110,11 +109,7 @@ class LatencyProfile:
         p = Path(path)
         if not p.is_file():
             raise InputError(f"latency profile not found: {p}")
-        try:
-            d = json.loads(p.read_text())
-        except json.JSONDecodeError as exc:
-            raise ArtifactError(f"{p} is not valid JSON: {exc.msg} (line {exc.lineno})") from None
-        return cls.from_dict(d, where=str(p))
+        return cls.from_dict(load_json_object(p), where=str(p))
 
 
 @dataclass

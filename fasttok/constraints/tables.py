@@ -22,7 +22,6 @@ Artifact layout (``DIR/``): ``constraints.npz`` and ``manifest.json``
 
 from __future__ import annotations
 
-import json
 import time
 import zipfile
 from dataclasses import dataclass, field, replace
@@ -35,6 +34,7 @@ from fasttok.artifacts import (
     DirectoryKind,
     atomic_directory,
     check_header,
+    load_json_object,
     provenance,
     read_json_or_none,
     write_json_atomic,
@@ -394,12 +394,7 @@ class ConstraintTables:
         for p in (mpath, tpath):
             if not p.is_file():
                 raise ArtifactError(f"{directory} has no {p.name}", hint="build it with `fasttok build-dp -o DIR`")
-        try:
-            manifest = json.loads(mpath.read_text())
-        except json.JSONDecodeError as exc:
-            raise ArtifactError(f"{mpath} is not valid JSON: {exc.msg}") from None
-        if not isinstance(manifest, dict):
-            raise ArtifactError(f"{mpath} must hold a JSON object")
+        manifest = load_json_object(mpath)
         check_header(
             manifest,
             kind=CONSTRAINTS_KIND,
