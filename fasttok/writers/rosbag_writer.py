@@ -127,13 +127,8 @@ def write_rosbag1(path: str | Path, messages: Iterable[LogMessage]) -> Path:
     if path.exists():
         path.unlink()
     ts = typestore(ros1=True)
-    conns: dict[str, Any] = {}
     with Writer(path) as writer:
-        for m in messages:
-            conn = conns.get(m.topic)
-            if conn is None:
-                conn = conns[m.topic] = writer.add_connection(m.topic, m.msgtype, typestore=ts)
-            writer.write(conn, int(m.log_ns), ts.serialize_ros1(to_ros(ts, m.msgtype, m.data), m.msgtype))
+        _write_all(writer, messages, ts, ts.serialize_ros1)
     return path
 
 
@@ -150,14 +145,19 @@ def write_rosbag2(path: str | Path, messages: Iterable[LogMessage], storage: str
     if plugin is None:
         raise ValueError(f"storage must be sqlite3 or mcap, got {storage!r}")
     ts = typestore(ros1=False)
-    conns: dict[str, Any] = {}
     with Writer(path, version=8, storage_plugin=plugin) as writer:
-        for m in messages:
-            conn = conns.get(m.topic)
-            if conn is None:
-                conn = conns[m.topic] = writer.add_connection(m.topic, m.msgtype, typestore=ts)
-            writer.write(conn, int(m.log_ns), ts.serialize_cdr(to_ros(ts, m.msgtype, m.data), m.msgtype))
+        _write_all(writer, messages, ts, ts.serialize_cdr)
     return path
+
+
+def _write_all(writer: Any, messages: Iterable[LogMessage], ts: Any, serialize: Any) -> None:
+    """The bag writing loop (ROS1 or rosbag2): one connection per topic, messages at their log time."""
+    conns: dict[str, Any] = {}
+    for m in messages:
+        conn = conns.get(m.topic)
+        if conn is None:
+            conn = conns[m.topic] = writer.add_connection(m.topic, m.msgtype, typestore=ts)
+        writer.write(conn, int(m.log_ns), serialize(to_ros(ts, m.msgtype, m.data), m.msgtype))
 
 
 def sorted_by_time(messages: Sequence[LogMessage]) -> list[LogMessage]:
