@@ -43,7 +43,7 @@ BUNDLED_NAMES = ("fast-plus", "fast+")
 TOKENIZER_DIR = DirectoryKind(
     what="tokenizer directory",
     entries=frozenset({"tokenizer.json", "processor_config.json", "tokenizer_config.json",
-                       "special_tokens_map.json", "norm_stats.json"}),
+                       "special_tokens_map.json", "norm_stats.json", "processing_fasttok.py", "NOTICE"}),
     is_ours=lambda p: isinstance(cfg := read_json_or_none(p / "processor_config.json"), dict) and "fasttok" in cfg,
 )
 """A tokenizer directory fasttok wrote (its processor_config.json has a ``fasttok`` block)."""
@@ -119,6 +119,7 @@ class FastTokenizer:
         sha256: str | None = None,
         norm_stats: Any = None,
         extra_files: dict[str, Any] | None = None,
+        notice: str | None = None,
     ) -> None:
         from tokenizers import Tokenizer
 
@@ -143,6 +144,8 @@ class FastTokenizer:
         self.sha256 = sha256 or _sha256_text(tokenizer_json)
         self.norm_stats = norm_stats
         self.extra_files = extra_files or {}
+        self.notice = notice
+        """the NOTICE text of the directory it was loaded from (kept on save), or None."""
         self.last_encode_report = EncodeReport()
         self._id_bytes: list[bytes] | None = None
         self._dead: np.ndarray | None = None
@@ -178,10 +181,17 @@ class FastTokenizer:
             from fasttok.normalize import NormStats
 
             norm = NormStats.load(ns)
-        return cls(tj.read_text(), config, path=p, sha256=sha256_file(tj), norm_stats=norm)
+        notice = (p / "NOTICE").read_text(encoding="utf-8") if (p / "NOTICE").is_file() else None
+        return cls(tj.read_text(), config, path=p, sha256=sha256_file(tj), norm_stats=norm, notice=notice)
 
     def save(self, directory: str | os.PathLike, **fasttok_meta: Any) -> Path:
-        """Write the HF-layout directory atomically; returns its path."""
+        """Write the HF-layout directory atomically; returns its path.
+
+        It loads with ``transformers.AutoProcessor.from_pretrained(dir,
+        trust_remote_code=True)`` too (see :mod:`fasttok.hf_export`).
+        """
+        from fasttok import hf_export
+
         directory = Path(directory)
         config = dict(self.config)
         config.update(
@@ -193,7 +203,9 @@ class FastTokenizer:
         )
         if self.max_token is not None:
             config["max_token"] = self.max_token
-        config.pop("auto_map", None)  # we never execute code; don't advertise any
+        config["auto_map"] = dict(hf_export.AUTO_MAP)  # fasttok's own processor module (fasttok never runs it)
+        config["processor_class"] = hf_export.PROCESSOR_CLASS
+        notice = hf_export.notice_for(self.sha256, self.notice)
         meta = dict(config.get("fasttok", {}))
         meta.update({"format": TOKENIZER_FORMAT, **provenance(), **fasttok_meta})
         config["fasttok"] = meta
@@ -209,6 +221,9 @@ class FastTokenizer:
                 },
             )
             write_json_atomic(tmp / "special_tokens_map.json", {})
+            (tmp / hf_export.PROCESSOR_MODULE).write_text(hf_export.processor_source(), encoding="utf-8")
+            if notice is not None:
+                (tmp / hf_export.NOTICE).write_text(notice, encoding="utf-8")
             if self.norm_stats is not None:
                 self.norm_stats.save(tmp / "norm_stats.json")
             for name, content in self.extra_files.items():
@@ -221,7 +236,8 @@ class FastTokenizer:
         """A copy with processor_config keys changed (e.g. time_horizon, action_dim)."""
         config = {**self.config, **changes}
         return FastTokenizer(
-            self._tokenizer_json, config, path=None, sha256=self.sha256, norm_stats=self.norm_stats
+            self._tokenizer_json, config, path=None, sha256=self.sha256, norm_stats=self.norm_stats,
+            notice=self.notice,
         )
 
     @property
