@@ -144,7 +144,7 @@ def train_tokenizer(
     val_stats = None
     if val_eps is not None:
         say("evaluating on held-out episodes")
-        val_stats = token_stats(tok, val_eps, horizon_steps, norm=norm, source=f"{episodes.source} [val]", **common)
+        val_stats = token_stats(tok, val_eps, horizon_steps, norm=norm, source=f"{episodes.source} [held-out]", **common)
     info = {
         "alphabet_size": int(tok.max_token - tok.min_coefficient + 1),
         "first_code_point": int(tok.min_coefficient - tok.min_token),
@@ -154,7 +154,7 @@ def train_tokenizer(
         "requested_vocab_size": int(vocab_size),
         "stopped_early": tok.vocab_size < vocab_size,
         "n_train_episodes": train_eps.count(),
-        "n_val_episodes": val_eps.count() if val_eps is not None else 0,
+        "n_held_out_episodes": val_eps.count() if val_eps is not None else 0,
         "n_train_chunks_used": int(len(sample.chunks)),
         "n_train_windows": int(sample.n_windows),
         "seed": seed,

@@ -26,6 +26,7 @@ def test_fixed_B_writes_both_modes(tmp_path, capsys):
     assert rc == 0
     res = json.loads(capsys.readouterr().out)
     assert res["B"] == 20 and res["C"] == 48 and res["mode"] == "exact"
+    assert res["format"] == 1 and res["output"] == str(out) and (res["horizon"], res["horizon_steps"]) == ("6steps", 6)
     with np.load(out / "constraints.npz") as z:
         assert z["C_v"].dtype == np.int32 and z["C_v"].shape == (2048,)
         assert z["T_DP"].dtype == bool and z["T_DP"].shape == (21, 49)

@@ -21,6 +21,13 @@ def one_line_error(err: str) -> bool:
     return len(errors) == 1 and lines[-1] == errors[0] and "Traceback" not in err
 
 
+def one_result(out: str) -> dict:
+    """The only result of a --json document that holds several: {"format": 1, "results": [r]}."""
+    doc = json.loads(out)
+    assert doc["format"] == 1 and len(doc["results"]) == 1
+    return doc["results"][0]
+
+
 def test_version_and_help(run_cli):
     code, out, _ = run_cli("--version")
     assert code == 0 and out.startswith("fasttok ")
@@ -37,8 +44,11 @@ def test_train_writes_a_loadable_tokenizer_with_provenance(run_cli, episodes_npz
     code, stdout, err = run_cli("train", path, "--horizon", "100ms", "--vocab-size", "400", "-o", out, "--json")
     assert code == 0, err
     summary = json.loads(stdout)
-    assert summary["train"]["horizon_steps"] == 8 and summary["val"]["n_episodes"] >= 2
-    assert summary["val"]["decode_failures"] == 0 and summary["val"]["mse"] < 1e-2
+    assert summary["format"] == 1 and summary["output"] == str(out) and summary["horizon"] == "100ms"
+    train, val = summary["results"]
+    assert (train["split"], val["split"]) == ("train", "held_out") and summary["n_held_out_episodes"] >= 2
+    assert train["horizon_steps"] == summary["horizon_steps"] == 8 and val["n_episodes"] >= 2
+    assert val["decode_failures"] == 0 and val["mse"] < 1e-2
     cfg = json.loads((out / "processor_config.json").read_text())
     assert cfg["time_horizon"] == 8 and cfg["action_dim"] == 7
     assert cfg["fasttok"]["seed"] == 0 and "train" in cfg["fasttok"]["command_line"]
@@ -81,6 +91,7 @@ def test_re_horizon_side_by_side(run_cli, tmp_path):
                                 "-o", out, "--json")
     assert code == 0, err
     rep = json.loads(stdout)
+    assert rep["format"] == 1 and rep["output"] == str(out) and rep["horizon"] == "400ms" and rep["horizon_steps"] == 32
     old, new = rep["results"]
     assert (old["horizon_steps"], new["horizon_steps"]) == (80, 32)
     assert new["token_length"]["mean"] < old["token_length"]["mean"]
@@ -95,7 +106,9 @@ def test_re_horizon_retrain_adds_a_column(run_cli, tmp_path):
     code, stdout, err = run_cli("re-horizon", "fast-plus", "--horizon", "100ms", "--on", SAMPLES / "metaworld-demo.npz",
                                 "--retrain", "--vocab-size", "400", "-o", tmp_path / "rt", "--json")
     assert code == 0, err
-    labels = [r["label"] for r in json.loads(stdout)["results"]]
+    rep = json.loads(stdout)
+    labels = [r["label"] for r in rep["results"]]
+    assert {r["split"] for r in rep["results"]} == {"held_out"} and rep["n_held_out_episodes"] >= 1
     assert labels[-1].startswith("retrained") and len(labels) == 3
     assert FastTokenizer.load(tmp_path / "rt").sha256 != FastTokenizer.load("fast-plus").sha256
 
@@ -110,12 +123,13 @@ def test_re_horizon_without_data_needs_fps_for_seconds(run_cli, tmp_path):
 def test_info_and_inspect(run_cli):
     code, out, _ = run_cli("info", "fast-plus", "--json")
     info = json.loads(out)
+    assert info["format"] == 1 and info["horizon_steps"] is None
     assert info["sha256"].startswith("6507dd70") and info["vocab_size"] == 2048 and info["dead_ids"] == []
     assert sum(info["C_v_histogram"].values()) == 2048
     code, out, _ = run_cli("info", "fast-plus", "--horizon-steps", "6", "--json")
     assert json.loads(out)["coef_range"] == [-35, 35]
     code, out, _ = run_cli("inspect", "fast-plus", "0", "300", "--json")
-    rows = json.loads(out)
+    rows = json.loads(out)["results"]
     assert rows[0]["coefficients"] == [33 - 354] and rows[1]["C_v"] == 1
     code, _, err = run_cli("inspect", "fast-plus", "99999")
     assert code == 2 and one_line_error(err)
@@ -135,7 +149,7 @@ def test_bad_tokenizer_dirs(run_cli, tmp_path):
 def test_stats_json_keys_and_several_horizons(run_cli, tmp_path):
     code, out, err = run_cli("stats", LEROBOT_V3, "--horizon", "100ms", "--json")
     assert code == 0, err
-    r = json.loads(out)
+    r = one_result(out)
     for key in ("fps", "horizon_steps", "action_dim", "n_episodes", "n_chunks", "token_length", "suggested_B",
                 "histogram", "mse", "mse_per_dim", "max_abs_error", "compression_ratio", "decode_failures", "clipped"):
         assert key in r
@@ -151,8 +165,8 @@ def test_stats_json_keys_and_several_horizons(run_cli, tmp_path):
 
 
 def test_stats_dataset_norm_stats_differ_from_exact(run_cli):
-    exact = json.loads(run_cli("stats", LEROBOT_V3, "--horizon", "8steps", "--json")[1])
-    dataset = json.loads(run_cli("stats", LEROBOT_V3, "--horizon", "8steps", "--norm-stats", "dataset", "--json")[1])
+    exact = one_result(run_cli("stats", LEROBOT_V3, "--horizon", "8steps", "--json")[1])
+    dataset = one_result(run_cli("stats", LEROBOT_V3, "--horizon", "8steps", "--norm-stats", "dataset", "--json")[1])
     assert dataset["clipped"]["normalization"] > exact["clipped"]["normalization"]
 
 
@@ -169,7 +183,7 @@ def test_stats_counts_and_drops_nan_chunks(run_cli, tmp_path):
     np.savez(path, episode_0=a, fps=np.array(10.0))
     code, out, err = run_cli("stats", path, "--horizon", "4steps", "--json")
     assert code == 0, err
-    r = json.loads(out)
+    r = one_result(out)
     assert r["nonfinite_chunks_dropped"] == 4  # the windows starting at steps 7, 8, 9 and 10
     assert r["n_chunks"] == 97 - 4 and r["decode_failures"] == 0
     code, _, err = run_cli("stats", path, "--horizon", "4steps", "--strict")
@@ -181,7 +195,9 @@ def test_train_on_a_single_episode_warns_and_skips_validation(run_cli, tmp_path)
     np.save(path, np.cumsum(np.random.default_rng(0).normal(0, 0.1, (300, 3)), axis=0))
     code, out, err = run_cli("train", path, "--horizon", "8", "--fps", "10", "--vocab-size", "300", "-o", tmp_path / "t", "--json")
     assert code == 0, err
-    assert "nothing to hold out" in err and json.loads(out)["val"] is None
+    doc = json.loads(out)
+    assert "nothing to hold out" in err and [r["split"] for r in doc["results"]] == ["train"]
+    assert doc["n_held_out_episodes"] == 0
 
 
 @pytest.mark.parametrize("args,needle", [
@@ -228,7 +244,7 @@ def test_stats_numbers_match_an_independent_computation(run_cli, tmp_path):
     h, stride = 6, 2
     code, out, err = run_cli("stats", path, "--horizon", f"{h}steps", "--stride", str(stride), "--json")
     assert code == 0, err
-    r = json.loads(out)
+    r = one_result(out)
     allv = np.concatenate(eps)
     q01, q99 = np.quantile(allv, [0.01, 0.99], axis=0)
     raw = [2 * (e - q01) / (q99 - q01 + 1e-6) - 1 for e in eps]
@@ -252,13 +268,13 @@ def test_stats_numbers_match_an_independent_computation(run_cli, tmp_path):
 
 def test_quiet_and_verbose_flags_work_after_the_subcommand(run_cli):
     code, out, err = run_cli("stats", LEROBOT_V3, "--horizon", "8steps", "--json", "-q")
-    assert code == 0 and json.loads(out)["n_chunks"] > 0 and "source:" not in err
+    assert code == 0 and one_result(out)["n_chunks"] > 0 and "source:" not in err
 
 
 def test_stats_robot_units_mse(run_cli):
     code, out, err = run_cli("stats", LEROBOT_V3, "--horizon", "8steps", "--robot-units", "--json")
     assert code == 0, err
-    r = json.loads(out)
+    r = one_result(out)
     robot = np.array(r["mse_robot_units"])
     # the quantile map is affine per dim: robot-unit MSE = normalized MSE × ((q99 − q01 + 1e-6) / 2)²
     from fasttok.normalize import compute_norm_stats
@@ -272,10 +288,10 @@ def test_stats_robot_units_mse(run_cli):
 
 def test_stats_warns_when_normalization_clips_a_lot_and_records_the_source(run_cli):
     code, out, err = run_cli("stats", LEROBOT_V3, "--horizon", "8steps", "--norm-stats", "dataset", "--json")
-    r = json.loads(out)
+    r = one_result(out)
     assert code == 0 and "clipped 22" in err and 0.2 < r["clipped"]["normalization_share"] < 0.25
     code, out, err = run_cli("stats", LEROBOT_V3, "--horizon", "8steps", "--json")
-    assert "clipped" not in err and json.loads(out)["clipped"]["normalization_share"] < 0.03
+    assert "clipped" not in err and one_result(out)["clipped"]["normalization_share"] < 0.03
     code, out, _ = run_cli("stats", SAMPLES / "mcap-ros2" / "push-v3.mcap", "--horizon", "8steps", "--json")
-    info = json.loads(out)["source_info"]
+    info = one_result(out)["source_info"]
     assert info["topic"] == "/robot/cmd" and info["rate"]["count_rate_hz"] == pytest.approx(80, rel=0.01)

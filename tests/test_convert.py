@@ -37,6 +37,7 @@ def test_convert_to_npz_json_with_dims(tmp_path, capfd):
     assert main(["convert", str(FIXTURE), "-o", str(out), "--dims", "0:3", "--json"]) == 0
     doc = json.loads(capfd.readouterr().out)
     assert doc["result"]["format"] == "npz" and doc["result"]["action_dim"] == 3
+    assert doc["format"] == 1 and doc["output"] == str(out)
     assert doc["source"]["n_episodes"] == 30
     with np.load(out) as z:
         assert z["actions"].shape == (1663, 3)

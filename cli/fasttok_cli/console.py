@@ -50,10 +50,22 @@ def warn(message: str) -> None:
     err.print(f"[yellow]warning:[/yellow] {message}")
 
 
-def emit_json(obj: Any) -> None:
-    """Print one JSON document on stdout, nothing else."""
-    sys.stdout.write(json.dumps(obj, indent=2, default=_json_default) + "\n")
+JSON_FORMAT = 1
+"""Version of every ``--json`` document (fields in docs/json.md); bumped when a field changes or goes."""
+
+
+def emit_json(obj: dict[str, Any]) -> None:
+    """Print one JSON object on stdout, nothing else; ``format`` (:data:`JSON_FORMAT`) comes first."""
+    if "format" in obj:
+        raise ValueError("'format' is the --json version key; name the field otherwise")
+    doc = {"format": JSON_FORMAT, **obj}
+    sys.stdout.write(json.dumps(doc, indent=2, default=_json_default) + "\n")
     sys.stdout.flush()
+
+
+def emit_results(results: list[dict[str, Any]], **context: Any) -> None:
+    """A command that can report several results: ``{"format", **context, "results": [...]}``, even for one."""
+    emit_json({**context, "results": results})
 
 
 def _json_default(value: Any) -> Any:

@@ -76,7 +76,7 @@ def register(app: typer.Typer) -> None:
             None, "--control-period", help="Control period Δt, e.g. 66.7ms (default 1/fps)."
         ),
         external_latency: str = typer.Option("0ms", "--external-latency", help="External latency ε (network, sensors), e.g. 9ms."),
-        json_out: bool = typer.Option(False, "--json", help="One JSON object on stdout."),
+        json_out: bool = typer.Option(False, "--json", help="One JSON object on stdout (fields: docs/json.md)."),
     ) -> None:
         from fasttok.constraints import build_tables
         from fasttok.constraints.coverage import check_admitted, token_lengths
@@ -119,11 +119,12 @@ def register(app: typer.Typer) -> None:
             if h_from != steps:
                 raise InputError(f"--steps {steps} and --horizon {horizon} ({h_from} steps) disagree", hint="give one")
         if steps is not None:
-            m = int(steps)
+            m, horizon_text = int(steps), horizon or f"{int(steps)}steps"
         elif horizon is not None:
-            m = parse_horizon(horizon).to_steps(rate)
+            m, horizon_text = parse_horizon(horizon).to_steps(rate), horizon
         elif tok.time_horizon is not None:
             m = int(tok.time_horizon)
+            horizon_text = f"{m}steps"
             tok_fps = (tok.config.get("fasttok") or {}).get("fps")
             if tok_fps and rate and abs(float(tok_fps) - float(rate)) > 1e-6 * float(tok_fps):
                 console.warn(
@@ -203,6 +204,7 @@ def register(app: typer.Typer) -> None:
             "B": budget,
             "B_source": how,
             "C": tables.C,
+            "horizon": horizon_text,
             "horizon_steps": m,
             "action_dim": d,
             "mode": mode,

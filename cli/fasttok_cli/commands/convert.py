@@ -31,7 +31,7 @@ def convert(
     fps: Optional[float] = typer.Option(None, "--fps", help="Control rate in Hz (overrides the source's)."),
     strict: bool = typer.Option(False, "--strict", help="Refuse NaN/inf actions instead of keeping and counting them."),
     task: Optional[str] = typer.Option(None, "--task", help="Task text for every episode (LeRobot; default: the source's)."),
-    json_out: bool = typer.Option(False, "--json", help="Print the result as JSON on stdout."),
+    json_out: bool = typer.Option(False, "--json", help="Print the result as JSON on stdout (fields: docs/json.md)."),
 ) -> None:
     from fasttok.writers import FORMATS, infer_format, write_episodes
     from fasttok_cli.source_options import open_cli_source
@@ -54,7 +54,8 @@ def convert(
         result = write_episodes(episodes, out, fmt, task=task, on_episode=lambda n: bar.update(job, completed=n))
 
     if json_out:
-        console.emit_json({"source": episodes.summary(), "warnings": list(episodes.warnings), "result": result.to_dict()})
+        console.emit_json({"output": str(result.path), "source": episodes.summary(), "warnings": list(episodes.warnings),
+                           "result": result.to_dict()})
         return
     fps_txt = f"{result.fps:g} Hz" if result.fps is not None else "fps unknown"
     console.out.print(

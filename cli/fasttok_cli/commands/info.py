@@ -20,6 +20,7 @@ def tokenizer_info(tok, horizon_steps: int | None) -> dict:
     hist = np.bincount(cv)
     info = tok.describe()
     h = horizon_steps if horizon_steps is not None else tok.time_horizon
+    info["horizon_steps"] = h
     if tok.max_token is not None:
         info["coef_range"] = list(tok.coef_range())
         info["coef_range_rule"] = "[max(min_token, min_coefficient), max_token] from processor_config.json"
@@ -43,7 +44,7 @@ def register(app: typer.Typer) -> None:
         horizon_steps: Optional[int] = typer.Option(
             None, "--horizon-steps", help="Horizon H in steps for the coefficient range (FAST+ has none of its own)."
         ),
-        json_out: bool = typer.Option(False, "--json", help="One JSON object on stdout."),
+        json_out: bool = typer.Option(False, "--json", help="One JSON object on stdout (fields: docs/json.md)."),
     ) -> None:
         """Show what a tokenizer is: hash, scale, range, vocab, dead ids, C_v.
 

@@ -66,7 +66,7 @@ def register(app: typer.Typer) -> None:
     def inspect_cmd(
         tokenizer: str = typer.Argument(..., help=TOKENIZER_HELP),
         ids: List[int] = typer.Argument(..., help="Token ids to show."),
-        json_out: bool = typer.Option(False, "--json", help="A JSON list on stdout."),
+        json_out: bool = typer.Option(False, "--json", help="JSON on stdout: one result per id (docs/json.md)."),
     ) -> None:
         """Show the bytes, C_v and coefficients of token ids.
 
@@ -79,7 +79,7 @@ def register(app: typer.Typer) -> None:
                 raise InputError(f"token id {i} is outside the vocab [0, {tok.vocab_size})")
         rows = [describe_id(tok, i) for i in ids]
         if json_out:
-            console.emit_json(rows)
+            console.emit_results(rows, tokenizer_sha256=tok.sha256)
             return
         t = Table()
         def runs(items: list) -> str:

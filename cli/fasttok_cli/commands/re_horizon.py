@@ -55,7 +55,9 @@ def register(app: typer.Typer) -> None:
         field: Optional[str] = FIELD_OPTION,
         gap_factor: float = GAP_FACTOR_OPTION,
         strict: bool = STRICT_OPTION,
-        json_out: bool = typer.Option(False, "--json", help="Print the comparison as JSON on stdout."),
+        json_out: bool = typer.Option(
+            False, "--json", help="JSON on stdout: the written tokenizer and results, one per column (docs/json.md)."
+        ),
     ) -> None:
         """Use a tokenizer trained on long chunks (FAST+: 1 s) on m-step chunks.
 
@@ -93,13 +95,15 @@ def register(app: typer.Typer) -> None:
         new_steps = resolve_steps(horizon, rate)
         d = action_dim if action_dim is not None else (episodes.action_dim if episodes is not None else tok.action_dim)
         new_tok = rehorizon(tok, new_steps, d)
-        report: dict = {"tokenizer": tokenizer, "tokenizer_sha256": tok.sha256, "horizon": horizon,
-                        "horizon_steps": new_steps, "action_dim": d, "out": str(out)}
+        report: dict = {"output": str(out), "source_tokenizer": tokenizer, "source_tokenizer_sha256": tok.sha256,
+                        "horizon": horizon, "horizon_steps": new_steps, "action_dim": d}
+        results: list[dict] = []
         if episodes is not None:
             train_eps = eval_eps = episodes
             if retrain and val_episodes > 0:
                 if episodes.count() >= 2:
                     train_eps, eval_eps = episodes.split(val_episodes, seed=seed)
+                    report["n_held_out_episodes"] = eval_eps.count()
                     console.info(f"retraining on {train_eps.count()} episodes; every column is measured on the "
                                  f"{eval_eps.count()} held-out episodes")
                 else:
@@ -138,12 +142,13 @@ def register(app: typer.Typer) -> None:
                 console.warn(w)
             report["old_horizon"] = old_text
             report["normalization"] = normalization
-            report["results"] = [{"label": l, **r.to_dict()} for l, r in zip(comparison.labels, comparison.results)]
+            split = "held_out" if eval_eps is not episodes else "all"
+            results = [{"label": l, "split": split, **r.to_dict()} for l, r in zip(comparison.labels, comparison.results)]
         new_tok.save(out, source_tokenizer=tokenizer, source_tokenizer_sha256=tok.sha256, horizon=horizon,
                      horizon_steps=new_steps, fps=rate, retrained=retrain)
-        report["out_tokenizer_sha256"] = new_tok.sha256
+        report["tokenizer_sha256"] = new_tok.sha256
         if json_out:
-            console.emit_json(report)
+            console.emit_results(results, **report)
             return
         if episodes is not None:
             console.out.print(stats_table(comparison.results, comparison.labels,

@@ -84,7 +84,7 @@ def register(app: typer.Typer) -> None:
         budget: Optional[int] = typer.Option(None, "--B", help="Mark this token budget on the plot and report its coverage."),
         robot_units: bool = typer.Option(False, "--robot-units", help="Also report MSE per dim in robot units."),
         plot: Optional[Path] = typer.Option(None, "--plot", help="Write a PNG histogram of token lengths (p99 and B marked)."),
-        json_out: bool = typer.Option(False, "--json", help="JSON on stdout: one object, or {\"results\": [...]} for several."),
+        json_out: bool = typer.Option(False, "--json", help="JSON on stdout: {\"format\": 1, \"results\": [...]}, one result per source and horizon (docs/json.md)."),
     ) -> None:
         """How many tokens a chunk takes, how much B must cover, and what the tokenizer loses.
 
@@ -146,12 +146,12 @@ def register(app: typer.Typer) -> None:
             console.info(f"wrote {plot}")
         if json_out:
             dicts = []
-            for r in results:
-                d = r.to_dict()
+            for r, label in zip(results, labels):
+                d = {"label": label, **r.to_dict()}
                 if budget is not None:
                     d["coverage_of_B"] = {"B": budget, "share": r.coverage(budget)}
                 dicts.append(d)
-            console.emit_json(dicts[0] if len(dicts) == 1 else {"results": dicts})
+            console.emit_results(dicts)
             return
         console.out.print(stats_table(results, labels, title=f"token statistics with {tokenizer}"))
         if budget is not None:

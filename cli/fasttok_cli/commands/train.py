@@ -57,7 +57,10 @@ def register(app: typer.Typer) -> None:
         field: Optional[str] = FIELD_OPTION,
         gap_factor: float = GAP_FACTOR_OPTION,
         strict: bool = STRICT_OPTION,
-        json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
+        json_out: bool = typer.Option(
+            False, "--json",
+            help="JSON on stdout: the summary, with results [train, held_out] (docs/json.md).",
+        ),
     ) -> None:
         """Fit normalization stats and a FAST tokenizer on episodes.
 
@@ -105,20 +108,22 @@ def register(app: typer.Typer) -> None:
         if result.info["n_dead_ids"]:
             console.warn(f"{result.info['n_dead_ids']} dead id(s): vocab entries the encoder can never emit")
         summary = {
-            "out": str(out),
+            "output": str(out),
             "tokenizer_sha256": tok.sha256,
+            "horizon": horizon,
+            "horizon_steps": steps,
             **result.info,
             "min_token": tok.min_token,
             "min_coefficient": tok.min_coefficient,
             "max_token": tok.max_token,
-            "train": result.train.to_dict(),
-            "val": result.val.to_dict() if result.val else None,
         }
-        if json_out:
-            console.emit_json(summary)
-            return
         results = [result.train] + ([result.val] if result.val else [])
         labels = ["train episodes"] + (["held-out episodes"] if result.val else [])
+        if json_out:
+            splits = ["train", "held_out"]
+            console.emit_results([{"split": s, "label": l, **r.to_dict()} for s, l, r in zip(splits, labels, results)],
+                                 **summary)
+            return
         console.out.print(stats_table(results, labels, title=f"tokenizer {out} at {horizon}"))
         console.out.print(
             f"alphabet: {summary['alphabet_size']} coefficient values ({tok.min_coefficient}..{tok.max_token}) "
