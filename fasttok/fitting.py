@@ -144,7 +144,7 @@ def train_tokenizer(
     val_stats = None
     if val_eps is not None:
         say("evaluating on held-out episodes")
-        val_stats = token_stats(tok, val_eps, horizon_steps, norm=norm, source=f"{episodes.source} [held-out]", **common)
+        val_stats = token_stats(tok, val_eps, horizon_steps, norm=norm, source=f"{episodes.source} [held_out]", **common)
     info = {
         "alphabet_size": int(tok.max_token - tok.min_coefficient + 1),
         "first_code_point": int(tok.min_coefficient - tok.min_token),
