@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Sequence
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from fasttok.errors import InputError
@@ -47,12 +48,17 @@ def fmt_float(value: float, digits: int = 3) -> str:
 
 
 def stats_table(results: Sequence[TokenStats], labels: Sequence[str] | None = None, title: str | None = None) -> Table:
-    """One column per result, one row per metric (side-by-side comparison)."""
+    """One column per result, one row per metric (side-by-side comparison).
+
+    Cells fold rather than truncate; print it with :func:`console.print_table`
+    (full width off a terminal). Per-dimension MSE rows follow the overall
+    MSE, in robot units too when the results carry them (``--robot-units``).
+    """
     table = Table(title=title, show_lines=False)
-    table.add_column("metric", style="bold")
+    table.add_column("metric", style="bold", overflow="fold")
     labels = list(labels) if labels else [f"{r.source} @ {r.horizon}" for r in results]
     for label in labels:
-        table.add_column(label, justify="right")
+        table.add_column(label, justify="right", overflow="fold")
 
     def row(name: str, values: list[str]) -> None:
         table.add_row(name, *values)
@@ -67,6 +73,15 @@ def stats_table(results: Sequence[TokenStats], labels: Sequence[str] | None = No
     for cov in ("0.95", "0.99", "1.0"):
         row(f"B for {float(cov):.0%}", ["–" if r.suggested_B[cov] is None else str(r.suggested_B[cov]) for r in results])
     row("MSE (normalized)", [fmt_float(r.mse) for r in results])
+    names = _dim_labels(results)
+    for i, name in enumerate(names):
+        row(f"  MSE {name}", [fmt_float(r.mse_per_dim[i]) if i < len(r.mse_per_dim) else "–" for r in results])
+    if any(r.mse_robot_units is not None for r in results):
+        for i, name in enumerate(names):
+            row(f"  MSE {name} (robot units)", [
+                fmt_float(r.mse_robot_units[i]) if r.mse_robot_units is not None and i < len(r.mse_robot_units) else "–"
+                for r in results
+            ])
     row("max |error|", [fmt_float(r.max_abs_error) for r in results])
     row("compression (H·d/tokens)", [fmt_float(r.compression_ratio) for r in results])
     row("decode failures", [str(r.decode_failures) for r in results])
@@ -76,6 +91,15 @@ def stats_table(results: Sequence[TokenStats], labels: Sequence[str] | None = No
     if any(r.nonfinite_chunks_dropped for r in results):
         row("NaN/inf chunks dropped", [str(r.nonfinite_chunks_dropped) for r in results])
     return table
+
+
+def _dim_labels(results: Sequence[TokenStats]) -> list[str]:
+    """Row names for the per-dimension rows: the dims' names when all results agree, else ``dim i``."""
+    d = max((len(r.mse_per_dim) for r in results), default=0)
+    named = [r.dim_names for r in results if r.dim_names]
+    if named and all(n == named[0] for n in named) and len(named[0]) == d:
+        return [f"{i} {escape(str(n))}" for i, n in enumerate(named[0])]
+    return [f"dim {i}" for i in range(d)]
 
 
 def require_positive(name: str, value: float | int | None) -> None:

@@ -82,6 +82,24 @@ def _json_default(value: Any) -> Any:
     raise TypeError(f"not JSON serializable: {type(value).__name__}")
 
 
+def print_table(table: Any) -> None:
+    """Print a rich table on stdout without ever truncating a cell.
+
+    On a terminal the table fits the window and long cells wrap (the
+    commands' columns fold instead of ending in "…"). Anywhere else (a pipe,
+    a file) it is rendered at its natural width, whatever COLUMNS says, so
+    every number survives intact for the next program.
+    """
+    if out.is_terminal:
+        out.print(table)
+        return
+    from rich.measure import Measurement
+
+    wide = Console(no_color=True, highlight=False, width=1_000_000)
+    width = Measurement.get(wide, wide.options, table).maximum
+    Console(no_color=True, highlight=False, width=max(width, 1)).print(table)
+
+
 def progress(transient: bool = True):
     """A rich progress bar on stderr, disabled with -q or when stderr is not a TTY."""
     from rich.progress import (

@@ -67,4 +67,4 @@ def register(app: typer.Typer) -> None:
         t.add_row("dead ids", f"{len(info['dead_ids'])}" + (f": {info['dead_ids'][:20]}" if info["dead_ids"] else ""))
         t.add_row("norm stats", "yes" if info["has_norm_stats"] else "no")
         t.add_row("C_v histogram", ", ".join(f"{k}: {v}" for k, v in info["C_v_histogram"].items()))
-        console.out.print(t)
+        console.print_table(t)

@@ -99,4 +99,4 @@ def register(app: typer.Typer) -> None:
             shown = " ".join(hexes[:12]) + (f" … ({len(hexes)} bytes)" if len(hexes) > 12 else "")
             t.add_row(str(r["id"]), shown, runs(char_groups(r["byte_roles"])), str(r["C_v"]), runs(r["coefficients"]),
                       "yes" if r["dead"] else "")
-        console.out.print(t)
+        console.print_table(t)

@@ -151,6 +151,6 @@ def register(app: typer.Typer) -> None:
             console.emit_results(results, **report)
             return
         if episodes is not None:
-            console.out.print(stats_table(comparison.results, comparison.labels,
+            console.print_table(stats_table(comparison.results, comparison.labels,
                                           title=f"{tokenizer} re-horizoned to {horizon} on {on}"))
         console.out.print(f"wrote {out} (time_horizon={new_steps}, action_dim={d}, sha256 {new_tok.sha256[:12]}…)")

@@ -153,6 +153,6 @@ def register(app: typer.Typer) -> None:
                 dicts.append(d)
             console.emit_results(dicts)
             return
-        console.out.print(stats_table(results, labels, title=f"token statistics with {tokenizer}"))
+        console.print_table(stats_table(results, labels, title=f"token statistics with {tokenizer}"))
         if budget is not None:
             console.out.print(", ".join(f"{l}: B={budget} covers {r.coverage(budget):.2%}" for l, r in zip(labels, results)))

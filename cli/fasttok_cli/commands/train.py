@@ -124,7 +124,7 @@ def register(app: typer.Typer) -> None:
             console.emit_results([{"split": s, "label": l, **r.to_dict()} for s, l, r in zip(splits, labels, results)],
                                  **summary)
             return
-        console.out.print(stats_table(results, labels, title=f"tokenizer {out} at {horizon}"))
+        console.print_table(stats_table(results, labels, title=f"tokenizer {out} at {horizon}"))
         console.out.print(
             f"alphabet: {summary['alphabet_size']} coefficient values ({tok.min_coefficient}..{tok.max_token}) "
             f"as characters from U+{summary['first_code_point']:04X} (min_token {tok.min_token}), "
