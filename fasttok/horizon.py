@@ -2,7 +2,9 @@
 
 A horizon is always resolved to a whole number of control steps. Seconds need
 the control rate (``fps``, in Hz). A bare float such as ``0.4`` is refused,
-since it is ambiguous between seconds and steps.
+since it is ambiguous between seconds and steps. A bare integer means steps;
+:meth:`Horizon.bare_steps_warning` flags one longer than 2 s at the source's
+rate (``400`` at 50 Hz is 8 s: probably ``400ms`` was meant).
 """
 
 from __future__ import annotations
@@ -17,15 +19,21 @@ _PATTERN = re.compile(
     r"^\s*(?P<value>[0-9]*\.?[0-9]+(?:e[+-]?[0-9]+)?)\s*(?P<unit>ms|s|sec|steps?|)\s*$",
     re.IGNORECASE,
 )
+LONG_BARE_HORIZON_S = 2.0
+"""A bare integer horizon longer than this (seconds) at the source's rate gets a warning."""
 
 
 @dataclass(frozen=True)
 class Horizon:
-    """A parsed horizon: either ``steps`` or ``seconds`` is set (never both)."""
+    """A parsed horizon: either ``steps`` or ``seconds`` is set (never both).
+
+    ``bare``: written as a bare integer (no unit), which means steps.
+    """
 
     text: str
     steps: int | None = None
     seconds: float | None = None
+    bare: bool = False
 
     def to_steps(self, fps: float | None) -> int:
         """Number of control steps at ``fps`` (Hz); exact within 1e-6 relative."""
@@ -38,6 +46,18 @@ class Horizon:
                 hint="pass --fps HZ, or give the horizon in steps such as 6steps",
             )
         return seconds_to_steps(self.seconds, fps, self.text)
+
+    def bare_steps_warning(self, fps: float | None) -> str | None:
+        """For a bare integer longer than 2 s at ``fps`` (Hz): a sentence asking if ms were meant; else None."""
+        if not self.bare or self.steps is None or not fps or fps <= 0:
+            return None
+        seconds = self.steps / fps
+        if seconds <= LONG_BARE_HORIZON_S:
+            return None
+        return (
+            f"{self.steps} steps = {seconds:.4g} s at {_fmt_hz(fps)}; did you mean {self.steps}ms? "
+            f"(a bare integer is steps; write {self.steps}steps to say so)"
+        )
 
     def describe(self, fps: float | None) -> str:
         """Human text such as ``6 steps (400 ms at 15 Hz)``."""
@@ -82,7 +102,7 @@ def parse_horizon(text: str | int) -> Horizon:
         steps = int(value)
         if steps <= 0:
             raise HorizonError(f"horizon must be positive, got '{raw}'")
-        return Horizon(text=raw.strip(), steps=steps)
+        return Horizon(text=raw.strip(), steps=steps, bare=unit == "")
     seconds = value / 1000.0 if unit == "ms" else value
     if seconds <= 0:
         raise HorizonError(f"horizon must be positive, got '{raw}'")

@@ -44,3 +44,52 @@ def test_list():
     hs = parse_horizon_list("200ms, 400ms,1s")
     assert [h.to_steps(10) for h in hs] == [2, 4, 10]
     assert parse_horizon("6steps").describe(15) == "6 steps (400 ms at 15 Hz)"
+
+
+@pytest.mark.parametrize("text,fps,warns", [
+    ("400", 50, True), ("101", 50, True), ("100", 50, False), ("400", 400, False),
+    ("400steps", 50, False), ("400ms", 50, False), ("400", None, False),
+])
+def test_a_long_bare_integer_asks_whether_ms_were_meant(text, fps, warns):
+    note = parse_horizon(text).bare_steps_warning(fps)
+    assert (note is not None) == warns
+    if text == "400" and fps == 50:
+        assert note.startswith("400 steps = 8 s at 50 Hz; did you mean 400ms?")
+    if text.isdigit():
+        assert parse_horizon(text).to_steps(fps) == int(text)  # still steps
+
+
+def test_the_cli_warns_on_a_long_bare_horizon_and_keeps_steps(run_cli, tmp_path):
+    code, _, err = run_cli("re-horizon", "fast-plus", "--horizon", "400", "--fps", "50", "--action-dim", "2",
+                           "-o", tmp_path / "t")
+    assert code == 0 and "400 steps = 8 s at 50 Hz; did you mean 400ms?" in err
+    from fasttok.tokenizer import FastTokenizer
+
+    assert FastTokenizer.load(tmp_path / "t").time_horizon == 400
+    code, _, err = run_cli("re-horizon", "fast-plus", "--horizon", "20", "--fps", "50", "--action-dim", "2",
+                           "-o", tmp_path / "u")
+    assert code == 0 and "did you mean" not in err
+
+
+def test_400ms_works_on_a_90_hz_log(run_cli, tmp_path):
+    import json
+
+    import numpy as np
+
+    from fasttok.writers.mcap_writer import write_mcap_json
+    from fasttok.writers.rosbag_writer import LogMessage
+
+    rng = np.random.default_rng(0)
+    t0, period = 1_700_000_000_000_000_000, 1e9 / 90
+    msgs = []
+    for k in range(300):
+        stamp = int(t0 + k * period + rng.uniform(-2e4, 2e4))
+        header = {"stamp": {"sec": stamp // 1_000_000_000, "nanosec": stamp % 1_000_000_000}, "frame_id": "base"}
+        msgs.append(LogMessage("/robot/cmd", "fasttok_msgs/msg/EefDelta", stamp + 1_000_000,
+                               {"header": header, "delta": rng.uniform(-1, 1, 3), "gripper": 0.0}))
+    path = write_mcap_json(tmp_path / "arm90.mcap", msgs)
+    code, out, err = run_cli("stats", path, "--horizon", "400ms", "--json")
+    assert code == 0, err
+    result = json.loads(out)["results"][0]
+    assert result["fps"] == 90 and result["horizon_steps"] == 36
+    assert "nearest integer rate, 90 Hz" in err

@@ -27,11 +27,11 @@ def test_int_ns_and_float_seconds_agree():
 
 
 def test_unusual_rate_is_not_snapped():
-    t = np.arange(200) / 33.3
+    t = np.arange(200) / 7.3  # 7 Hz is 4 % away: no standard or integer rate within 2 %
     est = estimate_rate(t)
     assert not est.snapped
-    assert est.fps == pytest.approx(33.3, rel=1e-4)
-    assert "no standard rate" in est.fps_source
+    assert est.fps == pytest.approx(7.3, rel=1e-4)
+    assert "no standard or integer rate" in est.fps_source
 
 
 def test_snap_rate_tolerance():
@@ -99,3 +99,23 @@ def test_to_dict_is_json_ready():
 
     est, _ = analyze(np.arange(10) * 0.1)
     json.dumps(est.to_dict())
+
+
+@pytest.mark.parametrize("rate,expected", [(90.0, 90.0), (300.0, 300.0), (1000 / 3, 333.0), (33.3, 33.0)])
+def test_off_list_rates_snap_to_the_nearest_integer_and_say_so(rate, expected):
+    rng = np.random.default_rng(0)
+    t = np.arange(400) / rate + rng.uniform(-2e-5, 2e-5, 400) / rate
+    est = estimate_rate(t)
+    assert est.fps == expected and est.snapped and est.snapped_to == "integer"
+    assert "nearest integer" in est.fps_source
+    assert any(f"nearest integer rate, {expected:g} Hz" in w for w in est.warnings)
+
+
+def test_a_rate_far_from_any_integer_is_not_snapped():
+    est = estimate_rate(np.arange(200) / 7.3)
+    assert not est.snapped and est.snapped_to is None and est.fps == pytest.approx(7.3, rel=1e-4)
+
+
+def test_standard_rates_snap_without_a_warning():
+    est = estimate_rate(np.arange(200) / 50.2)
+    assert est.fps == 50.0 and est.snapped_to == "standard" and not est.warnings

@@ -9,12 +9,13 @@ from rich.markup import escape
 from rich.table import Table
 
 from fasttok.errors import InputError
-from fasttok.horizon import parse_horizon
+from fasttok.horizon import Horizon, parse_horizon
 from fasttok.stats import TokenStats
 from fasttok.tokenizer import FastTokenizer
+from fasttok_cli import console
 
 TOKENIZER_HELP = "Tokenizer: 'fast-plus' (bundled FAST+) or a directory with tokenizer.json + processor_config.json."
-HORIZON_HELP = "Chunk length: 400ms, 0.4s, 6steps or a bare integer (steps). Seconds need the rate (--fps or the source's)."
+HORIZON_HELP = "Chunk length: 400ms, 0.4s, 6steps or a bare integer (steps; over 2 s of steps warns). Seconds need the rate (--fps or the source's)."
 FPS_HELP = "Control rate in Hz (overrides what the source records)."
 
 
@@ -34,7 +35,16 @@ def load_tokenizer(name: str) -> FastTokenizer:
 
 def resolve_steps(horizon: str, fps: float | None) -> int:
     """Horizon text → steps at ``fps`` (raises HorizonError with both neighbours)."""
-    return parse_horizon(horizon).to_steps(fps)
+    return horizon_to_steps(parse_horizon(horizon), fps)
+
+
+def horizon_to_steps(horizon: Horizon, fps: float | None) -> int:
+    """Steps at ``fps``; warns (stderr) when a bare integer is longer than 2 s there (ms meant?)."""
+    steps = horizon.to_steps(fps)
+    note = horizon.bare_steps_warning(fps)
+    if note:
+        console.warn(note)
+    return steps
 
 
 def fmt_float(value: float, digits: int = 3) -> str:

@@ -121,10 +121,12 @@ def rate_line(episodes: Episodes) -> str | None:
     if rate.get("count_rate_hz") is not None:
         parts.append(f"count/span {rate['count_rate_hz']:.6g} Hz")
     fps = episodes.fps
-    if rate.get("snapped"):
+    if rate.get("snapped") and rate.get("snapped_to") == "integer":
+        parts.append(f"snapped to the nearest integer rate {fps:g} Hz (not a standard rate)" if fps is not None else "snapped")
+    elif rate.get("snapped"):
         parts.append(f"snapped to the standard rate {fps:g} Hz" if fps is not None else "snapped")
     else:
-        parts.append("not snapped (no standard rate within 2%)")
+        parts.append("not snapped (no standard or integer rate within 2%)")
     stamps = episodes.metadata.get("timestamps")
     return f"rate ({stamps}): " + ", ".join(parts) if stamps else "rate: " + ", ".join(parts)
 

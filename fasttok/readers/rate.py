@@ -8,8 +8,10 @@ function here converts to float64 seconds first. The pipeline for one log:
 2. :func:`clean_timestamps` sorts (stable) when the sequence is not monotonic
    and drops exact duplicate timestamps (the first message at a time wins).
 3. :func:`estimate_rate` reports the median-diff rate and the count/span rate,
-   snaps to a standard rate within 2 %, warns when the two disagree by more
-   than 2 %, and splits the sequence into segments at gaps longer than
+   snaps to a standard rate within 2 % (else to the nearest integer Hz within
+   2 %, with a warning that says so, so 90, 300 or 333 Hz logs get a whole
+   number of steps per 400 ms), warns when the two disagree by more than 2 %,
+   and splits the sequence into segments at gaps longer than
    ``gap_factor`` × the median period.
 
 :func:`analyze` runs 2–3 and returns a :class:`RateEstimate` plus the index
@@ -40,7 +42,8 @@ class RateEstimate:
     ``fps_source``: a printable sentence on how it was found.
     ``median_rate_hz``: 1 / median period within segments.
     ``count_rate_hz``: (samples − 1) / span, summed over segments (gaps excluded).
-    ``snapped``: ``fps`` is a standard rate within 2 % of an estimate.
+    ``snapped``: ``fps`` is a standard rate, or the nearest integer Hz, within 2 % of an estimate.
+    ``snapped_to``: ``"standard"`` or ``"integer"`` when snapped, else None.
     ``n_gaps``: splits made at gaps (segments − 1).
     ``n_duplicates``: samples dropped for repeating the previous timestamp.
     ``n_nonmonotonic``: places where a stamp is earlier than its predecessor.
@@ -59,6 +62,7 @@ class RateEstimate:
     warnings: list[str] = field(default_factory=list)
     segments: list[tuple[int, int]] = field(default_factory=list)
     period_s: float | None = None
+    snapped_to: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
@@ -121,6 +125,12 @@ def snap_rate(rate_hz: float, tolerance: float = SNAP_TOLERANCE) -> float | None
     return float(best) if abs(rate_hz - best) / best <= tolerance else None
 
 
+def snap_integer(rate_hz: float, tolerance: float = SNAP_TOLERANCE) -> float | None:
+    """The nearest whole number of Hz when within ``tolerance`` (relative) of ``rate_hz``, or None."""
+    nearest = round(rate_hz)
+    return float(nearest) if nearest >= 1 and abs(rate_hz - nearest) / nearest <= tolerance else None
+
+
 def estimate_rate(
     stamps_s: np.ndarray,
     *,
@@ -165,13 +175,22 @@ def estimate_rate(
     if snapped_to is None:
         snapped_to = snap_rate(count_rate)
         basis = "count/span"
+    snap_kind = "standard" if snapped_to is not None else None
+    if snapped_to is None:
+        snapped_to, basis = snap_integer(median_rate), "median period"
+        snap_kind = "integer" if snapped_to is not None else None
     if snapped_to is not None:
         fps = snapped_to
         measured = f"1/median period = {median_rate:.4g} Hz" if basis == "median period" else f"count/span = {count_rate:.4g} Hz"
-        how = f"{source}, {measured}, snapped to {fps:g} Hz"
+        if snap_kind == "integer":
+            how = f"{source}, {measured}, not a standard rate: snapped to the nearest integer, {fps:g} Hz"
+            warnings.append(f"{measured} ({source}) is not a standard rate; using the nearest integer rate, "
+                            f"{fps:g} Hz (pass --fps to set the rate)")
+        else:
+            how = f"{source}, {measured}, snapped to {fps:g} Hz"
     else:
         fps = float(f"{median_rate:.6g}")
-        how = f"{source}, 1/median period = {fps:g} Hz (no standard rate within 2 %)"
+        how = f"{source}, 1/median period = {fps:g} Hz (no standard or integer rate within 2 %)"
     if abs(median_rate - count_rate) / max(median_rate, count_rate) > SNAP_TOLERANCE:
         warnings.append(
             f"rate estimates disagree: 1/median period = {median_rate:.4g} Hz, "
@@ -193,6 +212,7 @@ def estimate_rate(
         warnings=warnings,
         segments=segments,
         period_s=period,
+        snapped_to=snap_kind,
     )
 
 

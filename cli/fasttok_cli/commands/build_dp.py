@@ -16,6 +16,7 @@ from fasttok_cli.common import (
     FIELD_OPTION,
     KEY_OPTION,
     TOPIC_OPTION,
+    horizon_to_steps,
 )
 
 _HELP = """Build constraint tables so every decode ends within B tokens with a valid chunk.
@@ -121,7 +122,7 @@ def register(app: typer.Typer) -> None:
         if steps is not None:
             m, horizon_text = int(steps), horizon or f"{int(steps)}steps"
         elif horizon is not None:
-            m, horizon_text = parse_horizon(horizon).to_steps(rate), horizon
+            m, horizon_text = horizon_to_steps(parse_horizon(horizon), rate), horizon
         elif tok.time_horizon is not None:
             m = int(tok.time_horizon)
             horizon_text = f"{m}steps"

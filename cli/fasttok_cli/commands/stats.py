@@ -21,6 +21,7 @@ from fasttok_cli.common import (
     STRICT_OPTION,
     TOKENIZER_HELP,
     TOPIC_OPTION,
+    horizon_to_steps,
     load_tokenizer,
     stats_table,
 )
@@ -107,7 +108,7 @@ def register(app: typer.Typer) -> None:
         for src in sources:
             episodes = open_cli_source(src, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
                                        gap_factor=gap_factor)
-            steps_per_horizon = [h.to_steps(episodes.fps) for h in horizons]  # fail fast, before any work
+            steps_per_horizon = [horizon_to_steps(h, episodes.fps) for h in horizons]  # fail fast, before any work
             norm, norm_text = choose_norm(norm_stats, tok, episodes)
             console.info(f"{src}: normalization from {norm_text}")
             for h, steps in zip(horizons, steps_per_horizon):
