@@ -157,3 +157,11 @@ def test_the_processor_range_rule_is_fasttok_s(h, fast_plus):
         fake = type("Cfg", (), {"scale": tok.scale, "min_token": tok.min_token, "max_token": tok.max_token,
                                 "min_coefficient": tok.config.get("min_coefficient")})()
         assert rule(fake, h) == tok.coef_range(h)
+
+
+def test_fasttok_never_runs_the_processor_module_it_writes(tmp_path, fast_plus):
+    out = fast_plus.with_config(time_horizon=6, action_dim=2).save(tmp_path / "t")
+    marker = tmp_path / "executed"
+    (out / "processing_fasttok.py").write_text(f"open({str(marker)!r}, 'w').write('ran')\n")
+    FastTokenizer.load(out).encode(np.zeros((1, 6, 2)))
+    assert not marker.exists()

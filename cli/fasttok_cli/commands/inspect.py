@@ -93,7 +93,7 @@ def register(app: typer.Typer) -> None:
             return " ".join(out)
 
         for col in ("id", "bytes", "roles", "C_v", "coefficients", "dead"):
-            t.add_column(col)
+            t.add_column(col, overflow="fold")
         for r in rows:
             hexes = r["bytes_hex"].split()
             shown = " ".join(hexes[:12]) + (f" … ({len(hexes)} bytes)" if len(hexes) > 12 else "")
