@@ -1,12 +1,8 @@
-"""Action normalization to [-1, 1] and back, with exact statistics.
+"""Exact normalization statistics over all actions of a source, in bounded memory.
 
-Quantile (default, as openpi/LeRobot do for FAST)::
-
-    y = clip(2·(x − q01)/(q99 − q01 + 1e-6) − 1, −1, 1)
-
-Z-score::
-
-    y = clip((x − mean)/(std + 1e-6), −1, 1)   (an explicit choice; FAST needs [-1, 1])
+The statistics object, the normalization rule (openpi's quantile rule, then
+fasttok's clip to [-1, 1]), its validation and the file formats it is read
+from live in :mod:`fasttok.normstats`; ``NormStats`` is re-exported here.
 
 q01/q99 are computed *exactly* over all actions of the source (numpy's
 default linear interpolation between order statistics), in bounded memory: a
@@ -16,147 +12,17 @@ then the values inside the located bins are gathered, after further histogram
 passes restricted to any bin too full to gather (see
 :func:`streamed_quantiles`), so one outlier cannot pull a whole column into
 memory.
-
-A constant dimension (q99 == q01 or std == 0) maps to 0 and back to its value.
-
-``norm_stats.json`` schema (format 1)::
-
-    {"format": 1, "kind": "fasttok-norm-stats", "mode": "quantile"|"zscore",
-     "names": [str, ...], "count": int,
-     "q01": [...], "q99": [...], "mean": [...], "std": [...], "min": [...], "max": [...],
-     "source": str | null}
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator, Literal
+from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 
-from fasttok.artifacts import load_json_object, write_json_atomic
-from fasttok.errors import ArtifactError, InputError
-
-EPS = 1e-6
-NORM_FORMAT = 1
-Mode = Literal["quantile", "zscore"]
-
-
-@dataclass
-class NormStats:
-    """Per-dimension statistics (each a (d,) float64 array) and the mode that uses them."""
-
-    mode: Mode
-    q01: np.ndarray
-    q99: np.ndarray
-    mean: np.ndarray
-    std: np.ndarray
-    min: np.ndarray
-    max: np.ndarray
-    count: int
-    names: list[str] = field(default_factory=list)
-    source: str | None = None
-
-    @property
-    def dim(self) -> int:
-        return int(self.q01.shape[0])
-
-    def _affine(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(center, half_range, constant_mask) so that y = (x − center)/half_range."""
-        if self.mode == "quantile":
-            span = self.q99 - self.q01
-            center = self.q01 + (span + EPS) / 2.0
-            half = (span + EPS) / 2.0
-            const = span <= 0
-        elif self.mode == "zscore":
-            center, half = self.mean, self.std + EPS
-            const = self.std <= 0
-        else:  # pragma: no cover - guarded at construction
-            raise InputError(f"unknown normalization mode '{self.mode}'")
-        return center, half, const
-
-    def normalize(self, x: np.ndarray) -> tuple[np.ndarray, int]:
-        """Robot units (..., d) → normalized (..., d) in [-1, 1], and the count of clipped values."""
-        x = np.asarray(x, dtype=np.float64)
-        self._check_dim(x)
-        center, half, const = self._affine()
-        if self.mode == "quantile":
-            y = 2.0 * (x - self.q01) / (self.q99 - self.q01 + EPS) - 1.0
-        else:
-            y = (x - center) / half
-        if const.any():
-            y = np.where(const, 0.0, y)
-        clipped = int(np.count_nonzero((y < -1.0) | (y > 1.0)))
-        return np.clip(y, -1.0, 1.0), clipped
-
-    def denormalize(self, y: np.ndarray) -> np.ndarray:
-        """Normalized (..., d) → robot units (..., d) (the inverse, up to clipping)."""
-        y = np.asarray(y, dtype=np.float64)
-        self._check_dim(y)
-        if self.mode == "quantile":
-            x = (y + 1.0) / 2.0 * (self.q99 - self.q01 + EPS) + self.q01
-        else:
-            center, half, _ = self._affine()
-            x = y * half + center
-        _, _, const = self._affine()
-        if const.any():
-            base = self.q01 if self.mode == "quantile" else self.mean
-            x = np.where(const, base, x)
-        return x
-
-    def _check_dim(self, x: np.ndarray) -> None:
-        if x.shape[-1] != self.dim:
-            raise InputError(
-                f"actions have {x.shape[-1]} dims but the normalization stats have {self.dim}",
-                hint="use stats computed on this kind of data",
-            )
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "format": NORM_FORMAT,
-            "kind": "fasttok-norm-stats",
-            "mode": self.mode,
-            "names": list(self.names),
-            "count": int(self.count),
-            **{k: getattr(self, k).tolist() for k in ("q01", "q99", "mean", "std", "min", "max")},
-            "source": self.source,
-        }
-
-    def save(self, path: str | Path) -> None:
-        write_json_atomic(path, self.to_dict())
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any], where: str = "norm stats") -> "NormStats":
-        if d.get("format") != NORM_FORMAT:
-            raise ArtifactError(f"{where} has format {d.get('format')!r}, expected {NORM_FORMAT}")
-        try:
-            arrays = {k: np.asarray(d[k], dtype=np.float64) for k in ("q01", "q99", "mean", "std", "min", "max")}
-        except KeyError as exc:
-            raise ArtifactError(f"{where} lacks '{exc.args[0]}'") from None
-        mode = d.get("mode", "quantile")
-        if mode not in ("quantile", "zscore"):
-            raise ArtifactError(f"{where}: unknown mode '{mode}'")
-        return cls(mode=mode, count=int(d.get("count", 0)), names=list(d.get("names", [])), source=d.get("source"), **arrays)
-
-    @classmethod
-    def load(cls, path: str | Path) -> "NormStats":
-        return cls.from_dict(load_json_object(path), where=str(path))
-
-    def with_mode(self, mode: Mode) -> "NormStats":
-        return NormStats(mode, self.q01, self.q99, self.mean, self.std, self.min, self.max, self.count, self.names, self.source)
-
-    @classmethod
-    def from_lerobot_stats(cls, stats: dict[str, Any], names: list[str] | None = None) -> "NormStats":
-        """From one feature of a LeRobot ``meta/stats.json`` (per-episode-aggregated q01/q99)."""
-        need = ("q01", "q99", "mean", "std", "min", "max")
-        missing = [k for k in need if k not in stats]
-        if missing:
-            raise InputError(f"the dataset's stats.json lacks {missing} for this feature (v2.1 has no quantiles)")
-        arrays = {k: np.asarray(stats[k], dtype=np.float64).reshape(-1) for k in need}
-        count = int(np.asarray(stats.get("count", [0])).reshape(-1)[0])
-        return cls(mode="quantile", count=count, names=names or [], source="meta/stats.json", **arrays)
-
+from fasttok.errors import InputError
+from fasttok.normstats import EPS, NORM_FORMAT, Mode, NormStats  # noqa: F401 - re-exported
 
 DEFAULT_GATHER_LIMIT = 1_000_000  # values (8 MB of float64) gathered per streamed-quantile pass, at least
 

@@ -178,6 +178,12 @@ class FastTokenizer:
             from fasttok.normalize import NormStats
 
             norm = NormStats.load(ns)
+            ad = config.get("action_dim")
+            if isinstance(ad, int) and not isinstance(ad, bool) and ad != norm.dim:
+                raise TokenizerError(
+                    f"{ns} has {norm.dim} dimension(s) but {pc.name} says action_dim {ad}",
+                    hint="the directory's files disagree; rewrite it with fasttok train or re-horizon",
+                )
         return cls(tj.read_text(), config, path=p, sha256=sha256_file(tj), norm_stats=norm)
 
     def save(self, directory: str | os.PathLike, **fasttok_meta: Any) -> Path:

@@ -34,10 +34,11 @@ def test_normalize_clips_counts_and_inverts(episodes):
     assert y.min() >= -1 and y.max() <= 1
     raw = 2 * (x - st.q01) / (st.q99 - st.q01 + 1e-6) - 1
     assert clipped == int(((raw[:, :2] < -1) | (raw[:, :2] > 1)).sum())
-    inside = (np.abs(raw) < 1).all(axis=1)
+    inside = (np.abs(raw[:, :2]) < 1).all(axis=1)
+    assert inside.sum() > len(x) // 2
     np.testing.assert_allclose(st.denormalize(y)[inside], x[inside], atol=1e-9)
-    # the constant dimension maps to 0 and back to its value
-    assert (y[:, 2] == 0).all() and np.allclose(st.denormalize(y)[:, 2], 2.0)
+    # the constant dimension (q01 == q99 == 2): openpi's rule gives exactly -1, the inverse gives 2 back
+    assert (y[:, 2] == -1).all() and (st.denormalize(y)[:, 2] == 2.0).all()
 
 
 def test_zscore_mode(episodes):
@@ -168,3 +169,121 @@ def test_private_alias_is_kept():
     from fasttok.normalize import _streamed_quantiles, streamed_quantiles
 
     assert _streamed_quantiles is streamed_quantiles
+
+
+# ---------------------------------------------------------------- constant dims: openpi's rule, token for token
+
+
+def _openpi_quantile(x, q01, q99):
+    """openpi's quantile normalization, written out independently, then the clip fasttok adds."""
+    return np.clip((x - q01) / (q99 - q01 + 1e-6) * 2.0 - 1.0, -1.0, 1.0)
+
+
+def _openpi_unnormalize(y, q01, q99):
+    return (y + 1.0) / 2.0 * (q99 - q01 + 1e-6) + q01
+
+
+def test_constant_and_padded_dims_tokenize_as_openpi_does(fast_plus):
+    """A chunk with a constant dim, a zero-padded dim and a mostly-constant dim gives the tokens of
+    openpi's rule + the reference FAST processor (scipy DCT, np.around, PreTrainedTokenizerFast); decoding
+    and openpi's inverse give the same robot-unit actions."""
+    from scipy.fft import dct, idct
+    from transformers import PreTrainedTokenizerFast
+
+    from fasttok.chunks import episode_windows
+    from fasttok.stats import token_stats
+
+    rng = np.random.default_rng(7)
+    eps = []
+    for _ in range(12):
+        t = rng.integers(40, 90)
+        a = np.empty((t, 5))
+        a[:, 0] = np.cumsum(rng.normal(0, 0.1, t))
+        a[:, 1] = 0.3  # constant
+        a[:, 2] = 0.0  # zero padding
+        a[:, 3] = np.where(rng.random(t) < 0.005, 1.0, -0.5)  # q01 == q99 == -0.5, rare outliers
+        a[:, 4] = np.sin(np.arange(t) / 7.0) * 2
+        eps.append(a)
+    st = compute_norm_stats(eps)
+    assert st.q01[1] == st.q99[1] == 0.3 and st.q01[2] == st.q99[2] == 0.0 and st.q01[3] == st.q99[3] == -0.5
+    h = 6
+    x = np.concatenate([episode_windows(e, h) for e in eps])
+    ours = fast_plus.encode(st.normalize(x)[0])
+
+    y_ref = _openpi_quantile(x, st.q01, st.q99)
+    assert (y_ref[..., 1] == -1).all() and (y_ref[..., 2] == -1).all()
+    ref = PreTrainedTokenizerFast(tokenizer_file=str(fast_plus.path / "tokenizer.json"))
+    coef = np.around(dct(y_ref, axis=1, norm="ortho") * fast_plus.scale)
+    ref_ids = [ref("".join(map(chr, np.maximum(c.flatten() - fast_plus.min_token, 0).astype(int))))["input_ids"]
+               for c in coef]
+    assert ours == ref_ids
+    # the token-length statistics follow the same pipeline
+    res = token_stats(fast_plus, eps, h, norm=st)
+    want = np.bincount([len(s) for s in ref_ids])
+    assert res.histogram == {int(k): int(v) for k, v in enumerate(want) if v}
+
+    # inverse: decode + fasttok's denormalize == reference decode + openpi's inverse
+    back = st.denormalize(fast_plus.decode(ours, horizon=h, action_dim=5).actions)
+    ref_back = []
+    for seq in ref_ids:
+        q = np.array([ord(c) for c in ref.decode(seq, clean_up_tokenization_spaces=False)]) + fast_plus.min_token
+        ref_back.append(idct(q.reshape(h, 5) / fast_plus.scale, axis=0, norm="ortho"))
+    np.testing.assert_allclose(back, _openpi_unnormalize(np.stack(ref_back), st.q01, st.q99), rtol=0, atol=1e-12)
+    # the constant dims come back at their value (to within the quantization of their DC coefficient)
+    assert np.abs(back[..., 1] - 0.3).max() < 1e-7 and np.abs(back[..., 2]).max() < 1e-7
+
+
+def test_zscore_constant_dim_follows_openpi():
+    st = compute_norm_stats([np.column_stack([np.arange(10.0), np.full(10, 4.0)])], "zscore")
+    y, clipped = st.normalize(np.array([[3.0, 4.0], [3.0, 4.5]]))
+    assert y[0, 1] == 0.0 and y[1, 1] == 1.0 and clipped == 1  # (4.5 - 4)/(0 + 1e-6) clipped to 1
+    np.testing.assert_array_equal(st.denormalize(np.array([[0.0, 0.0]])), [[st.mean[0], 4.0]])
+
+
+# ---------------------------------------------------------------- validation on load
+
+
+def _stats_dict(**over):
+    d = {"format": 1, "kind": "fasttok-norm-stats", "mode": "quantile", "names": ["x", "y", "grip"], "count": 10,
+         "q01": [-1.0, 0.0, 0.0], "q99": [1.0, 2.0, 0.0], "mean": [0.0, 1.0, 0.0], "std": [0.5, 0.5, 0.0],
+         "min": [-2.0, -1.0, 0.0], "max": [2.0, 3.0, 0.0], "source": None}
+    d.update(over)
+    return d
+
+
+@pytest.mark.parametrize("over, needles", [
+    ({"q99": [1.0, -0.5, 0.0]}, ["q99 < q01", "dimension 1 (y)"]),
+    ({"q01": [-1.0, 0.0, float("nan")]}, ["q01 is nan", "dimension 2 (grip)"]),
+    ({"std": [0.5, float("inf"), 0.0]}, ["std is inf", "dimension 1"]),
+    ({"min": [-2.0, -1.0, 1.0]}, ["max < min", "dimension 2"]),
+    ({"std": [0.5, -0.1, 0.0]}, ["std is negative", "dimension 1"]),
+    ({"mean": [0.0, 1.0]}, ["'mean' has shape [2]", "3 value(s)"]),
+    ({"q01": [], "q99": [], "mean": [], "std": [], "min": [], "max": []}, ["non-empty"]),
+    ({"q99": ["a", 1, 2]}, ["'q99' is not a list of numbers"]),
+])
+def test_impossible_stats_are_refused_naming_file_and_dimension(tmp_path, over, needles):
+    path = tmp_path / "norm_stats.json"
+    path.write_text(json.dumps(_stats_dict(**over)))
+    with pytest.raises(ArtifactError) as err:
+        NormStats.load(path)
+    msg = str(err.value)
+    assert str(path) in msg and all(n in msg for n in needles), msg
+
+
+def test_a_constant_dim_q01_equal_q99_is_allowed(tmp_path):
+    path = tmp_path / "norm_stats.json"
+    path.write_text(json.dumps(_stats_dict()))
+    st = NormStats.load(path)
+    assert st.origin == str(path) and st.q01[2] == st.q99[2]
+    assert st.normalize(np.array([[0.0, 1.0, 0.0]]))[0][0, 2] == -1.0
+
+
+def test_dimension_count_message_names_the_file(tmp_path):
+    path = tmp_path / "norm_stats.json"
+    path.write_text(json.dumps(_stats_dict()))
+    st = NormStats.load(path)
+    with pytest.raises(InputError) as err:
+        st.check_dim(4, "the actions of x.npz")
+    assert str(path) in str(err.value) and "3 dimension(s)" in str(err.value) and "has 4" in str(err.value)
+    with pytest.raises(InputError, match=str(path)):
+        st.normalize(np.zeros((2, 4)))

@@ -30,6 +30,28 @@ from fasttok_cli.common import (
 )
 
 
+def check_action_dim(d: int | None, flag: int | None, tok: FastTokenizer, episodes, on: Path | None) -> None:
+    """Refuse an action dimension that disagrees with the data or with the tokenizer's norm stats.
+
+    ``d``: the dimension the output would record (``flag``: ``--action-dim`` as
+    given, or None). The output's config and norm_stats.json must agree.
+    """
+    if flag is not None and flag < 1:
+        raise InputError(f"--action-dim must be ≥ 1, got {flag}")
+    if flag is not None and episodes is not None and flag != episodes.action_dim:
+        raise InputError(
+            f"--action-dim {flag} disagrees with {on}, whose actions have {episodes.action_dim} dimension(s)",
+            hint="drop --action-dim (the data's dimension is used), or select dims with --dims",
+        )
+    if tok.norm_stats is not None and d is not None and d != tok.norm_stats.dim:
+        what = f"--action-dim {flag}" if flag is not None else f"{on}'s {d} dimension(s)"
+        raise InputError(
+            f"{what} disagrees with the tokenizer's norm stats ({tok.norm_stats.origin}: "
+            f"{tok.norm_stats.dim} dimension(s)); the output's config and norm_stats.json would differ",
+            hint=f"use --action-dim {tok.norm_stats.dim} and data of that dimension, or a tokenizer without norm stats",
+        )
+
+
 def register(app: typer.Typer) -> None:
     @app.command("re-horizon")
     def re_horizon_cmd(
@@ -92,6 +114,7 @@ def register(app: typer.Typer) -> None:
         rate = episodes.fps if episodes is not None else fps
         new_steps = resolve_steps(horizon, rate)
         d = action_dim if action_dim is not None else (episodes.action_dim if episodes is not None else tok.action_dim)
+        check_action_dim(d, action_dim, tok, episodes, on)  # before any measuring or writing
         new_tok = rehorizon(tok, new_steps, d)
         report: dict = {"tokenizer": tokenizer, "tokenizer_sha256": tok.sha256, "horizon": horizon,
                         "horizon_steps": new_steps, "action_dim": d, "out": str(out)}

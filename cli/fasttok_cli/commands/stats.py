@@ -10,6 +10,7 @@ import typer
 from fasttok.errors import InputError
 from fasttok.horizon import parse_horizon_list
 from fasttok.normalize import NormStats, compute_norm_stats
+from fasttok.normstats import read_norm_stats_file
 from fasttok.stats import token_stats
 from fasttok_cli import console
 from fasttok_cli.common import (
@@ -28,8 +29,24 @@ from fasttok_cli.common import (
 NORM_HELP = (
     "Normalization: auto (the tokenizer's norm_stats.json if it has one, else exact quantiles of SOURCE), "
     "tokenizer, source (exact q01/q99 of SOURCE), dataset (a LeRobot meta/stats.json — per-episode-aggregated "
-    "quantiles, which can differ a lot from the global ones), or a norm_stats.json path."
+    "quantiles, which can differ a lot from the global ones), or a FILE: fasttok's or openpi's norm_stats.json "
+    "or a LeRobot meta/stats.json (detected by content; the entry/feature of --key, openpi's 'actions' for the "
+    "default)."
 )
+NORM_KEYWORDS = ("auto", "tokenizer", "source", "dataset")
+
+
+def load_norm_file(spec: str, key: str, dims: str | None) -> NormStats | None:
+    """The validated stats of ``--norm-stats FILE`` (None for a keyword), read once before any source."""
+    if spec in NORM_KEYWORDS:
+        return None
+    path = Path(spec)
+    if not path.is_file():
+        raise InputError(f"--norm-stats '{spec}' is neither {'/'.join(NORM_KEYWORDS)} nor a file")
+    from fasttok_cli.source_options import read_options
+
+    opts = read_options(key=key, dims=dims)
+    return read_norm_stats_file(path, opts.keys, opts.dims)
 
 
 def source_info(episodes) -> dict:
@@ -42,13 +59,22 @@ def source_info(episodes) -> dict:
     return info
 
 
-def choose_norm(spec: str, tok, episodes) -> tuple[NormStats, str]:
-    """The normalization for one source, and a sentence saying which it is."""
+def choose_norm(spec: str, tok, episodes, file_stats: NormStats | None = None) -> tuple[NormStats, str]:
+    """The normalization for one source, and a sentence saying which it is.
+
+    Stats from a file (the tokenizer's, the dataset's or ``file_stats``) must
+    have the source's dimension count; otherwise one line names the file.
+    """
+    data = f"the actions of {episodes.source}"
+    if file_stats is not None:
+        file_stats.check_dim(episodes.action_dim, data)
+        return file_stats, f"{file_stats.origin}"
     if spec == "auto":
         spec = "tokenizer" if tok.norm_stats is not None else "source"
     if spec == "tokenizer":
         if tok.norm_stats is None:
             raise InputError("the tokenizer has no norm_stats.json", hint="use --norm-stats source")
+        tok.norm_stats.check_dim(episodes.action_dim, data)
         return tok.norm_stats, "the tokenizer's norm_stats.json"
     if spec == "source":
         return (
@@ -59,11 +85,11 @@ def choose_norm(spec: str, tok, episodes) -> tuple[NormStats, str]:
         st = episodes.metadata.get("lerobot_stats")
         if not st:
             raise InputError("--norm-stats dataset needs a LeRobot dataset with meta/stats.json for this key")
-        return NormStats.from_lerobot_stats(st, episodes.dim_names), "the dataset's meta/stats.json q01/q99"
-    path = Path(spec)
-    if not path.is_file():
-        raise InputError(f"--norm-stats '{spec}' is neither auto/tokenizer/source/dataset nor a file")
-    return NormStats.load(path), f"{path}"
+        stats_file = str(episodes.metadata.get("lerobot_stats_source") or "meta/stats.json").split(" ")[0]
+        norm = NormStats.from_lerobot_stats(st, episodes.dim_names, where=str(Path(episodes.source) / stats_file))
+        norm.check_dim(episodes.action_dim, data)
+        return norm, "the dataset's meta/stats.json q01/q99"
+    raise InputError(f"--norm-stats '{spec}' is neither {'/'.join(NORM_KEYWORDS)} nor a file")  # pragma: no cover
 
 
 def register(app: typer.Typer) -> None:
@@ -103,12 +129,13 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--B must be ≥ 1, got {budget}")
         tok = load_tokenizer(tokenizer)
         horizons = parse_horizon_list(horizon)
+        file_stats = load_norm_file(norm_stats, key, dims)
         results, labels = [], []
         for src in sources:
             episodes = open_cli_source(src, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
                                        gap_factor=gap_factor)
             steps_per_horizon = [h.to_steps(episodes.fps) for h in horizons]  # fail fast, before any work
-            norm, norm_text = choose_norm(norm_stats, tok, episodes)
+            norm, norm_text = choose_norm(norm_stats, tok, episodes, file_stats)
             console.info(f"{src}: normalization from {norm_text}")
             for h, steps in zip(horizons, steps_per_horizon):
                 with console.progress() as bar:

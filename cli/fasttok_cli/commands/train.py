@@ -57,6 +57,11 @@ def register(app: typer.Typer) -> None:
         field: Optional[str] = FIELD_OPTION,
         gap_factor: float = GAP_FACTOR_OPTION,
         strict: bool = STRICT_OPTION,
+        export_norm_stats: Optional[str] = typer.Option(
+            None, "--export-norm-stats", metavar="FORMAT",
+            help="openpi: DIR/norm_stats.json also carries openpi's block {\"norm_stats\": {\"actions\": "
+            "{mean, std, q01, q99}}}, so openpi's normalize.load(DIR) reads the same file (it ignores fasttok's keys).",
+        ),
         json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
     ) -> None:
         """Fit normalization stats and a FAST tokenizer on episodes.
@@ -83,6 +88,8 @@ def register(app: typer.Typer) -> None:
             raise InputError("--stride, --max-train-chunks and --min-frequency must be ≥ 1")
         if not 0.0 <= val_episodes < 1.0:
             raise InputError(f"--val-episodes must be in [0, 1), got {val_episodes}")
+        if export_norm_stats not in (None, "openpi"):
+            raise InputError(f"--export-norm-stats must be openpi, got '{export_norm_stats}'")
         ensure_replaceable(out, TOKENIZER_DIR)  # before any work
         episodes = open_cli_source(source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
                                        gap_factor=gap_factor)
@@ -95,6 +102,7 @@ def register(app: typer.Typer) -> None:
             show_progress=console.verbosity() >= 0 and console.err.is_terminal,
         )
         tok = result.tokenizer
+        tok.norm_stats.export_openpi = export_norm_stats == "openpi"
         tok.save(out, seed=seed, source=str(source), horizon=horizon, horizon_steps=steps, fps=episodes.fps,
                  normalization=norm, training=result.info)
         if result.info["stopped_early"]:
