@@ -134,7 +134,7 @@ class NormStats:
         if int(d) != self.dim:
             raise InputError(
                 f"{self.origin or 'the normalization stats'} has {self.dim} dimension(s) but {data} has {d}",
-                hint="use norm stats computed on this data (e.g. --norm-stats source), or select dims with --dims",
+                hint="use norm stats computed on this data, e.g. --norm-stats source, or select dims with --dims",
             )
 
     def _dim_name(self, j: int) -> str:
@@ -163,21 +163,21 @@ class NormStats:
             if bad.size:
                 j = int(bad[0])
                 raise ArtifactError(f"{where}: {k} is {v[j]} on {self._dim_name(j)} ({bad.size} non-finite value(s) in {k})",
-                                    hint="recompute the stats (e.g. --norm-stats source)")
+                                    hint="recompute the stats, e.g. with --norm-stats source")
         for lo, hi in (("q01", "q99"), ("min", "max")):
             if lo in present and hi in present:
                 bad = np.flatnonzero(present[hi] < present[lo])
                 if bad.size:
                     j = int(bad[0])
                     raise ArtifactError(
-                        f"{where}: {hi} < {lo} on {self._dim_name(j)} ({present[hi][j]!r} < {present[lo][j]!r})",
-                        hint="the file's stats are swapped or corrupt; recompute them (e.g. --norm-stats source)",
+                        f"{where}: {hi} < {lo} on {self._dim_name(j)} ({float(present[hi][j])!r} < {float(present[lo][j])!r})",
+                        hint="the file's stats are swapped or corrupt; recompute them, e.g. with --norm-stats source",
                     )
         bad = np.flatnonzero(self.std < 0)
         if bad.size:
             j = int(bad[0])
-            raise ArtifactError(f"{where}: std is negative on {self._dim_name(j)} ({self.std[j]!r})",
-                                hint="recompute the stats (e.g. --norm-stats source)")
+            raise ArtifactError(f"{where}: std is negative on {self._dim_name(j)} ({float(self.std[j])!r})",
+                                hint="recompute the stats, e.g. with --norm-stats source")
         return self
 
     def to_dict(self) -> dict[str, Any]:
