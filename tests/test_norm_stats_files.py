@@ -4,6 +4,7 @@ mismatched dimension or disagreeing --action-dim refused with one line (exit 2) 
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -104,6 +105,9 @@ def test_stats_cli_reads_lerobot_file_like_the_dataset_keyword(run_cli):
     assert code == 0, err
     b = results(out)[0]
     assert a["mse"] == b["mse"] and a["histogram"] == b["histogram"] and a["clipped"] == b["clipped"]
+    # a directory holding meta/stats.json (or openpi's norm_stats.json) names its file
+    c = results(run_cli("stats", LEROBOT_V3, "--horizon", "8steps", "--norm-stats", LEROBOT_V3, "--json")[1])[0]
+    assert c["mse"] == a["mse"] and str(FIXTURE_STATS) in c["normalization"]
 
 
 def test_train_exports_openpi_norm_stats_and_they_round_trip(run_cli, episodes_npz, tmp_path):
@@ -129,6 +133,11 @@ def test_train_exports_openpi_norm_stats_and_they_round_trip(run_cli, episodes_n
     a = results(run_cli("stats", path, "--horizon", "100ms", "-t", out, "--json")[1])[0]
     b = results(run_cli("stats", path, "--horizon", "100ms", "-t", out, "--norm-stats", pure, "--json")[1])[0]
     assert a["mse"] == b["mse"] and a["histogram"] == b["histogram"]
+    openpi_assets = tmp_path / "assets"
+    openpi_assets.mkdir()
+    shutil.copy(pure, openpi_assets / "norm_stats.json")
+    c = results(run_cli("stats", path, "--horizon", "100ms", "-t", out, "--norm-stats", openpi_assets, "--json")[1])[0]
+    assert c["mse"] == a["mse"]
     # a re-horizoned copy keeps the openpi block
     assert run_cli("re-horizon", out, "--horizon", "4steps", "-o", tmp_path / "short")[0] == 0
     assert json.loads((tmp_path / "short" / "norm_stats.json").read_text())["norm_stats"] == doc["norm_stats"]

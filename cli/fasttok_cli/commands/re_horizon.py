@@ -59,7 +59,7 @@ def register(app: typer.Typer) -> None:
         horizon: str = typer.Option(..., "--horizon", "-H", help="New chunk length m. " + HORIZON_HELP),
         out: Path = typer.Option(..., "-o", "--out", "--output", help="Output tokenizer directory (written atomically)."),
         fps: Optional[float] = typer.Option(None, "--fps", help=FPS_HELP + " Needed for seconds without --on."),
-        action_dim: Optional[int] = typer.Option(None, "--action-dim", help="Action dimension d to record (default: the data's)."),
+        action_dim: Optional[int] = typer.Option(None, "--action-dim", help="Action dimension d to record (default: the data's); must agree with --on and the tokenizer's norm stats."),
         on: Optional[Path] = typer.Option(None, "--on", help="Episodes to measure token lengths and MSE on, at the old and the new horizon."),
         retrain: bool = typer.Option(False, "--retrain", help="Refit the merges on the new horizon's chunks (needs --on); DIR gets the retrained tokenizer."),
         vocab_size: Optional[int] = typer.Option(None, "--vocab-size", help="Vocab size for --retrain (default: the old tokenizer's)."),

@@ -31,7 +31,7 @@ NORM_HELP = (
     "tokenizer, source (exact q01/q99 of SOURCE), dataset (a LeRobot meta/stats.json — per-episode-aggregated "
     "quantiles, which can differ a lot from the global ones), or a FILE: fasttok's or openpi's norm_stats.json "
     "or a LeRobot meta/stats.json (detected by content; the entry/feature of --key, openpi's 'actions' for the "
-    "default)."
+    "default), or a directory holding norm_stats.json or meta/stats.json."
 )
 NORM_KEYWORDS = ("auto", "tokenizer", "source", "dataset")
 
@@ -41,8 +41,11 @@ def load_norm_file(spec: str, key: str, dims: str | None) -> NormStats | None:
     if spec in NORM_KEYWORDS:
         return None
     path = Path(spec)
+    if path.is_dir():  # openpi's assets directory, or a LeRobot dataset
+        path = next((f for f in (path / "norm_stats.json", path / "meta" / "stats.json") if f.is_file()), path)
     if not path.is_file():
-        raise InputError(f"--norm-stats '{spec}' is neither {'/'.join(NORM_KEYWORDS)} nor a file")
+        raise InputError(f"--norm-stats '{spec}' is neither {'/'.join(NORM_KEYWORDS)} nor a stats file",
+                         hint="a directory must hold norm_stats.json or meta/stats.json")
     from fasttok_cli.source_options import read_options
 
     opts = read_options(key=key, dims=dims)

@@ -71,7 +71,7 @@ def register(app: typer.Typer) -> None:
         lengths, reconstruction MSE (on normalized actions) and compression on the
         training AND the held-out episodes. DIR holds tokenizer.json,
         processor_config.json (with the fasttok version, command line and seed) and
-        norm_stats.json."""
+        norm_stats.json (which openpi reads too with --export-norm-stats openpi)."""
         from fasttok_cli.source_options import open_cli_source
 
         if norm not in ("quantile", "zscore"):
