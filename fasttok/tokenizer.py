@@ -181,6 +181,12 @@ class FastTokenizer:
             from fasttok.normalize import NormStats
 
             norm = NormStats.load(ns)
+            ad = config.get("action_dim")
+            if isinstance(ad, int) and not isinstance(ad, bool) and ad != norm.dim:
+                raise TokenizerError(
+                    f"{ns} has {norm.dim} dimension(s) but {pc.name} says action_dim {ad}",
+                    hint="the directory's files disagree; rewrite it with fasttok train or re-horizon",
+                )
         notice = (p / "NOTICE").read_text(encoding="utf-8") if (p / "NOTICE").is_file() else None
         return cls(tj.read_text(), config, path=p, sha256=sha256_file(tj), norm_stats=norm, notice=notice)
 
