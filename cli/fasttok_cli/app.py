@@ -10,9 +10,12 @@ from __future__ import annotations
 import importlib
 import sys
 import traceback
+import types
+import typing
 from typing import Optional
 
 import typer
+import typer.main
 
 from fasttok import __version__
 from fasttok.errors import FasttokError
@@ -79,15 +82,19 @@ def main(argv: list[str] | None = None) -> int:
     args = _global_flags_first(list(sys.argv[1:] if argv is None else argv))
     set_command_line(["fasttok", *args])
     try:
-        app(args=args, standalone_mode=False)
+        command = typer.main.get_command(app)
+        set_metavars(command)
+        code = command.main(args=args, prog_name="fasttok", standalone_mode=False)
+        if code == INTERRUPTED:  # typer turns KeyboardInterrupt into Exit(130) and returns its code
+            raise KeyboardInterrupt
     except FasttokError as exc:
         console.err.print(f"fasttok: error: {exc}", markup=False, highlight=False)
         return 2
     except typer.Exit as exc:
         return int(exc.exit_code or 0)
-    except typer.Abort:
-        console.err.print("fasttok: aborted")
-        return 130
+    except typer.Abort:  # typer's own word for an interrupted prompt
+        console.err.print("fasttok: interrupted", markup=False, highlight=False)
+        return INTERRUPTED
     except _click_errors() as exc:  # usage errors: bad option, missing argument, no command
         if type(exc).__name__ == "NoArgsIsHelpError":
             exc.show(file=sys.stderr)  # prints the help
@@ -97,8 +104,8 @@ def main(argv: list[str] | None = None) -> int:
         console.err.print(f"fasttok: error: {exc.format_message()} (see {where})", markup=False, highlight=False)
         return 2 if isinstance(exc, _usage_errors()) else int(getattr(exc, "exit_code", 2) or 2)
     except KeyboardInterrupt:
-        console.err.print("fasttok: interrupted")
-        return 130
+        console.err.print("fasttok: interrupted", markup=False, highlight=False)
+        return INTERRUPTED
     except Exception as exc:  # noqa: BLE001 - last line of defence: internal error
         if console.verbosity() >= 2:
             traceback.print_exc()
@@ -108,6 +115,43 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 1
     return 0
+
+
+INTERRUPTED = 130
+"""Exit code after Ctrl-C (128 + SIGINT), with ``fasttok: interrupted`` on stderr."""
+
+_METAVARS = {"int": "INT", "float": "FLOAT", "str": "TEXT", "Path": "PATH", "bool": "FLAG"}
+
+
+def set_metavars(command) -> None:
+    """Metavars for ``--help``: FLAG for boolean flags (and -v's count), INT/FLOAT/TEXT/PATH for values.
+
+    typer 0.29 prints Python types (``<bool>``, ``<list[Path]>``); this sets
+    click-style names on every parameter of ``command`` and its subcommands.
+    Arguments show their name (``SOURCES...``) in the usage line and their type
+    in the table.
+    """
+    for sub in getattr(command, "commands", {}).values():
+        set_metavars(sub)
+    names = types.SimpleNamespace(help_option_names=app.info.context_settings["help_option_names"])
+    help_option = command.get_help_option(names)  # created once, cached by the command
+    for param in [*command.params, *([help_option] if help_option is not None else [])]:
+        if param.metavar is not None:
+            continue
+        annotation = param.type_descriptor.annotation
+        if param.type_descriptor.is_list:
+            annotation = typing.get_args(annotation)[0]
+        name = getattr(annotation, "__name__", str(annotation))
+        if getattr(param, "is_flag", False) or getattr(param, "count", False):
+            label = "FLAG"
+        else:
+            label = _METAVARS.get(name, name.upper())
+        if param.param_type_name == "argument":
+            shown = label + ("..." if param.nargs != 1 else "")
+            param.metavar = (param.name or "arg").upper() + ("..." if param.nargs != 1 else "")
+            param.display_type_rich = lambda ctx, shown=shown: shown  # the type column of the help table
+        else:
+            param.metavar = label
 
 
 _GLOBAL_FLAGS = {"-q", "--quiet", "-v", "-vv", "-vvv", "--verbose"}
