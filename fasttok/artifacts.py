@@ -90,6 +90,8 @@ def load_json_object(path: str | os.PathLike, error: type[Exception] = ArtifactE
         raise error(f"cannot read {path}: {exc.strerror or exc}") from None
     except json.JSONDecodeError as exc:
         raise error(f"{path} is not valid JSON: {exc.msg} (line {exc.lineno})") from None
+    except UnicodeDecodeError as exc:
+        raise error(f"{path} is not UTF-8 text (byte {exc.start}: {exc.reason}); the file is cut or damaged") from None
     if not isinstance(obj, dict):
         raise error(f"{path} must hold a JSON object")
     return obj

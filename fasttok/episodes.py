@@ -8,6 +8,7 @@ source (exact quantiles take two passes over DROID-sized logs).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Iterator, Sequence
 
@@ -58,8 +59,8 @@ class Episodes:
 
     def with_fps(self, fps: float, source: str = "--fps") -> "Episodes":
         """A copy whose rate is overridden (e.g. by --fps)."""
-        if fps <= 0:
-            raise InputError(f"--fps must be positive, got {fps}")
+        if not (math.isfinite(fps) and fps > 0):
+            raise InputError(f"--fps must be a positive finite rate in Hz, got {fps}", hint="e.g. --fps 50")
         return replace(self, fps=float(fps), fps_source=source)
 
     def subset(self, positions: Sequence[int], label: str) -> "Episodes":

@@ -38,6 +38,7 @@ from fasttok.artifacts import (
 )
 from fasttok.bytelevel import bytes_to_unicode, capacity_from_bytes, entry_bytes
 from fasttok.errors import InputError, TokenizerError
+from fasttok.tokenizer_config import check_config, read_tokenizer_json
 
 BUNDLED_NAMES = ("fast-plus", "fast+")
 TOKENIZER_DIR = DirectoryKind(
@@ -128,7 +129,8 @@ class FastTokenizer:
         try:
             self._bpe = Tokenizer.from_str(tokenizer_json)
         except Exception as exc:  # tokenizers raises its own Exception subclass
-            raise TokenizerError(f"tokenizer.json cannot be parsed: {exc}") from None
+            where = path / "tokenizer.json" if path is not None else "tokenizer.json"
+            raise TokenizerError(f"{where} cannot be parsed: {exc}") from None
         self._tokenizer_json = tokenizer_json
         self.config = dict(config)
         self.path = path
@@ -172,13 +174,15 @@ class FastTokenizer:
             if not f.is_file():
                 raise TokenizerError(f"{p} has no {f.name}", hint="a FAST tokenizer directory holds tokenizer.json and processor_config.json")
         config = load_json_object(pc, TokenizerError)
+        check_config(config, str(pc), TOKENIZER_FORMAT)
+        text = read_tokenizer_json(tj)
         norm = None
         ns = p / "norm_stats.json"
         if ns.is_file():
             from fasttok.normalize import NormStats
 
             norm = NormStats.load(ns)
-        return cls(tj.read_text(), config, path=p, sha256=sha256_file(tj), norm_stats=norm)
+        return cls(text, config, path=p, sha256=sha256_file(tj), norm_stats=norm)
 
     def save(self, directory: str | os.PathLike, **fasttok_meta: Any) -> Path:
         """Write the HF-layout directory atomically; returns its path."""

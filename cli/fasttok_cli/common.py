@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import typer
@@ -18,11 +19,22 @@ FPS_HELP = "Control rate in Hz (overrides what the source records)."
 
 
 # Source options shared by the commands that read episodes (one definition, one help text).
-KEY_OPTION = typer.Option("action", "--key", help="Feature(s)/column(s) to read; comma-separated to concatenate.")
+# An option given for a format it does not apply to is refused (see fasttok_cli.source_options.APPLIES_TO).
+KEY_OPTION = typer.Option(
+    "action", "--key",
+    help="Feature(s)/column(s) to read; comma-separated to concatenate. LeRobot, .npz, .parquet only (refused for others).",
+)
 DIMS_OPTION = typer.Option(None, "--dims", help="Dimensions to keep after concatenation, e.g. 0:7,8.")
-TOPIC_OPTION = typer.Option(None, "--topic", help="Log topic (MCAP/bags); default: auto-detected from a ranking.")
-FIELD_OPTION = typer.Option(None, "--field", help="Message field path, e.g. points[0].velocities.")
-GAP_FACTOR_OPTION = typer.Option(5.0, "--gap-factor", help="Logs: split episodes at time gaps above this × the median period.")
+TOPIC_OPTION = typer.Option(
+    None, "--topic", help="Log topic, MCAP/bags only (refused for others); default: auto-detected from a ranking."
+)
+FIELD_OPTION = typer.Option(
+    None, "--field", help="Message field path, e.g. points[0].velocities. MCAP/bags only (refused for others)."
+)
+GAP_FACTOR_OPTION = typer.Option(
+    5.0, "--gap-factor",
+    help="MCAP/bags only (refused for others): split episodes at time gaps above this × the median period.",
+)
 STRICT_OPTION = typer.Option(False, "--strict", help="Refuse NaN/inf actions instead of dropping the chunks that hold them.")
 
 
@@ -78,6 +90,12 @@ def stats_table(results: Sequence[TokenStats], labels: Sequence[str] | None = No
     return table
 
 
-def require_positive(name: str, value: float | int | None) -> None:
-    if value is not None and value <= 0:
-        raise InputError(f"{name} must be positive, got {value}")
+def require_positive(name: str, value: float | int | None, hint: str | None = None) -> None:
+    """InputError unless ``value`` is None or a finite number > 0 (NaN and inf are refused)."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise InputError(f"{name} must be a positive finite number, got {value}", hint=hint)
+
+
+def check_fps(fps: float | None) -> None:
+    """--fps: None, or a finite rate > 0 in Hz."""
+    require_positive("--fps", fps, hint="the control rate in Hz, e.g. --fps 50")

@@ -44,6 +44,7 @@ The arrow helpers here (:func:`arrow_to_2d`, :func:`natural_key`,
 
 from __future__ import annotations
 
+import contextlib
 import re
 import zipfile
 from pathlib import Path
@@ -378,8 +379,9 @@ def _open_npz(path: Path, options: ReadOptions) -> Episodes:
 def _open_npy(path: Path, options: ReadOptions) -> Episodes:
     try:
         arr = np.load(path, mmap_mode="r", allow_pickle=False)
-    except ValueError as exc:
-        raise SourceError(f"cannot read {path} as .npy: {exc}", hint="write it with numpy.save") from None
+    except (ValueError, EOFError, OSError) as exc:  # EOFError: an empty or cut file
+        why = str(exc) or "the file is empty or cut short"
+        raise SourceError(f"cannot read {path} as .npy: {why}", hint="write it with numpy.save") from None
     if arr.ndim != 2:
         raise SourceError(
             f"{path}: shape {arr.shape}, expected one (T, d) episode",
@@ -429,6 +431,18 @@ def _numeric_columns(schema: Any) -> list[str]:
     return out
 
 
+@contextlib.contextmanager
+def parquet_errors(path: Path) -> Iterator[None]:
+    """Turn pyarrow's errors on a cut or damaged parquet file into a SourceError naming ``path``."""
+    import pyarrow as pa
+
+    try:
+        yield
+    except (pa.ArrowException, OSError) as exc:
+        raise SourceError(f"cannot read {path} as parquet: {exc}",
+                          hint="the file is cut or damaged; copy or download it again") from None
+
+
 def iter_parquet_runs(
     files: Sequence[Path],
     keys: Sequence[str],
@@ -448,7 +462,8 @@ def iter_parquet_runs(
     current_label: Any = None
     pieces: list[np.ndarray] = []
     for file_no, f in enumerate(files):
-        pf = pq.ParquetFile(f)
+        with parquet_errors(f):
+            pf = pq.ParquetFile(f)
         has_split = split_column is not None and split_column in pf.schema_arrow.names
         if not has_split and file_is_episode:
             if pieces:
@@ -457,7 +472,8 @@ def iter_parquet_runs(
             current_label = file_no
         columns = list(keys) + ([split_column] if has_split and split_column not in keys else [])
         for rg in range(pf.metadata.num_row_groups):
-            table = pf.read_row_group(rg, columns=columns)
+            with parquet_errors(f):
+                table = pf.read_row_group(rg, columns=columns)
             if table.num_rows == 0:
                 continue
             parts = [arrow_to_2d(table.column(k), k, where=str(f)) for k in keys]

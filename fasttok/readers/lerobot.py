@@ -52,7 +52,7 @@ import numpy as np
 from fasttok.episodes import Episodes
 from fasttok.errors import SourceError
 from fasttok.readers import ReaderSpec, ReadOptions, register
-from fasttok.readers.arrays import _check_finite, _finish, iter_parquet_runs, natural_key, select_dims
+from fasttok.readers.arrays import _check_finite, _finish, iter_parquet_runs, natural_key, parquet_errors, select_dims
 
 FLOAT_DTYPES = {"float16", "float32", "float64", "bfloat16"}
 V3_DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
@@ -142,8 +142,9 @@ def _v3_layout(root: Path, info: dict[str, Any]) -> tuple[list[Path], dict[int, 
         wanted = ["episode_index", "length", "tasks", "data/chunk_index", "data/file_index"]
         rows: list[dict[str, Any]] = []
         for mf in meta_files:
-            names = pq.read_schema(mf).names
-            rows.extend(pq.read_table(mf, columns=[c for c in wanted if c in names]).to_pylist())
+            with parquet_errors(mf):
+                names = pq.read_schema(mf).names
+                rows.extend(pq.read_table(mf, columns=[c for c in wanted if c in names]).to_pylist())
         rows.sort(key=lambda r: r["episode_index"])
         seen: set[tuple[int, int]] = set()
         for r in rows:
@@ -282,7 +283,8 @@ def open_lerobot(path: Path, options: ReadOptions) -> Episodes:
     idx, sel_names = select_dims(options.dims, d_declared, names, f"--key {','.join(keys)}")
 
     # columns present?
-    schema_names = pq.read_schema(files[0]).names
+    with parquet_errors(files[0]):
+        schema_names = pq.read_schema(files[0]).names
     absent = [k for k in (*keys, "episode_index") if k not in schema_names]
     if absent:
         raise SourceError(

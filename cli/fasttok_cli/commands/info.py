@@ -10,7 +10,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from fasttok_cli import console
-from fasttok_cli.common import TOKENIZER_HELP, load_tokenizer
+from fasttok_cli.common import TOKENIZER_HELP, load_tokenizer, require_positive
 
 
 def tokenizer_info(tok, horizon_steps: int | None) -> dict:
@@ -50,6 +50,7 @@ def register(app: typer.Typer) -> None:
         Shows a tokenizer's sha256, scale, min_token, coefficient range, vocab size,
         dead ids and the histogram of C_v (coefficients each id contributes: its bytes
         that are not UTF-8 continuation bytes)."""
+        require_positive("--horizon-steps", horizon_steps, hint="the horizon H in control steps, e.g. --horizon-steps 10")
         tok = load_tokenizer(tokenizer)
         info = tokenizer_info(tok, horizon_steps)
         if json_out:
