@@ -1,4 +1,11 @@
-"""Plots (matplotlib, Agg backend; imported only when a plot is asked for)."""
+"""Plots (matplotlib, Agg backend; imported only when a plot is asked for).
+
+The format follows the file's extension: ``.png``, ``.svg`` or ``.pdf``
+(anything else is refused). Every plot carries the marker ``fasttok-plot`` in
+its metadata (PNG: a ``fasttok`` text chunk; SVG: ``dc:description``; PDF:
+the ``Subject`` entry), so fasttok recognizes its own plots and replaces only
+those (:data:`PLOT_FILE`, checked by :func:`fasttok.outputs.check_output`).
+"""
 
 from __future__ import annotations
 
@@ -7,7 +14,30 @@ from pathlib import Path
 from typing import Sequence
 
 from fasttok.artifacts import write_bytes_atomic
+from fasttok.errors import InputError
+from fasttok.outputs import FileKind, file_holds
 from fasttok.stats import TokenStats
+
+PLOT_FORMATS = {".png": "png", ".svg": "svg", ".pdf": "pdf"}
+PLOT_MARKER = "fasttok-plot"
+_METADATA_KEY = {"png": "fasttok", "svg": "Description", "pdf": "Subject"}
+
+
+def plot_format(path: str | Path, option: str = "--plot") -> str:
+    """``png``, ``svg`` or ``pdf`` from ``path``'s extension; InputError for any other."""
+    fmt = PLOT_FORMATS.get(Path(path).suffix.lower())
+    if fmt is None:
+        raise InputError(f"{option} {path}: the format follows the extension, which must be .png, .svg or .pdf",
+                         hint="e.g. --plot lengths.png")
+    return fmt
+
+
+def is_fasttok_plot(path: Path) -> bool:
+    """True when ``path`` is a plot fasttok wrote (its metadata holds the ``fasttok-plot`` marker)."""
+    return Path(path).suffix.lower() in PLOT_FORMATS and file_holds(Path(path), PLOT_MARKER.encode())
+
+
+PLOT_FILE = FileKind(what="plot written by fasttok", is_ours=is_fasttok_plot)
 
 
 def token_length_histogram(
@@ -17,13 +47,14 @@ def token_length_histogram(
     budget: int | None = None,
     tokenizer: str | None = None,
 ) -> Path:
-    """PNG histogram of token lengths per result, with the mean, p99 and B (if given) marked.
+    """Histogram (PNG, SVG or PDF by ``path``'s extension) of token lengths per result, with the mean, p99 and B (if given) marked.
 
     The paper's Figure 2a: how many tokens a chunk takes, and what B must
     cover. One panel per result, shared x axis. A budget line sits at the
     bin edge B + ½, so the bars left of it are the covered chunks. Written
     atomically.
     """
+    fmt = plot_format(path)
     import matplotlib
 
     matplotlib.use("Agg", force=True)
@@ -58,7 +89,10 @@ def token_length_histogram(
         fig.suptitle(f"token lengths with {tokenizer}", fontsize=11)
     fig.tight_layout()
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    from fasttok import __version__
+
+    marker = f"{PLOT_MARKER} (fasttok {__version__})"
+    fig.savefig(buf, format=fmt, dpi=110, bbox_inches="tight", metadata={_METADATA_KEY[fmt]: marker})
     plt.close(fig)
     path = Path(path)
     write_bytes_atomic(path, buf.getvalue())

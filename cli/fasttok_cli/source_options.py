@@ -35,9 +35,21 @@ from rich.markup import escape
 
 from fasttok.episodes import Episodes
 from fasttok.errors import InputError
-from fasttok.readers import ReadOptions, open_source
+from fasttok.readers import ReadOptions, find_reader, open_source
 from fasttok_cli import console
+from fasttok_cli.common import check_fps
 from fasttok_cli.options import parse_dims
+
+# The one rule for options that do not apply to a source's format: refused (exit 2), never ignored.
+# --dims, --fps and --strict apply to every format; these apply only to the formats listed.
+APPLIES_TO = {
+    "--key": ("lerobot", "npz", "parquet"),
+    "--topic": ("mcap", "rosbag"),
+    "--field": ("mcap", "rosbag"),
+    "--gap-factor": ("mcap", "rosbag"),
+}
+_PARAM_NAMES = {"--key": "key", "--topic": "topic", "--field": "field", "--gap-factor": "gap_factor"}
+_DEFAULTS = {"--key": "action", "--topic": None, "--field": None, "--gap-factor": 5.0}
 
 
 def read_options(
@@ -54,9 +66,8 @@ def read_options(
     keys = tuple(k.strip() for k in str(key or "action").split(",") if k.strip())
     if not keys:
         raise InputError(f"--key '{key}' names no feature", hint="e.g. --key action or --key action,observation.state")
-    if fps is not None and fps <= 0:
-        raise InputError(f"--fps must be positive, got {fps}")
-    if gap_factor <= 1.0:
+    check_fps(fps)
+    if not gap_factor > 1.0:  # also refuses NaN
         raise InputError(f"--gap-factor must be > 1, got {gap_factor}")
     parsed = parse_dims(dims)
     return ReadOptions(
@@ -68,6 +79,53 @@ def read_options(
         strict=strict,
         gap_factor=gap_factor,
     )
+
+
+def given_options(**values: Any) -> list[str]:
+    """The format-specific options (``--key``, ``--topic``, ``--field``, ``--gap-factor``) the user gave.
+
+    Inside a command, "given" means typed on the command line (even ``--key
+    action``); outside one, a value other than the default. ``values`` are
+    keyed by parameter name (``key=``, ``gap_factor=``).
+    """
+    try:
+        from typer._click.globals import get_current_context  # type: ignore[import-not-found]
+    except ImportError:  # pragma: no cover - older typer uses the click package
+        from click import get_current_context
+    ctx = get_current_context(silent=True)
+    given = []
+    for flag, name in _PARAM_NAMES.items():
+        if name not in values:
+            continue
+        where = ctx.get_parameter_source(name) if ctx is not None else None
+        if where is not None:
+            if where.name != "DEFAULT":
+                given.append(flag)
+        elif values[name] != _DEFAULTS[flag]:
+            given.append(flag)
+    return given
+
+
+def check_sources(sources: list[Path] | tuple[Path, ...], **values: Any) -> None:
+    """Validate every source and the source options before any is read (one line, exit 2).
+
+    Each path must exist and be of a supported format, and every
+    format-specific option given must apply to each source's format (see
+    :data:`APPLIES_TO`); the option values themselves are parsed too.
+    ``values``: the command's ``key``, ``dims``, ``topic``, ``field``, ``fps``, ``gap_factor``.
+    """
+    read_options(**{k: v for k, v in values.items() if k in ("key", "dims", "topic", "field", "fps", "gap_factor")
+                    and v is not None})
+    given = given_options(**values)
+    for src in sources:
+        spec = find_reader(Path(src))
+        for flag in given:
+            if spec.name not in APPLIES_TO[flag]:
+                raise InputError(
+                    f"{flag} does not apply to {src} ({spec.name}): it is read by "
+                    f"{', '.join(APPLIES_TO[flag])} sources only",
+                    hint=f"drop {flag}" + (", or run the sources one at a time" if len(sources) > 1 else ""),
+                )
 
 
 def describe(episodes: Episodes) -> str:
@@ -170,6 +228,7 @@ def open_cli_source(
     announce: bool = True,
 ) -> Episodes:
     """Open ``source`` with the common CLI options and report it on stderr; see the module docstring."""
+    check_sources([source], key=key, dims=dims, topic=topic, field=field, fps=fps, gap_factor=gap_factor)
     options = read_options(key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict, gap_factor=gap_factor)
     episodes = open_source(Path(source), options)
     report_source(episodes, announce=announce)

@@ -3,7 +3,8 @@
 One module per format, one registry. A reader module registers a
 :class:`ReaderSpec` with ``register``; :func:`open_source` picks the first
 spec whose ``sniff(path)`` accepts the path. Options every reader takes are
-in :class:`ReadOptions`; a reader ignores options that do not apply to it.
+in :class:`ReadOptions`; a reader ignores options that do not apply to it
+(the CLI refuses such options before reading: ``fasttok_cli.source_options``).
 """
 
 from __future__ import annotations
@@ -83,13 +84,19 @@ def open_source(path: str | Path, options: ReadOptions | None = None, **kwargs) 
     """
     options = options or ReadOptions(**kwargs)
     p = Path(path)
+    episodes = find_reader(p).open(p, options)
+    if options.fps is not None:
+        episodes = episodes.with_fps(options.fps)
+    return episodes
+
+
+def find_reader(path: str | Path) -> ReaderSpec:
+    """The reader that accepts ``path`` (cheap: sniffing reads no data); SourceError when none does."""
+    p = Path(path)
     if not p.exists():
         raise SourceError(f"source not found: {p}")
     for spec in readers():
         if spec.sniff(p):
-            episodes = spec.open(p, options)
-            if options.fps is not None:
-                episodes = episodes.with_fps(options.fps)
-            return episodes
+            return spec
     kinds = ", ".join(s.description or s.name for s in readers())
     raise SourceError(f"{p} is not a recognized source", hint=f"supported: {kinds}")

@@ -1,5 +1,7 @@
 """Write :class:`Episodes` as one ``.npz``: ``actions`` (ΣT, d) float64, ``episode_ends`` (n,) int64
-(cumulative exclusive end indices), ``fps`` (scalar Hz, only when known) and ``dim_names`` (d strings).
+(cumulative exclusive end indices), ``fps`` (scalar Hz, only when known), ``dim_names`` (d strings)
+and ``fasttok`` (its provenance as JSON text: the mark that lets a later ``convert -o`` replace the
+file, see :mod:`fasttok.outputs`).
 
 The file reads back exactly through :mod:`fasttok.readers.arrays`. Memory:
 the whole action matrix is held once (ΣT × d float64) plus the compressed-free
@@ -13,10 +15,29 @@ from pathlib import Path
 
 import numpy as np
 
-from fasttok.artifacts import write_bytes_atomic
+import json
+import zipfile
+
+from fasttok.artifacts import provenance, write_bytes_atomic
 from fasttok.episodes import Episodes
 from fasttok.errors import InputError
+from fasttok.outputs import FileKind
 from fasttok.writers import ProgressCallback, WriteResult
+
+NPZ_MARKER = "fasttok"
+"""The member that marks an ``.npz`` fasttok wrote: a 0-d string, the JSON provenance (version, command line)."""
+
+
+def is_fasttok_npz(path: Path) -> bool:
+    """True when ``path`` is an ``.npz`` with fasttok's ``fasttok`` member (read from the zip index only)."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return f"{NPZ_MARKER}.npy" in zf.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return False
+
+
+NPZ_FILE = FileKind(what="fasttok .npz", is_ours=is_fasttok_npz)
 
 
 def write_npz(episodes: Episodes, out: str | Path, *, on_episode: ProgressCallback | None = None) -> WriteResult:
@@ -46,6 +67,7 @@ def write_npz(episodes: Episodes, out: str | Path, *, on_episode: ProgressCallba
     }
     if episodes.fps is not None:
         arrays["fps"] = np.float64(episodes.fps)
+    arrays[NPZ_MARKER] = np.asarray(json.dumps(provenance(format=1)), dtype=np.str_)
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     write_bytes_atomic(out, buf.getvalue())

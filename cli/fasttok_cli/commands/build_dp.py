@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 from rich.markup import escape
 
-from fasttok.artifacts import ensure_replaceable
+from fasttok.outputs import check_output
 from fasttok.constraints.tables import CONSTRAINTS_DIR
 from fasttok_cli import console
 from fasttok_cli.common import (
@@ -16,6 +16,7 @@ from fasttok_cli.common import (
     FIELD_OPTION,
     KEY_OPTION,
     TOPIC_OPTION,
+    check_fps,
 )
 
 _HELP = """Build constraint tables so every decode ends within B tokens with a valid chunk.
@@ -87,7 +88,12 @@ def register(app: typer.Typer) -> None:
 
         if mode not in ("exact", "capacity"):
             raise InputError(f"unknown --mode '{mode}'", hint="use exact or capacity")
-        ensure_replaceable(output, CONSTRAINTS_DIR)  # before any work
+        check_output(output, "-o", directory=CONSTRAINTS_DIR)  # before any work
+        check_fps(fps)
+        if coverage is not None:
+            from fasttok_cli.source_options import check_sources
+
+            check_sources([coverage], key=key, dims=dims, topic=topic, field=field, fps=fps)
         chosen = [name for name, v in (("--B", B), ("--auto-B", auto_B), ("--latency-profile", latency_profile)) if v is not None]
         if len(chosen) != 1:
             raise InputError(

@@ -16,7 +16,9 @@ HELP = (
     "dataset directory or an .npz (actions + episode_ends + fps + dim_names). The format follows OUT's "
     "suffix (.npz → npz, no suffix → LeRobot; another file suffix such as .parquet is refused) unless "
     "--format says. LeRobot stores float32 actions and needs "
-    "a control rate (--fps when the source has none). Writes atomically."
+    "a control rate (--fps when the source has none). Writes atomically; an existing OUT is replaced only "
+    "when fasttok wrote it. Options that do not apply to the source's format (--key on a log, --topic on "
+    "an array file) are refused."
 )
 
 
@@ -24,28 +26,34 @@ def convert(
     source: Path = typer.Argument(..., help="Dataset directory, log or array file."),
     out: Path = typer.Option(..., "-o", "--out", "--output", help="Output: a directory (LeRobot v3.0) or a .npz file."),
     format: Optional[str] = typer.Option(None, "--format", help="lerobot or npz (default: from OUT's suffix)."),
-    key: str = typer.Option("action", "--key", help="Feature/column(s) to read; a,b concatenates."),
+    key: str = typer.Option("action", "--key", help="Feature/column(s) to read; a,b concatenates. LeRobot, .npz, .parquet only."),
     dims: Optional[str] = typer.Option(None, "--dims", help="Dimensions to keep after concatenation, e.g. 0:7,8."),
-    topic: Optional[str] = typer.Option(None, "--topic", help="Message topic (MCAP / ROS bag)."),
-    field: Optional[str] = typer.Option(None, "--field", help="Field path inside the message, e.g. points[0].velocities."),
+    topic: Optional[str] = typer.Option(None, "--topic", help="Message topic (MCAP / ROS bag only)."),
+    field: Optional[str] = typer.Option(None, "--field", help="Field path inside the message, e.g. points[0].velocities (MCAP / ROS bag only)."),
     fps: Optional[float] = typer.Option(None, "--fps", help="Control rate in Hz (overrides the source's)."),
     strict: bool = typer.Option(False, "--strict", help="Refuse NaN/inf actions instead of keeping and counting them."),
     task: Optional[str] = typer.Option(None, "--task", help="Task text for every episode (LeRobot; default: the source's)."),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON on stdout."),
 ) -> None:
+    from fasttok.outputs import check_output
     from fasttok.writers import FORMATS, infer_format, write_episodes
-    from fasttok_cli.source_options import open_cli_source
+    from fasttok_cli.source_options import check_sources, open_cli_source
 
     fmt = (format or infer_format(out)).lower()
     if fmt not in FORMATS:
         raise InputError(f"unknown --format '{format}'", hint=f"use one of: {', '.join(FORMATS)}")
     if Path(out).resolve() == Path(source).resolve() or Path(source).resolve() in Path(out).resolve().parents:
         raise InputError(f"-o {out} would overwrite the source", hint="choose another output path")
+    # before reading anything: the output location, then the source and its options
     if fmt == "lerobot":
-        from fasttok.artifacts import ensure_replaceable
         from fasttok.writers.lerobot import LEROBOT_DIR
 
-        ensure_replaceable(out, LEROBOT_DIR)  # before reading anything
+        check_output(out, "-o", directory=LEROBOT_DIR)
+    else:
+        from fasttok.writers.npz import NPZ_FILE
+
+        check_output(out, "-o", file=NPZ_FILE)
+    check_sources([source], key=key, dims=dims, topic=topic, field=field, fps=fps)
 
     episodes = open_cli_source(source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict)
     total = episodes.n_episodes

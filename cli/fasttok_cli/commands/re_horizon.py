@@ -11,7 +11,7 @@ from fasttok.errors import InputError
 from fasttok.fitting import sample_chunks
 from fasttok.normalize import compute_norm_stats
 from fasttok.rehorizon import compare_horizons, old_horizon_steps, rehorizon
-from fasttok.artifacts import ensure_replaceable
+from fasttok.outputs import check_output
 from fasttok.tokenizer import TOKENIZER_DIR, FastTokenizer
 from fasttok_cli import console
 from fasttok_cli.common import (
@@ -24,6 +24,7 @@ from fasttok_cli.common import (
     STRICT_OPTION,
     TOKENIZER_HELP,
     TOPIC_OPTION,
+    check_fps,
     load_tokenizer,
     resolve_steps,
     stats_table,
@@ -73,7 +74,12 @@ def register(app: typer.Typer) -> None:
         output tokenizer normalizes the way it was measured. The control rate is
         recorded in the config's fasttok block, so build-dp can warn about a
         source at another rate."""
-        ensure_replaceable(out, TOKENIZER_DIR)  # before any work
+        check_output(out, "-o", directory=TOKENIZER_DIR)  # before any work
+        check_fps(fps)
+        if on is not None:
+            from fasttok_cli.source_options import check_sources
+
+            check_sources([on], key=key, dims=dims, topic=topic, field=field, fps=fps, gap_factor=gap_factor)
         if retrain and on is None:
             raise InputError("--retrain needs data", hint="pass --on SOURCE")
         if not 0.0 <= val_episodes < 1.0:

@@ -83,7 +83,11 @@ def register(app: typer.Typer) -> None:
         strict: bool = STRICT_OPTION,
         budget: Optional[int] = typer.Option(None, "--B", help="Mark this token budget on the plot and report its coverage."),
         robot_units: bool = typer.Option(False, "--robot-units", help="Also report MSE per dim in robot units."),
-        plot: Optional[Path] = typer.Option(None, "--plot", help="Write a PNG histogram of token lengths (p99 and B marked)."),
+        plot: Optional[Path] = typer.Option(
+            None, "--plot",
+            help="Write a histogram of token lengths (p99 and B marked): .png, .svg or .pdf by the extension; "
+            "replaces only a plot fasttok wrote.",
+        ),
         json_out: bool = typer.Option(False, "--json", help="JSON on stdout: one object, or {\"results\": [...]} for several."),
     ) -> None:
         """How many tokens a chunk takes, how much B must cover, and what the tokenizer loses.
@@ -95,14 +99,21 @@ def register(app: typer.Typer) -> None:
         share of chunks ≤ B tokens), reconstruction MSE on normalized actions
         (overall, per dim) and max |error|, compression H·d/mean tokens, decode
         failures and clipped values. Progress and warnings go to stderr."""
-        from fasttok_cli.source_options import open_cli_source
+        from fasttok_cli.source_options import check_sources, open_cli_source
 
         if stride < 1:
             raise InputError(f"--stride must be ≥ 1, got {stride}")
         if budget is not None and budget < 1:
             raise InputError(f"--B must be ≥ 1, got {budget}")
-        tok = load_tokenizer(tokenizer)
+        if plot is not None:  # before any work: the plot's format and location
+            from fasttok.outputs import check_output
+            from fasttok.plots import PLOT_FILE, plot_format
+
+            plot_format(plot)
+            check_output(plot, "--plot", file=PLOT_FILE)
         horizons = parse_horizon_list(horizon)
+        check_sources(sources, key=key, dims=dims, topic=topic, field=field, fps=fps, gap_factor=gap_factor)
+        tok = load_tokenizer(tokenizer)
         results, labels = [], []
         for src in sources:
             episodes = open_cli_source(src, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,

@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from fasttok.artifacts import ensure_replaceable
+from fasttok.outputs import check_output
 from fasttok.errors import InputError
 from fasttok.tokenizer import TOKENIZER_DIR
 from fasttok.fitting import train_tokenizer
@@ -67,7 +67,7 @@ def register(app: typer.Typer) -> None:
         training AND the held-out episodes. DIR holds tokenizer.json,
         processor_config.json (with the fasttok version, command line and seed) and
         norm_stats.json."""
-        from fasttok_cli.source_options import open_cli_source
+        from fasttok_cli.source_options import check_sources, open_cli_source
 
         if norm not in ("quantile", "zscore"):
             raise InputError(f"--norm must be quantile or zscore, got '{norm}'")
@@ -83,7 +83,8 @@ def register(app: typer.Typer) -> None:
             raise InputError("--stride, --max-train-chunks and --min-frequency must be ≥ 1")
         if not 0.0 <= val_episodes < 1.0:
             raise InputError(f"--val-episodes must be in [0, 1), got {val_episodes}")
-        ensure_replaceable(out, TOKENIZER_DIR)  # before any work
+        check_output(out, "-o", directory=TOKENIZER_DIR)  # before any work
+        check_sources([source], key=key, dims=dims, topic=topic, field=field, fps=fps, gap_factor=gap_factor)
         episodes = open_cli_source(source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
                                        gap_factor=gap_factor)
         steps = resolve_steps(horizon, episodes.fps)
