@@ -123,3 +123,24 @@ def test_help_metavars_per_type(run_cli):
     usage = next(line for line in out.splitlines() if "Usage:" in line)
     assert "SOURCES" in usage and "{sources}" not in usage
     assert re.search(r"--verbose\s+-v\s+FLAG\s", _help(run_cli))
+
+
+@pytest.mark.parametrize(
+    "args, word",
+    [
+        (["stats", "{src}", "--norm-stats", "{tmp}/nope.json"], "--norm-stats"),
+        (["stats", "{src}", "--norm-stats", "tokenizer"], "norm_stats.json"),
+        (["train", "{src}", "--horizon", "4xx", "-o", "{tmp}/tok"], "horizon '4xx'"),
+        (["re-horizon", "fast-plus", "--horizon", "4xx", "--on", "{src}", "-o", "{tmp}/tok"], "horizon '4xx'"),
+        (["build-dp", "--latency-profile", "{tmp}/nope.json", "--coverage", "{src}", "--horizon", "6steps",
+          "-o", "{tmp}/dp"], "nope.json"),
+    ],
+    ids=["norm-stats-file", "norm-stats-tokenizer", "train-horizon", "re-horizon-horizon", "latency-profile"],
+)
+def test_bad_options_fail_before_the_source_is_read(tmp_path: Path, run_cli, args: list[str], word: str):
+    src = tmp_path / "cut.npy"
+    src.write_bytes(b"\x93NUMPY")  # reading it would fail: the option's error must come first
+    code, _, err = run_cli(*[a.format(src=src, tmp=tmp_path) for a in args])
+    assert code == 2
+    line = _error(err)
+    assert word in line and "cut.npy" not in line and "source:" not in err

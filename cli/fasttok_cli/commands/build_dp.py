@@ -109,6 +109,7 @@ def register(app: typer.Typer) -> None:
         if stride <= 0:
             raise InputError(f"--stride must be positive, got {stride}")
         tok = FastTokenizer.load(tokenizer)
+        profile = LatencyProfile.load(latency_profile) if latency_profile is not None else None  # before reading data
 
         episodes = None
         if coverage is not None:
@@ -170,8 +171,7 @@ def register(app: typer.Typer) -> None:
             assert report is not None
             budget, how = report.smallest_B(float(auto_B)), f"--auto-B {auto_B:g}"
         else:
-            assert latency_profile is not None
-            profile = LatencyProfile.load(latency_profile)
+            assert latency_profile is not None and profile is not None
             if control_period is not None:
                 period_s = parse_duration(control_period, "--control-period")
             elif rate is not None:

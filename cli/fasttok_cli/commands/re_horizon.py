@@ -9,6 +9,7 @@ import typer
 
 from fasttok.errors import InputError
 from fasttok.fitting import sample_chunks
+from fasttok.horizon import parse_horizon
 from fasttok.normalize import compute_norm_stats
 from fasttok.rehorizon import compare_horizons, old_horizon_steps, rehorizon
 from fasttok.outputs import check_output
@@ -76,6 +77,7 @@ def register(app: typer.Typer) -> None:
         source at another rate."""
         check_output(out, "-o", directory=TOKENIZER_DIR)  # before any work
         check_fps(fps)
+        parse_horizon(horizon)  # its syntax; the steps may need the source's rate
         if on is not None:
             from fasttok_cli.source_options import check_sources
 

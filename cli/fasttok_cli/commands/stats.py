@@ -112,8 +112,12 @@ def register(app: typer.Typer) -> None:
             plot_format(plot)
             check_output(plot, "--plot", file=PLOT_FILE)
         horizons = parse_horizon_list(horizon)
+        if norm_stats not in ("auto", "tokenizer", "source", "dataset") and not Path(norm_stats).is_file():
+            raise InputError(f"--norm-stats '{norm_stats}' is neither auto/tokenizer/source/dataset nor a file")
         check_sources(sources, key=key, dims=dims, topic=topic, field=field, fps=fps, gap_factor=gap_factor)
         tok = load_tokenizer(tokenizer)
+        if norm_stats == "tokenizer" and tok.norm_stats is None:
+            raise InputError(f"--norm-stats tokenizer: {tokenizer} has no norm_stats.json", hint="use --norm-stats source")
         results, labels = [], []
         for src in sources:
             episodes = open_cli_source(src, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,

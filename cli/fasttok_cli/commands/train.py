@@ -11,6 +11,7 @@ from fasttok.outputs import check_output
 from fasttok.errors import InputError
 from fasttok.tokenizer import TOKENIZER_DIR
 from fasttok.fitting import train_tokenizer
+from fasttok.horizon import parse_horizon
 from fasttok_cli import console
 from fasttok_cli.common import (
     DIMS_OPTION,
@@ -84,6 +85,7 @@ def register(app: typer.Typer) -> None:
         if not 0.0 <= val_episodes < 1.0:
             raise InputError(f"--val-episodes must be in [0, 1), got {val_episodes}")
         check_output(out, "-o", directory=TOKENIZER_DIR)  # before any work
+        parse_horizon(horizon)  # its syntax; the steps need the source's rate
         check_sources([source], key=key, dims=dims, topic=topic, field=field, fps=fps, gap_factor=gap_factor)
         episodes = open_cli_source(source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
                                        gap_factor=gap_factor)
