@@ -79,6 +79,21 @@ def test_ctrl_c_while_converting_leaves_no_partial_dataset(tmp_path: Path, run_c
     assert _no_leftovers(tmp_path, set()) == []
 
 
+def test_an_unexpected_eoferror_is_an_internal_error_not_an_interrupt(tmp_path: Path, run_cli, monkeypatch):
+    """typer turns EOFError into Abort; fasttok has no prompts, so that is exit 1, never 130 or 'aborted'."""
+    import fasttok.readers as readers
+
+    def ends_early(path, options=None, **kwargs):
+        raise EOFError("no data left")
+
+    monkeypatch.setattr(readers, "open_source", ends_early)
+    monkeypatch.setattr("fasttok_cli.source_options.open_source", ends_early)
+    np.save(tmp_path / "a.npy", np.zeros((10, 2)))
+    code, _, err = run_cli("stats", tmp_path / "a.npy")
+    assert code == 1
+    assert err.strip() == "fasttok: internal error: EOFError: no data left (rerun with -vv for a traceback)"
+
+
 def test_typer_exit_code_is_passed_on(run_cli):
     code, out, _ = run_cli("--version")
     assert code == 0 and out.startswith("fasttok ")

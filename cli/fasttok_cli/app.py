@@ -92,9 +92,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except typer.Exit as exc:
         return int(exc.exit_code or 0)
-    except typer.Abort:  # typer's own word for an interrupted prompt
-        console.err.print("fasttok: interrupted", markup=False, highlight=False)
-        return INTERRUPTED
+    except typer.Abort as exc:  # typer turns an EOFError into Abort; fasttok has no prompts, so a file ended early
+        return _internal_error(exc.__cause__ or exc)
     except _click_errors() as exc:  # usage errors: bad option, missing argument, no command
         if type(exc).__name__ == "NoArgsIsHelpError":
             exc.show(file=sys.stderr)  # prints the help
@@ -107,14 +106,19 @@ def main(argv: list[str] | None = None) -> int:
         console.err.print("fasttok: interrupted", markup=False, highlight=False)
         return INTERRUPTED
     except Exception as exc:  # noqa: BLE001 - last line of defence: internal error
-        if console.verbosity() >= 2:
-            traceback.print_exc()
-        console.err.print(
-            f"fasttok: internal error: {type(exc).__name__}: {exc} (rerun with -vv for a traceback)",
-            markup=False,
-        )
-        return 1
+        return _internal_error(exc)
     return 0
+
+
+def _internal_error(exc: BaseException) -> int:
+    """One line for an unexpected exception (its traceback at -vv); exit code 1."""
+    if console.verbosity() >= 2:
+        traceback.print_exception(exc)
+    console.err.print(
+        f"fasttok: internal error: {type(exc).__name__}: {exc} (rerun with -vv for a traceback)",
+        markup=False,
+    )
+    return 1
 
 
 INTERRUPTED = 130
