@@ -16,6 +16,7 @@ Signatures::
     open_cli_source(source: Path, *, key: str = "action", dims: str | None = None,
                     topic: str | None = None, field: str | None = None, fps: float | None = None,
                     strict: bool = False, gap_factor: float = 5.0, announce: bool = True) -> Episodes
+    check_sources(sources: list[Path], **values) -> None  # every path and option, before any is read
 
 ``key`` is comma-separated (``--key action,observation.state`` concatenates);
 ``dims`` is ``fasttok_cli.options.parse_dims`` syntax (``0:7,8``). With
@@ -23,6 +24,9 @@ Signatures::
 count of episode splits at time gaps and, for an auto-detected log topic,
 ``metadata["topic_ranking"]`` (at -v only when ``--topic`` chose it; -v also
 prints the rate facts). The source's warnings always print.
+Options that do not apply to a source's format (:data:`APPLIES_TO`: ``--key``
+on a log, ``--topic``/``--field``/``--gap-factor`` on an array file or dataset)
+are refused, for every source, before the first is read.
 Errors are :class:`fasttok.errors.FasttokError` (the app prints one line, exit 2).
 """
 
