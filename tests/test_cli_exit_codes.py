@@ -79,6 +79,36 @@ def test_ctrl_c_while_converting_leaves_no_partial_dataset(tmp_path: Path, run_c
     assert _no_leftovers(tmp_path, set()) == []
 
 
+@pytest.mark.parametrize("where", ["while evaluating", "while saving"])
+def test_ctrl_c_in_train_leaves_no_tokenizer_directory(episodes_npz, tmp_path: Path, run_cli, monkeypatch, where):
+    """KeyboardInterrupt after the BPE is trained, or halfway through writing the directory: 130, nothing left."""
+    from fasttok.normalize import NormStats
+    from fasttok_cli import console
+
+    if where == "while evaluating":
+        say = console.info
+
+        def interrupting_info(message: str) -> None:
+            if "evaluating on training episodes" in message:
+                raise KeyboardInterrupt
+            say(message)
+
+        monkeypatch.setattr(console, "info", interrupting_info)
+    else:
+        def interrupting_save(self, path):
+            assert Path(path).parent.name.endswith(".tmp")  # inside the temporary directory
+            raise KeyboardInterrupt
+
+        monkeypatch.setattr(NormStats, "save", interrupting_save)
+    src, _ = episodes_npz
+    work = tmp_path / "work"
+    work.mkdir()
+    code, stdout, err = run_cli("train", src, "--horizon", "10steps", "--vocab-size", "300", "-o", work / "tok")
+    assert code == 130, err
+    assert err.strip().splitlines()[-1] == "fasttok: interrupted" and stdout == ""
+    assert _no_leftovers(work, set()) == []
+
+
 def test_an_unexpected_eoferror_is_an_internal_error_not_an_interrupt(tmp_path: Path, run_cli, monkeypatch):
     """typer turns EOFError into Abort; fasttok has no prompts, so that is exit 1, never 130 or 'aborted'."""
     import fasttok.readers as readers
