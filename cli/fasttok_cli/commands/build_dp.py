@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 from rich.markup import escape
 
-from fasttok.artifacts import ensure_replaceable
+from fasttok.outputs import check_output
 from fasttok.constraints.tables import CONSTRAINTS_DIR
 from fasttok_cli import console
 from fasttok_cli.common import (
@@ -17,6 +17,7 @@ from fasttok_cli.common import (
     KEY_OPTION,
     TOPIC_OPTION,
     horizon_to_steps,
+    check_fps,
 )
 
 _HELP = """Build constraint tables so every decode ends within B tokens with a valid chunk.
@@ -88,7 +89,12 @@ def register(app: typer.Typer) -> None:
 
         if mode not in ("exact", "capacity"):
             raise InputError(f"unknown --mode '{mode}'", hint="use exact or capacity")
-        ensure_replaceable(output, CONSTRAINTS_DIR)  # before any work
+        check_output(output, "-o", directory=CONSTRAINTS_DIR)  # before any work
+        check_fps(fps)
+        if coverage is not None:
+            from fasttok_cli.source_options import check_sources
+
+            check_sources([coverage], key=key, dims=dims, topic=topic, field=field, fps=fps)
         chosen = [name for name, v in (("--B", B), ("--auto-B", auto_B), ("--latency-profile", latency_profile)) if v is not None]
         if len(chosen) != 1:
             raise InputError(
@@ -104,6 +110,7 @@ def register(app: typer.Typer) -> None:
         if stride <= 0:
             raise InputError(f"--stride must be positive, got {stride}")
         tok = FastTokenizer.load(tokenizer)
+        profile = LatencyProfile.load(latency_profile) if latency_profile is not None else None  # before reading data
 
         episodes = None
         if coverage is not None:
@@ -166,8 +173,7 @@ def register(app: typer.Typer) -> None:
             assert report is not None
             budget, how = report.smallest_B(float(auto_B)), f"--auto-B {auto_B:g}"
         else:
-            assert latency_profile is not None
-            profile = LatencyProfile.load(latency_profile)
+            assert latency_profile is not None and profile is not None
             if control_period is not None:
                 period_s = parse_duration(control_period, "--control-period")
             elif rate is not None:

@@ -7,10 +7,11 @@ from typing import Optional
 
 import typer
 
-from fasttok.artifacts import ensure_replaceable
+from fasttok.outputs import check_output
 from fasttok.errors import InputError
 from fasttok.tokenizer import TOKENIZER_DIR
 from fasttok.fitting import train_tokenizer
+from fasttok.horizon import parse_horizon
 from fasttok_cli import console
 from fasttok_cli.common import (
     DIMS_OPTION,
@@ -75,7 +76,7 @@ def register(app: typer.Typer) -> None:
         training AND the held-out episodes. DIR holds tokenizer.json,
         processor_config.json (with the fasttok version, command line and seed) and
         norm_stats.json (which openpi reads too with --export-norm-stats openpi)."""
-        from fasttok_cli.source_options import open_cli_source
+        from fasttok_cli.source_options import check_sources, open_cli_source
 
         if norm not in ("quantile", "zscore"):
             raise InputError(f"--norm must be quantile or zscore, got '{norm}'")
@@ -93,7 +94,9 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--val-episodes must be in [0, 1), got {val_episodes}")
         if export_norm_stats not in (None, "openpi"):
             raise InputError(f"--export-norm-stats must be openpi, got '{export_norm_stats}'")
-        ensure_replaceable(out, TOKENIZER_DIR)  # before any work
+        check_output(out, "-o", directory=TOKENIZER_DIR)  # before any work
+        parse_horizon(horizon)  # its syntax; the steps need the source's rate
+        check_sources([source], key=key, dims=dims, topic=topic, field=field, fps=fps, gap_factor=gap_factor)
         episodes = open_cli_source(source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
                                        gap_factor=gap_factor)
         steps = resolve_steps(horizon, episodes.fps)
