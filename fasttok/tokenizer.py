@@ -241,9 +241,10 @@ class FastTokenizer:
         ``[min_token, max_token]`` when the config has ``max_token`` (the low end
         raised to ``min_coefficient`` when fasttok's fit recorded it); otherwise
         the tightest range a normalized chunk in [-1, 1] of ``horizon`` steps can
-        produce: |coef| ≤ √(2H), so |q| ≤ round(scale·√(2H)), intersected with
-        q ≥ min_token. Used for encode clamping, decode validity and the exact
-        decoding constraint alike.
+        produce: |q| ≤ :func:`coef_bound` (round(scale·√H), as each row of the
+        orthonormal DCT-II has L1 norm ≤ √H, reached by ±1 inputs at frequency
+        0), intersected with q ≥ min_token. Used for encode clamping, decode
+        validity and the exact decoding constraint alike.
         """
         if self.max_token is not None:
             return max(self.min_token, self.min_coefficient), self.max_token
@@ -252,7 +253,7 @@ class FastTokenizer:
             raise InputError(
                 "this tokenizer has no max_token and no time_horizon, so its coefficient range needs a horizon"
             )
-        bound = int(round(float(self.scale) * math.sqrt(2.0 * int(h))))
+        bound = coef_bound(float(self.scale), int(h))
         return max(self.min_token, -bound), max(self.min_token, bound)
 
     # ------------------------------------------------------------------ encode
@@ -654,6 +655,24 @@ class FastTokenizer:
             "n_dead_ids": int(self.dead_ids().size),
             "has_norm_stats": self.norm_stats is not None,
         }
+
+
+COEF_BOUND_MARGIN = 1e-5
+"""Relative slack of :func:`coef_bound` for float rounding (float32 chunks carry ≈1e-7 relative DCT error)."""
+
+
+def coef_bound(scale: float, horizon: int) -> int:
+    """Largest |q| = |np.around(scale · DCT-II(x))| over chunks x in [-1, 1]^H (orthonormal DCT).
+
+    Row k of the orthonormal DCT-II matrix has unit L2 norm, so its L1 norm is
+    at most √H (Cauchy–Schwarz), with equality for the constant row k = 0: the
+    coefficient bound is √H, reached by x = ±1. ``np.around`` is monotone, so
+    |q| ≤ around(scale·√H). Computed as ⌊scale·√H + ½ + margin⌋: rounding half
+    up, plus :data:`COEF_BOUND_MARGIN` (relative) so that a value a few ulps
+    above scale·√H, or above a product that sits just below .5, still counts.
+    """
+    x = float(scale) * math.sqrt(int(horizon))
+    return int(math.floor(x + 0.5 + COEF_BOUND_MARGIN * max(1.0, x)))
 
 
 def codes_to_strings(codes: np.ndarray) -> list[str]:

@@ -31,7 +31,7 @@ def test_fixed_B_writes_both_modes(tmp_path, capsys):
         assert z["T_DP"].dtype == bool and z["T_DP"].shape == (21, 49)
         assert "auto_next" in z.files and "auto_finish" in z.files
     man = json.loads((out / "manifest.json").read_text())
-    assert man["coef_range"] == [-35, 35] and man["horizon_steps"] == 6 and man["action_dim"] == 8
+    assert man["coef_range"] == [-24, 24] and man["horizon_steps"] == 6 and man["action_dim"] == 8
     assert ConstraintTables.load(out).mode == "exact"
     assert ConstraintTables.load(out, mode="capacity").mode == "capacity"
 

@@ -72,7 +72,7 @@ def test_decode_needs_shape(fast_plus):
 
 def test_encode_counts_and_clamps_out_of_range(fast_plus):
     x = np.full((2, 6, 4), 0.0)
-    x[0, :, 0] = 5.0  # not normalized: DC coefficient far above √(2H)
+    x[0, :, 0] = 5.0  # not normalized: DC coefficient far above √H
     ids = fast_plus.encode(x)
     rep = fast_plus.last_encode_report
     assert rep.above_max == 1 and rep.clamped_chunks == 1
@@ -184,8 +184,8 @@ def test_existing_path_wins_over_bundled_name(tmp_path, monkeypatch):
 
 
 def test_coef_range_rules(fast_plus):
-    assert fast_plus.coef_range(6) == (-35, 35)  # round(10·√12) = 35
-    assert fast_plus.coef_range(50) == (-100, 100)
+    assert fast_plus.coef_range(6) == (-24, 24)  # round(10·√6) = round(24.49) = 24
+    assert fast_plus.coef_range(50) == (-71, 71)  # round(10·√50) = round(70.71)
     tok = FastTokenizer.fit(smooth_chunks(np.random.default_rng(0), 200, 4, 2), vocab_size=300)
     assert tok.coef_range(4) == tok.coef_range(100) == (tok.min_coefficient, tok.max_token)
     assert tok.min_token < tok.min_coefficient  # characters start in a block of letters

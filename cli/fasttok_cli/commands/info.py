@@ -25,10 +25,10 @@ def tokenizer_info(tok, horizon_steps: int | None) -> dict:
         info["coef_range_rule"] = "[max(min_token, min_coefficient), max_token] from processor_config.json"
     elif h is not None:
         info["coef_range"] = list(tok.coef_range(h))
-        info["coef_range_rule"] = f"|q| <= round(scale*sqrt(2H)) at H={h}, and q >= min_token"
+        info["coef_range_rule"] = f"|q| <= round(scale*sqrt(H)) at H={h}, and q >= min_token"
     else:
         info["coef_range"] = None
-        info["coef_range_rule"] = "depends on the horizon H: |q| <= round(scale*sqrt(2H)), q >= min_token (pass --horizon-steps)"
+        info["coef_range_rule"] = "depends on the horizon H: |q| <= round(scale*sqrt(H)), q >= min_token (pass --horizon-steps)"
         info["coef_range_examples"] = {str(x): list(tok.coef_range(x)) for x in (4, 6, 10, 15, 20, 50)}
     info["dead_ids"] = dead.tolist()
     info["C_v_histogram"] = {str(k): int(v) for k, v in enumerate(hist) if v}
