@@ -113,7 +113,7 @@ def test_info_and_inspect(run_cli):
     assert info["sha256"].startswith("6507dd70") and info["vocab_size"] == 2048 and info["dead_ids"] == []
     assert sum(info["C_v_histogram"].values()) == 2048
     code, out, _ = run_cli("info", "fast-plus", "--horizon-steps", "6", "--json")
-    assert json.loads(out)["coef_range"] == [-35, 35]
+    assert json.loads(out)["coef_range"] == [-24, 24]
     code, out, _ = run_cli("inspect", "fast-plus", "0", "300", "--json")
     rows = json.loads(out)
     assert rows[0]["coefficients"] == [33 - 354] and rows[1]["C_v"] == 1

@@ -43,7 +43,7 @@ def test_decode_flags_crafted_bad_sequences(fast_plus):
     good = tok.encode(x)[0]
     lead = _id_of_bytes(tok, b"\xc5")  # a lone lead byte of a 2-byte character
     cont = _id_of_bytes(tok, b"\x80")  # a lone continuation byte
-    ascii_id = _id_of_bytes(tok, b"!")  # '!' = code 33 → q = -321, far outside [-35, 35] at H=6
+    ascii_id = _id_of_bytes(tok, b"!")  # '!' = code 33 → q = -321, far outside [-24, 24] at H=6
     seqs = [
         good,  # valid
         good[:-1],  # truncated
