@@ -188,3 +188,20 @@ def test_advance_refuses_forbidden_tokens_and_skips_inactive_rows():
     assert nxt.step.tolist() == [1, 0, 1] and nxt.used[1] == 0
     masked = t.masked_logits(state, np.zeros((3, t.vocab_size)))
     assert np.isneginf(masked[~allowed]).all() and (masked[allowed] == 0).all()
+
+
+def test_advance_checks_only_active_rows_ids():
+    """A finished row carrying EOS (= V) or −1 padding must not raise; an active row's bad id still does."""
+    tok = FastTokenizer.load("fast-plus")
+    t = build_tables(tok, B=16, horizon_steps=6, action_dim=4)
+    state = t.initial_state(3)
+    ok_id = int(np.flatnonzero(t.allowed(state)[0])[0])
+    active = np.array([True, False, True])
+    for filler in (t.vocab_size, -1):
+        for check in (True, False):
+            nxt = t.advance(state, np.array([ok_id, filler, ok_id]), active=active, check=check)
+            assert nxt.step.tolist() == [1, 0, 1] and nxt.used[1] == 0 and nxt.auto[1] == 0
+    with pytest.raises(InputError, match=r"got -1 in row 1"):
+        t.advance(state, np.array([ok_id, -1, ok_id]), check=False)
+    with pytest.raises(InputError, match=rf"got {t.vocab_size} in row 0"):
+        t.advance(state, np.array([t.vocab_size, 0, ok_id]), active=active)

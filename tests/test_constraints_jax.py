@@ -55,3 +55,42 @@ def test_masked_logits_and_static_mode():
     assert np.isneginf(np.asarray(out)).sum() == 2 * (~tables.allowed(tables.initial_state(1))[0]).sum()
     # capacity mode allows strictly more at the start on FAST+ (it ignores the automaton)
     assert np.asarray(cj.allowed_mask_jit(cap, state)).sum() > np.asarray(cj.allowed_mask_jit(exact, state)).sum()
+
+
+def test_active_rows_and_out_of_range_ids_set_invalid():
+    """Finished rows carry EOS or −1 without effect; an active row's bad id sets ``invalid`` (no clamping)."""
+    tok = FastTokenizer.load("fast-plus")
+    tables = build_tables(tok, B=16, horizon_steps=6, action_dim=4)
+    dev = cj.DeviceTables.from_tables(tables)
+    advance = jax.jit(cj.advance)
+    V = tables.vocab_size
+
+    def allowed_id(state) -> np.ndarray:
+        """(n,) the first id each row may emit (all rows here can still continue)."""
+        return np.asarray(cj.allowed_mask_jit(dev, state)).argmax(axis=1).astype(np.int32)
+
+    state = advance(dev, cj.initial_state(4), allowed_id(cj.initial_state(4)))
+    np_state = tables.advance(tables.initial_state(4), allowed_id(cj.initial_state(4)))
+    # inactive rows: EOS (= V) and −1 are ignored, exactly as the numpy advance does
+    ids = allowed_id(state)
+    ids[1], ids[2] = V, -1
+    active = np.array([True, False, False, True])
+    nxt = advance(dev, state, jnp.asarray(ids), jnp.asarray(active))
+    np_nxt = tables.advance(np_state, ids, active=active)
+    for a, b in zip(nxt[:3], (np_nxt.step, np_nxt.used, np_nxt.auto)):
+        np.testing.assert_array_equal(np.asarray(a), b)
+    assert not np.asarray(nxt.invalid).any()
+    # active rows with ids outside [0, V): flagged, not advanced, and the flag stays
+    ids = allowed_id(state)
+    ids[1:] = [V, -1, V + 7]
+    bad = advance(dev, state, jnp.asarray(ids))
+    np.testing.assert_array_equal(np.asarray(bad.invalid), [False, True, True, True])
+    np.testing.assert_array_equal(np.asarray(bad.step), [2, 1, 1, 1])
+    for a, b in ((bad.used, state.used), (bad.auto, state.auto)):
+        np.testing.assert_array_equal(np.asarray(a)[1:], np.asarray(b)[1:])
+    later = advance(dev, bad, jnp.asarray(allowed_id(bad)))
+    np.testing.assert_array_equal(np.asarray(later.invalid), [False, True, True, True])
+    np.testing.assert_array_equal(np.asarray(later.step), [3, 1, 1, 1])
+    assert not np.asarray(cj.allowed_mask_jit(dev, later))[1:].any()
+    assert not np.asarray(cj.is_complete_jit(dev, later))[1:].any()
+    assert not np.asarray(cj.decodable(dev, later))[1:].any()

@@ -258,15 +258,16 @@ class ConstraintTables:
         """State after each row emits one token id (``token_ids`` (n,) int in [0, V)).
 
         ``active`` (n,) bool: rows to advance; the others (finished rows in a
-        batch) keep their state and their ``token_ids`` are ignored. With
-        ``check`` (the default) a token the mask forbids raises
+        batch) keep their state and their ``token_ids`` are ignored, whatever
+        they hold (EOS, −1 padding): only active rows' ids must lie in [0, V).
+        With ``check`` (the default) a token the mask forbids raises
         :class:`InputError`; ``check=False`` skips that O(n) test, and such a
         row may end in the dead automaton state, which never completes.
         """
-        ids = self._check_ids(token_ids, len(state))
         rows = np.ones(len(state), dtype=bool) if active is None else np.asarray(active, dtype=bool)
         if rows.shape != (len(state),):
             raise InputError(f"active must be a ({len(state)},) bool array, got shape {rows.shape}")
+        ids = self._check_ids(token_ids, len(state), rows)
         if check:
             bad = np.flatnonzero(rows & ~self.allowed_tokens(state, ids))
             if bad.size:
@@ -333,12 +334,20 @@ class ConstraintTables:
         state, ok = self.run(sequences)
         return ok & self.is_complete(state)
 
-    def _check_ids(self, token_ids: np.ndarray, n: int) -> np.ndarray:
+    def _check_ids(self, token_ids: np.ndarray, n: int, rows: np.ndarray | None = None) -> np.ndarray:
+        """(n,) int64 ids, refused unless the ``rows`` (default: all) lie in [0, V); other rows' ids become 0."""
         ids = np.asarray(token_ids, dtype=np.int64).reshape(-1)
         if ids.shape[0] != n:
             raise InputError(f"advance needs one token per row: {n} rows, {ids.shape[0]} tokens")
+        if rows is not None and not rows.all():
+            ids = np.where(rows, ids, 0)  # an inactive row's id (EOS, -1) is never looked up
         if ids.size and (ids.min() < 0 or ids.max() >= self.vocab_size):
-            raise InputError(f"token ids must lie in [0, {self.vocab_size}), got {int(ids.min())}..{int(ids.max())}")
+            bad = np.flatnonzero((ids < 0) | (ids >= self.vocab_size))
+            raise InputError(
+                f"token ids must lie in [0, {self.vocab_size}), got {int(ids[bad[0]])} in row {int(bad[0])} "
+                f"({bad.size} row(s) out of range)",
+                hint="pass active= to skip finished rows (their EOS or padding ids are then ignored)",
+            )
         return ids
 
     # ------------------------------------------------------------------ artifacts

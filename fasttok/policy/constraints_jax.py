@@ -10,8 +10,16 @@ Usage::
     dev = DeviceTables.from_tables(ConstraintTables.load(DIR, tokenizer=tok))  # refuses other tokenizers
     state = initial_state(n)
     mask = allowed_mask(dev, state)            # (n, V) bool, EOS excluded
-    state = advance(dev, state, token_ids)     # token_ids (n,) int32
+    state = advance(dev, state, token_ids, active=~done)  # token_ids (n,) int32; finished rows ignored
     done = is_complete(dev, state)             # (n,) bool: emit EOS
+    assert not state.invalid.any()             # an active row's id was outside [0, V)
+
+Out-of-range ids cannot raise inside ``jit``: :func:`advance` sets the row's
+``invalid`` flag instead (no clamping). The flag stays set; an invalid row
+stops advancing, never completes, is never decodable and has no allowed id,
+so check ``state.invalid`` after decoding (or every step) and treat those
+rows as failures. (``jax.experimental.checkify`` would need every caller to
+wrap its jitted function; a flag in the state costs nothing and composes.)
 """
 
 from __future__ import annotations
@@ -28,11 +36,13 @@ except ImportError as exc:  # pragma: no cover - depends on the environment
 
 
 class DecodeState(NamedTuple):
-    """Per-row decoding state, each (n,) int32: tokens emitted, capacity used, automaton state."""
+    """Per-row decoding state: tokens emitted, capacity used, automaton state ((n,) int32 each),
+    and ``invalid`` (n,) bool, set for good once an active row was given an id outside [0, V)."""
 
     step: Any
     used: Any
     auto: Any
+    invalid: Any
 
 
 @jax.tree_util.register_pytree_node_class
@@ -76,25 +86,25 @@ class DeviceTables:
 
 
 def initial_state(n: int) -> DecodeState:
-    """n fresh rows (all zeros)."""
+    """n fresh rows (all zeros, none invalid)."""
     z = jnp.zeros((n,), dtype=jnp.int32)
-    return DecodeState(z, z, z)
+    return DecodeState(z, z, z, jnp.zeros((n,), dtype=jnp.bool_))
 
 
 def is_complete(tables: DeviceTables, state: DecodeState):
-    """(n,) bool: capacity exactly C and, in exact mode, the automaton idle."""
-    full = state.used == tables.C
+    """(n,) bool: capacity exactly C and, in exact mode, the automaton idle (never for invalid rows)."""
+    full = (state.used == tables.C) & ~state.invalid
     if tables.exact:
         return full & (state.auto == 0)
     return full
 
 
 def allowed_mask(tables: DeviceTables, state: DecodeState):
-    """(n, V) bool: ids each row may emit next (EOS excluded); see ``ConstraintTables.allowed``."""
+    """(n, V) bool: ids each row may emit next (EOS excluded; nothing for invalid rows); see ``ConstraintTables.allowed``."""
     rem_after = (tables.C - state.used)[:, None] - tables.C_v[None, :]
     r = jnp.clip(rem_after, 0, tables.C)
     left = jnp.clip(tables.B - state.step - 1, 0, tables.B)[:, None]
-    live = (state.step < tables.B)[:, None]
+    live = ((state.step < tables.B) & ~state.invalid)[:, None]
     if tables.exact:
         nxt = tables.next_t[state.auto]  # (n, V)
         ok = tables.finish[left, nxt, r]
@@ -104,19 +114,31 @@ def allowed_mask(tables: DeviceTables, state: DecodeState):
     return ok & (rem_after >= 0) & live
 
 
-def advance(tables: DeviceTables, state: DecodeState, token_ids) -> DecodeState:
-    """State after each row emits ``token_ids`` (n,) int32 (FAST ids in [0, V))."""
-    ids = token_ids.astype(jnp.int32)
+def advance(tables: DeviceTables, state: DecodeState, token_ids, active=None) -> DecodeState:
+    """State after each row emits ``token_ids`` (n,) int32 (FAST ids in [0, V)).
+
+    ``active`` (n,) bool (default: all rows): rows to advance; the others keep
+    their state and their ids (EOS, −1 padding) are ignored. An active row
+    whose id lies outside [0, V) is not advanced (nothing is clamped) and gets
+    ``invalid`` set, for good; invalid rows never advance again.
+    """
+    ids = jnp.asarray(token_ids).astype(jnp.int32)
+    rows = jnp.ones(ids.shape, dtype=jnp.bool_) if active is None else jnp.asarray(active, dtype=jnp.bool_)
+    bad = rows & ((ids < 0) | (ids >= tables.vocab_size))
+    invalid = state.invalid | bad
+    go = rows & ~invalid
+    safe = jnp.where(go, ids, 0)  # only looked up where go
     return DecodeState(
-        step=state.step + 1,
-        used=state.used + tables.C_v[ids],
-        auto=tables.next_t[state.auto, ids],
+        step=jnp.where(go, state.step + 1, state.step),
+        used=jnp.where(go, state.used + tables.C_v[safe], state.used),
+        auto=jnp.where(go, tables.next_t[state.auto, safe], state.auto),
+        invalid=invalid,
     )
 
 
 def decodable(tables: DeviceTables, state: DecodeState):
-    """(n,) bool: what decode will say about the tokens so far (either mode)."""
-    return (state.used == tables.C) & (state.auto == 0)
+    """(n,) bool: what decode will say about the tokens so far (either mode); False for invalid rows."""
+    return (state.used == tables.C) & (state.auto == 0) & ~state.invalid
 
 
 def masked_logits(tables: DeviceTables, state: DecodeState, logits):
