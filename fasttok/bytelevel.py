@@ -9,7 +9,9 @@ for their own UTF-8 bytes; the encoder can never emit them ("dead ids").
 from __future__ import annotations
 
 from functools import lru_cache
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
+
+from fasttok.errors import InputError
 
 if TYPE_CHECKING:
     import numpy as np
@@ -70,3 +72,57 @@ def capacity_from_bytes(raw: "Sequence[bytes]") -> "np.ndarray":
 def is_continuation(byte: int) -> bool:
     """UTF-8 continuation bytes are 0x80–0xBF."""
     return 0x80 <= byte <= 0xBF
+
+
+def missing_byte_symbols(vocab: "dict[str, int]") -> list[int]:
+    """Byte values (sorted) whose byte-level symbol is not a vocab entry.
+
+    The BPE model splits a word into byte-level symbols and silently drops any
+    symbol it has no id for (no ``unk_token`` in FAST vocabularies), so such a
+    byte vanishes from every encoding that contains it.
+    """
+    return [b for b, ch in sorted(bytes_to_unicode().items()) if ch not in vocab]
+
+
+def utf8_row_lengths(codes: "np.ndarray") -> "np.ndarray":
+    """(N, L) code points → (N,) int64: bytes of each row's string in UTF-8 (vectorized)."""
+    import numpy as np
+
+    c = np.asarray(codes)
+    return (1 + (c >= 0x80).astype(np.int64) + (c >= 0x800) + (c >= 0x10000)).sum(axis=1)
+
+
+def row_byte_totals(ids: "Sequence[Sequence[int]]", id_lengths: "np.ndarray") -> "np.ndarray":
+    """(N,) int64: Σ raw-byte length of each id sequence, given ``id_lengths`` (V,) (vectorized)."""
+    from itertools import chain
+
+    import numpy as np
+
+    lengths = np.fromiter(map(len, ids), dtype=np.int64, count=len(ids))
+    flat = np.fromiter(chain.from_iterable(ids), dtype=np.int64, count=int(lengths.sum()))
+    csum = np.concatenate([[0], np.cumsum(id_lengths[flat], dtype=np.int64)])
+    ends = np.cumsum(lengths)
+    return csum[ends] - csum[ends - lengths]
+
+
+def lost_bytes_error(lost_rows: Sequence[str], report: Any, vocab: "dict[str, int]") -> InputError:
+    """The one-line refusal for chunks whose encoding lost bytes (``lost_rows``: some of their strings).
+
+    ``report`` is the encode report with ``lost_chunks``, ``n_chunks`` and
+    ``lost_bytes`` set; the bytes named are those of ``lost_rows`` that have
+    no byte-level symbol in ``vocab``.
+    """
+    missing = set(missing_byte_symbols(vocab))
+    seen = set().union(*(s.encode("utf-8") for s in lost_rows)) & missing
+    why = (
+        f"byte(s) {', '.join(f'0x{b:02x}' for b in sorted(seen))}: the tokenizer's vocab has no byte-level "
+        "symbol for them, so the BPE drops them"
+        if seen
+        else "the BPE dropped them"
+    )
+    return InputError(
+        f"{report.lost_chunks} of {report.n_chunks} chunk(s) lose {report.lost_bytes} byte(s) in encoding "
+        f"({why}, and those chunks would not decode to H·d coefficients)",
+        hint="retrain the tokenizer with this fasttok (fit always includes the 256 byte-level symbols), "
+        "or encode with on_lost_bytes='count' to count the losses",
+    )

@@ -11,6 +11,8 @@ Out-of-range coefficients (see :meth:`FastTokenizer.coef_range`) are clamped
 into the range and counted in :attr:`FastTokenizer.last_encode_report`; pass
 ``out_of_range="error"`` to refuse them instead. The reference silently clips
 values below ``min_token`` and lets values above the trained range through.
+A byte the BPE drops (its byte-level symbol is missing from the vocab) is
+detected per chunk and refused, or counted with ``on_lost_bytes="count"``.
 """
 
 from __future__ import annotations
@@ -36,7 +38,14 @@ from fasttok.artifacts import (
     sha256_file,
     write_json_atomic,
 )
-from fasttok.bytelevel import bytes_to_unicode, capacity_from_bytes, entry_bytes
+from fasttok.bytelevel import (
+    bytes_to_unicode,
+    capacity_from_bytes,
+    entry_bytes,
+    lost_bytes_error,
+    row_byte_totals,
+    utf8_row_lengths,
+)
 from fasttok.errors import InputError, TokenizerError
 
 BUNDLED_NAMES = ("fast-plus", "fast+")
@@ -72,6 +81,10 @@ class EncodeReport:
     surrogates: int = 0
     """coefficients whose character falls in U+D800–U+DFFF (the reference raises TypeError)."""
     clamped_chunks: int = 0
+    lost_bytes: int = 0
+    """bytes the BPE dropped because the vocab has no symbol for them (counted with on_lost_bytes="count")."""
+    lost_chunks: int = 0
+    """chunks that lost at least one byte: they decode to fewer than H·d coefficients or to U+FFFD."""
 
     @property
     def clamped(self) -> int:
@@ -145,6 +158,7 @@ class FastTokenizer:
         self.extra_files = extra_files or {}
         self.last_encode_report = EncodeReport()
         self._id_bytes: list[bytes] | None = None
+        self._id_lengths: np.ndarray | None = None
         self._dead: np.ndarray | None = None
         self._bpe_whole = None
 
@@ -271,24 +285,32 @@ class FastTokenizer:
         chunks: np.ndarray,
         *,
         out_of_range: Literal["clamp", "error"] = "clamp",
+        on_lost_bytes: Literal["error", "count"] = "error",
         cache: bool = True,
     ) -> list[list[int]]:
         """Normalized chunks (N, H, d) or (H, d) → one list of token ids per chunk.
 
         ``cache`` encodes each distinct chunk once per call (identical results).
         The counts of clamped coefficients are in :attr:`last_encode_report`.
+        Every chunk's ids must carry all the bytes of its H·d characters (a
+        vocab without some byte-level symbol drops that byte silently): a loss
+        raises :class:`InputError` naming the byte(s), or with
+        ``on_lost_bytes="count"`` is counted in the report and the ids kept.
         """
         q = self.quantize(chunks)
-        return self.encode_quantized(q, out_of_range=out_of_range, cache=cache)
+        return self.encode_quantized(q, out_of_range=out_of_range, on_lost_bytes=on_lost_bytes, cache=cache)
 
     def encode_quantized(
         self,
         q: np.ndarray,
         *,
         out_of_range: Literal["clamp", "error"] = "clamp",
+        on_lost_bytes: Literal["error", "count"] = "error",
         cache: bool = True,
     ) -> list[list[int]]:
         """Quantized coefficients (N, H, d) int → token ids (see :meth:`encode`)."""
+        if on_lost_bytes not in ("error", "count"):
+            raise InputError(f"unknown on_lost_bytes '{on_lost_bytes}'", hint="use error or count")
         n, h, d = q.shape
         report = EncodeReport(n_chunks=n, n_coefficients=q.size)
         if n == 0:
@@ -323,7 +345,15 @@ class FastTokenizer:
             )
         self.last_encode_report = report
         strings = codes_to_strings(codes)
-        return self.encode_strings(strings, cache=cache, single_word=self._single_word_rows(codes))
+        ids = self.encode_strings(strings, cache=cache, single_word=self._single_word_rows(codes))
+        lost = utf8_row_lengths(codes) - row_byte_totals(ids, self._byte_lengths())  # bytes the BPE dropped
+        rows = np.flatnonzero(lost)
+        if rows.size:
+            report.lost_bytes, report.lost_chunks = int(lost[rows].sum()), int(rows.size)
+            if on_lost_bytes == "error":
+                lost_rows = [strings[i] for i in rows[:1000].tolist()]
+                raise lost_bytes_error(lost_rows, report, self._bpe.get_vocab(with_added_tokens=True))
+        return ids
 
     def encode_strings(
         self, strings: list[str], *, cache: bool = True, single_word: np.ndarray | None = None
@@ -477,6 +507,12 @@ class FastTokenizer:
         assert self._id_bytes is not None
         return self._id_bytes
 
+    def _byte_lengths(self) -> np.ndarray:
+        """(V,) int64: raw byte length of every token id."""
+        if self._id_lengths is None:
+            self._id_lengths = np.fromiter(map(len, self.id_bytes()), dtype=np.int64)
+        return self._id_lengths
+
     def dead_ids(self) -> np.ndarray:
         """Ids the encoder can never emit (entries with characters outside the byte-level alphabet)."""
         if self._dead is None:
@@ -527,8 +563,11 @@ class FastTokenizer:
         ``chunks``: one (N, H, d) array, or an iterable of (N_i, H_i, d_i) /
         (H_i, d_i) arrays of several shapes (FAST+ is universal). ``alphabet``
         ``"bytelevel"`` (default) seeds the BPE with the 256 byte-level symbols,
-        so ids = 256 + merges and no id is dead; ``"reference"`` seeds it with
+        so ids = 256 + merges and no id is dead; ``"reference"`` adds
         ``chr(0..max−min)`` as the reference recipe does, which adds dead ids.
+        Both always hold all 256 byte-level symbols: without one, the encoder
+        would drop that byte from any chunk containing it (a coefficient the
+        training data never produced), and the chunk would not decode.
         ``time_horizon``/``action_dim`` default to the chunks' shape when all
         chunks share one. Deterministic for fixed inputs.
 
@@ -592,7 +631,7 @@ class FastTokenizer:
         if alphabet == "bytelevel":
             initial = sorted(bytes_to_unicode().values())
         elif alphabet == "reference":
-            initial = [chr(first_code + i) for i in range(n_codes)]
+            initial = sorted(set(bytes_to_unicode().values()) | {chr(first_code + i) for i in range(n_codes)})
         else:
             raise InputError(f"unknown alphabet '{alphabet}'", hint="use bytelevel or reference")
         trainer = trainers.BpeTrainer(

@@ -40,7 +40,7 @@ def register(app: typer.Typer) -> None:
         stride: int = typer.Option(1, "--stride", help="Steps between consecutive training windows."),
         alphabet: str = typer.Option(
             "bytelevel", "--alphabet",
-            help="bytelevel: 256 byte symbols + merges, like FAST+; reference: chr(0..max-min), adds dead ids.",
+            help="bytelevel: 256 byte symbols + merges, like FAST+; reference: also chr(0..max-min) as the reference recipe does (adds dead ids); both keep all 256 byte symbols.",
         ),
         code_start: str = typer.Option(
             "letters", "--code-start",
