@@ -100,7 +100,7 @@ def test_latency_profile_chain_and_low_coverage_warning(tmp_path, capsys):
             "--steps", "6", "--action-dim", "4", "-o", str(out)]
     assert main(args) == 0
     text = capsys.readouterr().out
-    # deadline 6·66.7 = 400.2 ms; 200 + 25·B + 9 ≤ 400.2 → B = 7 (d = 6), B = 8 gives 409 ms → d = 7
+    # deadline 6·66.7 = 400.2 ms; 200 + 25·B + 9 < 400.2 → B = 7 (384 ms), B = 8 gives 409 ms
     assert "B = 7: worst latency 375 ms" in text and "B = 8 would not be in time" in text
     assert ConstraintTables.load(out).B == 7
     # with coverage, a latency-chosen B below the 99 % mark is warned about
@@ -110,16 +110,16 @@ def test_latency_profile_chain_and_low_coverage_warning(tmp_path, capsys):
     # the period defaults to 1/fps
     assert main(["build-dp", "--latency-profile", str(prof), "--fps", "15", "--steps", "6", "--action-dim", "4",
                  "-o", str(out), "--json"]) == 0
-    # no ε: 200 + 25·8 = 400 ms = exactly 6 periods → ceil = 6 ≤ 6 (the formula's boundary is in time)
-    assert json.loads(capsys.readouterr().out)["B"] == 8
+    # no ε: 200 + 25·8 = 400 ms = exactly 6 periods of 1/15 s: on the deadline is late → B = 7
+    assert json.loads(capsys.readouterr().out)["B"] == 7
     assert main(["build-dp", "--latency-profile", str(prof), "--steps", "6", "--action-dim", "4", "-o", str(out)]) == 2
     assert "control period" in capsys.readouterr().err
 
 
-def test_help_documents_the_ceil_rule(capsys):
+def test_help_documents_the_strict_deadline(capsys):
     assert main(["build-dp", "--help"]) == 0
     text = capsys.readouterr().out
-    assert "ceil" in text and "floor" in text
+    assert "delta_B + eps < m * dt" in text and "(strictly)" in text and "t+m or later" in text
 
 
 def test_tables_refuse_a_tokenizer_whose_config_changed(tmp_path):

@@ -10,20 +10,21 @@ Profile file (JSON, format 1)::
 
 The rule (client as in the paper's appendix: the queue's head is already
 executing when the prefix A_Q[0:m] is taken at tick t, so the prefix covers
-ticks t … t+m−1 and a chunk arriving at or after tick t+m leaves that tick
-without an action)::
+ticks t … t+m−1, and a chunk arriving at tick t+m or later leaves that tick
+without an action: the tick pops before the append lands)::
 
-    d_L = ⌈(δ_L + ε) / Δt⌉ ≤ m
+    δ_L + ε < m·Δt        (strictly)
 
 where δ_L is the worst latency of any decode of at most L tokens (the running
 maximum of the profile, since a constrained decode may stop early), ε the
-external latency and Δt the control period. The paper writes
-d = ⌊(δ + ε)/Δt⌋ ≤ m, which admits one period too many. B is the largest
-profiled L with d_L ≤ m. (A ratio within 1e-9 of an integer counts as that
-integer, so float noise in 66.7 ms periods does not flip the rounding.) At the
-exact boundary, δ + ε = m·Δt, the formula counts the chunk as in time; a
-client that pops before the append lands would see it late, so keep a margin
-in ε when the latencies sit on a multiple of the period.
+external latency and Δt the control period; B is the largest profiled L that
+satisfies it. In ticks: the chunk is first usable d_L = ⌊(δ_L + ε)/Δt⌋ + 1
+ticks after t, and it is in time iff d_L ≤ m. The paper writes
+d = ⌊(δ + ε)/Δt⌋ ≤ m, which admits chunks up to one period late. The only
+tolerance is on the safe side: a ratio (δ_L + ε)/Δt within 1e-9 (relative)
+below an integer counts as that integer, so a sum on the deadline stays late
+whichever way float rounding falls (391.2 ms + 9 ms = 400.2 ms against
+6 × 66.7 ms = 400.20000000000005 ms is late, not in time by 5e-14 ms).
 """
 
 from __future__ import annotations
@@ -121,7 +122,7 @@ class LatencyRow:
     total_ms: float
     """worst_ms + external latency."""
     delay_steps: int
-    """⌈total / period⌉."""
+    """⌊total / period⌋ + 1: ticks after t until the chunk is first usable (in time iff ≤ m)."""
     in_time: bool
 
 
@@ -145,20 +146,24 @@ class LatencyChoice:
         return self.horizon_steps * self.period_s * 1000.0
 
     def chain(self) -> list[str]:
-        """Human lines: the rule, the budget, the step that decided B."""
+        """Human lines: the rule, the budget, the step that decided B (enough digits to see each comparison)."""
         r = self.row
         nxt = next((x for x in self.rows if x.tokens > self.B), None)
+        ok_total, ok_deadline = ms_pair(r.total_ms, self.deadline_ms)
         lines = [
-            "rule: d = ceil((delta_B + eps) / dt) <= m (the queue's head is executing when the prefix is taken)",
+            f"rule: delta_B + eps < m*dt, strictly (a chunk arriving at tick t+m is late: "
+            "the queue's head is executing when the prefix is taken)",
             f"dt = {self.period_s * 1000:.6g} ms, eps = {self.external_latency_s * 1000:.6g} ms, m = {self.horizon_steps} "
             f"-> deadline m*dt = {self.deadline_ms:.6g} ms",
-            f"B = {self.B}: worst latency {r.worst_ms:.6g} ms + eps = {r.total_ms:.6g} ms -> "
-            f"d = ceil({r.total_ms:.6g} / {self.period_s * 1000:.6g}) = {r.delay_steps} <= {self.horizon_steps}",
+            f"B = {self.B}: worst latency {r.worst_ms:.6g} ms + eps = {ok_total} ms < {ok_deadline} ms "
+            f"(usable d = {r.delay_steps} ticks after t, <= m = {self.horizon_steps})",
         ]
         if nxt is not None:
+            late_total, late_deadline = ms_pair(nxt.total_ms, self.deadline_ms)
             lines.append(
-                f"B = {nxt.tokens} would not be in time: {nxt.worst_ms:.6g} + eps = {nxt.total_ms:.6g} ms -> "
-                f"d = {nxt.delay_steps} > {self.horizon_steps}"
+                f"B = {nxt.tokens} would not be in time: {nxt.worst_ms:.6g} ms + eps = {late_total} ms, "
+                f"not < {late_deadline} ms{_tolerance_note(nxt.total_ms, self.deadline_ms)} "
+                f"(usable d = {nxt.delay_steps} ticks after t, > m = {self.horizon_steps})"
             )
         else:
             lines.append(f"(the profile ends at {self.B} tokens; longer decodes were not measured)")
@@ -171,23 +176,48 @@ class LatencyChoice:
             "period_s": self.period_s,
             "external_latency_s": self.external_latency_s,
             "deadline_ms": self.deadline_ms,
-            "rule": "ceil((latency + external) / period) <= horizon_steps",
+            "rule": "latency + external < horizon_steps * period (strictly; within 1e-9 relative counts as late)",
             "rows": [asdict(r) for r in self.rows],
             "chain": self.chain(),
         }
 
 
+BOUNDARY_TOLERANCE = 1e-9
+"""Relative: a ratio this close below an integer counts as the integer (late at the deadline; the safe side)."""
+
+
 def delay_steps(total_s: float, period_s: float) -> int:
-    """⌈total / period⌉, with ratios within 1e-9 of an integer taken as that integer."""
+    """⌊total / period⌋ + 1: ticks until a chunk arriving ``total_s`` after tick t is usable.
+
+    Arriving exactly on a tick counts as after it (that tick pops first). A
+    ratio within :data:`BOUNDARY_TOLERANCE` below an integer is taken as that
+    integer, so float noise can only make a chunk late, never in time.
+    """
     x = total_s / period_s
-    near = round(x)
-    if abs(x - near) <= 1e-9 * max(1.0, abs(x)):
-        return int(near)
-    return int(math.ceil(x))
+    k = math.floor(x)
+    if (k + 1) - x <= BOUNDARY_TOLERANCE * max(1.0, abs(x)):
+        k += 1
+    return int(k) + 1
+
+
+def ms_pair(a_ms: float, b_ms: float) -> tuple[str, str]:
+    """Two times (ms) with the same number of decimals, at least 4 and enough to tell them apart (up to 12)."""
+    for digits in range(4, 13):
+        sa, sb = f"{a_ms:.{digits}f}", f"{b_ms:.{digits}f}"
+        if sa != sb:
+            return sa, sb
+    return f"{a_ms:.4f}", f"{b_ms:.4f}"
+
+
+def _tolerance_note(total_ms: float, deadline_ms: float) -> str:
+    return " (within the 1e-9 boundary tolerance, counted as late)" if total_ms < deadline_ms else ""
 
 
 def choose_B(profile: LatencyProfile, period_s: float, external_latency_s: float, m: int) -> LatencyChoice:
-    """Largest profiled token count B whose worst latency keeps the chunk in time (see the module docstring)."""
+    """Largest profiled token count B with δ_B + ε < m·Δt, strictly (see the module docstring).
+
+    ``period_s`` Δt and ``external_latency_s`` ε in seconds, ``m`` in steps.
+    """
     if period_s <= 0:
         raise InputError(f"the control period must be positive, got {period_s * 1000:g} ms")
     if external_latency_s < 0:
@@ -205,9 +235,11 @@ def choose_B(profile: LatencyProfile, period_s: float, external_latency_s: float
     ok = [r.tokens for r in rows if r.in_time]
     if not ok:
         first = rows[0]
+        total, deadline = ms_pair(first.total_ms, m * period_s * 1000.0)
         raise InputError(
-            f"no token budget is in time: even {first.tokens} token(s) take {first.total_ms:.6g} ms with the external "
-            f"latency, d = {first.delay_steps} > m = {m} periods of {period_s * 1000:.6g} ms",
+            f"no token budget is in time: even {first.tokens} token(s) take {total} ms with the external latency, "
+            f"not < the deadline m*dt = {deadline} ms (m = {m} periods of {period_s * 1000:.6g} ms)"
+            f"{_tolerance_note(first.total_ms, m * period_s * 1000.0)}",
             hint="use a longer horizon, a faster device or a smaller model",
         )
     return LatencyChoice(B=max(ok), horizon_steps=m, period_s=period_s, external_latency_s=external_latency_s, rows=rows)

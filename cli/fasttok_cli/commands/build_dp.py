@@ -28,12 +28,13 @@ the real chunks of --coverage SOURCE), or --latency-profile FILE.json (token cou
 worst end-to-end decode latency in ms, prefill and detokenization included). With a
 profile, B is the largest token count whose chunk arrives in time:
 
-    delay = ceil((delta_B + eps) / dt) <= m
+    delta_B + eps < m * dt   (strictly)
 
-(dt = --control-period, default 1/fps; eps = --external-latency). The paper writes
-delay = floor((delta + eps)/dt) <= m, but the queue's head is already executing when the
-prefix is taken, so a chunk arriving at or after tick t+m leaves that tick without an
-action: the ceil rule is the one that keeps the queue non-empty.
+(dt = --control-period, default 1/fps; eps = --external-latency; delta_B the worst
+latency of up to B tokens). The queue's head is already executing when the prefix is
+taken at tick t, so a chunk arriving at tick t+m or later leaves that tick without an
+action: arriving exactly on the deadline is late (a sum within 1e-9 of it, too). The
+paper writes floor((delta + eps)/dt) <= m, which admits chunks up to one period late.
 
 --mode exact (default) admits only sequences that decode to exactly m·d in-range
 coefficients (a UTF-8 × coefficient-range automaton combined with capacity);
