@@ -29,6 +29,9 @@ import numpy as np
 import scipy.fft
 from transformers import ProcessorMixin
 
+# Kept equal to fasttok.tokenizer.COEF_BOUND_MARGIN (this module cannot import fasttok; a test compares them).
+_COEF_BOUND_MARGIN = 1e-5
+
 SURROGATE_LO, SURROGATE_HI = 0xD800, 0xDFFF
 REPLACEMENT_CHAR = 0xFFFD
 
@@ -61,12 +64,14 @@ class FasttokActionProcessor(ProcessorMixin):
         """Inclusive [lo, hi] of the quantized coefficients this tokenizer accepts at ``horizon`` steps.
 
         ``[max(min_token, min_coefficient), max_token]`` when the config has
-        ``max_token``; otherwise |q| ≤ round(scale·√(2H)) and q ≥ min_token.
+        ``max_token``; otherwise |q| ≤ ⌊scale·√H + ½ + margin⌋ (the orthonormal DCT-II bound for
+        inputs in [-1, 1], rounded half up with fasttok's relative margin) and q ≥ min_token.
         """
         if self.max_token is not None:
             low = self.min_token if self.min_coefficient is None else max(self.min_token, self.min_coefficient)
             return low, self.max_token
-        bound = int(round(float(self.scale) * math.sqrt(2.0 * int(horizon))))
+        x = float(self.scale) * math.sqrt(int(horizon))
+        bound = int(math.floor(x + 0.5 + _COEF_BOUND_MARGIN * max(1.0, x)))
         return max(self.min_token, -bound), max(self.min_token, bound)
 
     # -------------------------------------------------------------- encode
