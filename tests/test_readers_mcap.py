@@ -226,7 +226,8 @@ def test_nonmonotonic_and_duplicate_timestamps(tmp_path: Path):
     assert eps.fps == 50.0 and "log time" in eps.fps_source
     np.testing.assert_array_equal(next(iter(eps))[:, 0], np.arange(12.0))
     rate = eps.metadata["rate"]
-    assert rate["n_nonmonotonic"] == 1 and rate["n_duplicates"] == 1
+    assert rate["n_nonmonotonic"] == 1 and rate["n_duplicates"] == 0
+    assert eps.metadata["duplicates_dropped"] == 1  # same log time, same values: a re-send
     assert any("non-monotonic" in w for w in eps.warnings)
     assert any("duplicate" in w for w in eps.warnings)
 

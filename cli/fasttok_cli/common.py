@@ -24,6 +24,13 @@ TOPIC_OPTION = typer.Option(None, "--topic", help="Log topic (MCAP/bags); defaul
 FIELD_OPTION = typer.Option(None, "--field", help="Message field path, e.g. points[0].velocities.")
 GAP_FACTOR_OPTION = typer.Option(5.0, "--gap-factor", help="Logs: split episodes at time gaps above this × the median period.")
 STRICT_OPTION = typer.Option(False, "--strict", help="Refuse NaN/inf actions instead of dropping the chunks that hold them.")
+SKIP_BAD_OPTION = typer.Option(
+    False, "--skip-bad-messages",
+    help="Logs: drop and count messages that cannot be read like the first (other joint names, another length, "
+         "a JointTrajectory without points) instead of refusing the log with the first one's index.")
+PUBLISHER_OPTION = typer.Option(
+    None, "--publisher", metavar="NAME",
+    help="ROS1 bags: read only this publisher's messages on the topic (callerid; stderr lists them when several).")
 
 
 def load_tokenizer(name: str) -> FastTokenizer:

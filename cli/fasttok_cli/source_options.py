@@ -5,17 +5,20 @@ Use in a command::
     from fasttok_cli.source_options import open_cli_source
 
     episodes = open_cli_source(
-        source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict, gap_factor=gap_factor
+        source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict, gap_factor=gap_factor,
+        skip_bad_messages=skip_bad_messages, publisher=publisher,
     )
 
 Signatures::
 
     read_options(*, key: str = "action", dims: str | None = None, topic: str | None = None,
                  field: str | None = None, fps: float | None = None, strict: bool = False,
-                 gap_factor: float = 5.0) -> ReadOptions
+                 gap_factor: float = 5.0, skip_bad_messages: bool = False,
+                 publisher: str | None = None) -> ReadOptions
     open_cli_source(source: Path, *, key: str = "action", dims: str | None = None,
                     topic: str | None = None, field: str | None = None, fps: float | None = None,
-                    strict: bool = False, gap_factor: float = 5.0, announce: bool = True) -> Episodes
+                    strict: bool = False, gap_factor: float = 5.0, skip_bad_messages: bool = False,
+                    publisher: str | None = None, announce: bool = True) -> Episodes
 
 ``key`` is comma-separated (``--key action,observation.state`` concatenates);
 ``dims`` is ``fasttok_cli.options.parse_dims`` syntax (``0:7,8``). With
@@ -49,6 +52,8 @@ def read_options(
     fps: float | None = None,
     strict: bool = False,
     gap_factor: float = 5.0,
+    skip_bad_messages: bool = False,
+    publisher: str | None = None,
 ) -> ReadOptions:
     """:class:`ReadOptions` from the CLI's option strings."""
     keys = tuple(k.strip() for k in str(key or "action").split(",") if k.strip())
@@ -67,6 +72,8 @@ def read_options(
         fps=fps,
         strict=strict,
         gap_factor=gap_factor,
+        skip_bad_messages=skip_bad_messages,
+        publisher=publisher,
     )
 
 
@@ -167,10 +174,13 @@ def open_cli_source(
     fps: float | None = None,
     strict: bool = False,
     gap_factor: float = 5.0,
+    skip_bad_messages: bool = False,
+    publisher: str | None = None,
     announce: bool = True,
 ) -> Episodes:
     """Open ``source`` with the common CLI options and report it on stderr; see the module docstring."""
-    options = read_options(key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict, gap_factor=gap_factor)
+    options = read_options(key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict, gap_factor=gap_factor,
+                           skip_bad_messages=skip_bad_messages, publisher=publisher)
     episodes = open_source(Path(source), options)
     report_source(episodes, announce=announce)
     return episodes

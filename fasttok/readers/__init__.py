@@ -27,6 +27,10 @@ class ReadOptions:
     (``points[0].velocities``) for logs. ``fps``: override of the control rate
     (Hz). ``strict``: refuse NaN/inf instead of counting and dropping.
     ``gap_factor``: split episodes at time gaps above this × the median period.
+    ``skip_bad_messages``: logs: drop and count messages that cannot be read
+    like the first (other joint names, another length, a JointTrajectory
+    without points) instead of refusing the log at the first one.
+    ``publisher``: ROS1 bags: read only this publisher's messages (``callerid``).
     """
 
     keys: tuple[str, ...] = ("action",)
@@ -36,6 +40,8 @@ class ReadOptions:
     fps: float | None = None
     strict: bool = False
     gap_factor: float = 5.0
+    skip_bad_messages: bool = False
+    publisher: str | None = None
 
 
 @dataclass(frozen=True)

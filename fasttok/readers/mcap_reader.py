@@ -33,6 +33,7 @@ from fasttok.episodes import Episodes
 from fasttok.errors import SourceError
 from fasttok.readers import ReaderSpec, ReadOptions, register
 from fasttok.readers.messages import choose_topic, collect, episodes_from_arrays
+from fasttok.readers.named import Skipped
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -303,7 +304,15 @@ def open_mcap(path: Path, options: ReadOptions) -> Episodes:
         first = _first_message(path, scan, ch)
         return None if first is None else decoders(ch)(first.data)
 
-    choice = choose_topic(topics, first_message, options, str(path))
+    def messages_of(topic: str) -> Iterator[Any]:
+        for ch, msg in _messages(path, scan, {c.id for c in by_topic[topic]}, topic):
+            yield decoders(ch)(msg.data)
+
+    if options.publisher is not None:
+        raise SourceError(f"--publisher {options.publisher}: {path} is an MCAP file, which records no "
+                          "per-message publisher (ROS1 bags do, as callerid)",
+                          hint="record one topic per publisher, or pick another --topic")
+    choice = choose_topic(topics, first_message, options, str(path), messages_of)
     topic, msgtype, extractor, ranking = choice.topic, choice.msgtype, choice.extractor, choice.ranking
     channel = by_topic[topic][0]
 
@@ -323,7 +332,8 @@ def open_mcap(path: Path, options: ReadOptions) -> Episodes:
         except Exception as exc:  # noqa: BLE001 - a corrupt message body
             raise SourceError(f"{path}: cannot decode a message on {topic}: {exc}") from None
 
-    values, log_ns, header_ns = collect(stream(), extractor, topic=topic, n_hint=n_hint)
+    skipped = Skipped() if options.skip_bad_messages else None
+    values, log_ns, header_ns = collect(stream(), extractor, topic=topic, n_hint=n_hint, skipped=skipped)
     meta: dict[str, Any] = {}
     if cut is not None:
         meta["truncated"] = {"recovered_messages": int(n_recovered), "recovered_on_topic": int(len(values)),
@@ -333,7 +343,9 @@ def open_mcap(path: Path, options: ReadOptions) -> Episodes:
     meta["encoding"] = f"{channel.message_encoding}/{schema.encoding if schema is not None else 'none'}"
     return episodes_from_arrays(
         values, log_ns, header_ns, source=str(path), format="mcap", topic=topic, msgtype=msgtype,
-        extractor=extractor, options=options, ranking=ranking, warnings=warnings, metadata=meta,
+        extractor=extractor, options=options, ranking=ranking, warnings=warnings, metadata=meta, skipped=skipped,
+        interleave_hint="MCAP records no per-message publisher: if several publishers share the topic, record "
+                        "one topic per publisher, or pick another --topic",
     )
 
 

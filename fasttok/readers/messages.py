@@ -31,6 +31,7 @@ import numpy as np
 from fasttok.episodes import Episodes
 from fasttok.errors import SourceError
 from fasttok.readers import ReadOptions
+from fasttok.readers.named import SKIP_HINT, BadMessage, Skipped, keyed, names_field, no_points_check
 from fasttok.readers.rate import analyze, choose_stamps
 
 # --------------------------------------------------------------------------- types
@@ -414,35 +415,39 @@ def _nonempty(sample: Any, attr: str) -> bool:
 
 
 def _joint_state(sample: Any, field_name: str | None) -> Extractor:
-    """sensor_msgs/JointState keyed by joint name: the first message's order is kept."""
-    get = (lambda m, k: m[k]) if isinstance(sample, dict) else getattr
+    """sensor_msgs/JointState: ``position`` (else the first non-empty of velocity, effort); read by name later."""
     if field_name is None:
         field_name = next((f for f in ("position", "velocity", "effort") if _nonempty(sample, f)), "position")
-    if field_name not in ("position", "velocity", "effort"):
-        return _from_path(sample, field_name)
-    order = [str(n) for n in get(sample, "name")]
-    values = get(sample, field_name)
-    if len(values) != len(order):
-        raise SourceError(f"JointState {field_name} has {len(values)} values for {len(order)} names")
+    return _from_path(sample, field_name)
 
-    def fn(m: Any) -> Any:
-        names = get(m, "name")
-        v = get(m, field_name)
-        if list(names) == order:
-            return v
-        pos = {str(n): i for i, n in enumerate(names)}
-        try:
-            return [v[pos[n]] for n in order]
-        except (KeyError, IndexError):
-            missing = [n for n in order if n not in pos]
-            raise SourceError(
-                f"JointState message lacks joint(s) {missing} present in the first message"
-                if missing
-                else f"JointState {field_name} has {len(v)} values for {len(names)} names"
-            ) from None
 
-    return Extractor(fn, len(order), order or [f"{field_name}[{i}]" for i in range(len(values))],
-                     field_name, _stamp_getter(sample))
+def _by_name(sample: Any, t: str, ex: Extractor) -> Extractor:
+    """``ex`` read by joint name when the message names its array's entries (see :mod:`fasttok.readers.named`).
+
+    Applies when the message has a ``name``/``joint_names``/``names`` string list
+    and ``ex`` reads one numeric array (a JointTrajectory point counts). The
+    first message fixes the order; it must itself have one value per name.
+    """
+    nf = names_field(sample)
+    if nf is None:
+        return ex
+    try:
+        path = parse_field_path(ex.field)
+    except SourceError:  # "(all numeric fields)", "linear+angular"
+        path = []
+    order = [str(n) for n in (sample[nf] if isinstance(sample, dict) else getattr(sample, nf))]
+    one_array = (len(path) == 1 and not path[0][1]) or (t == "trajectory_msgs/JointTrajectory" and len(path) == 2)
+    what = ex.field.rsplit(".", 1)[-1]
+    if ex.field == "(all numeric fields)":  # one numeric array beside the names: names[i] == f"{base}[{i}]"
+        what = ex.names[0].rsplit("[", 1)[0] if ex.names else ""
+        one_array = ex.fill is not None and ex.names == [f"{what}[{i}]" for i in range(ex.dims)]
+    if not one_array:
+        return ex
+    if ex.dims != len(order):
+        raise BadMessage("length", f"has {ex.dims} {what} value(s) for {len(order)} joint names")
+    pre = no_points_check(sample) if t == "trajectory_msgs/JointTrajectory" else None
+    fn, fill = keyed(ex.fn, ex.fill, sample, nf, order, what, pre)
+    return Extractor(fn, ex.dims, order, ex.field, ex.stamp, fill)
 
 
 def build_extractor(sample: Any, msgtype: str, field_path: str | None = None) -> Extractor:
@@ -450,13 +455,21 @@ def build_extractor(sample: Any, msgtype: str, field_path: str | None = None) ->
 
     Known command types read a fixed field (JointTrajectory ``points[0].positions``
     or ``.velocities``, JointJog ``velocities``/``displacements``, Twist linear+angular
-    → 6-d, ``*MultiArray`` ``data``, JointState by joint name); ``field_path``
-    overrides; anything else is flattened generically.
+    → 6-d, ``*MultiArray`` ``data``, JointState ``position``); ``field_path``
+    overrides; anything else is flattened generically. A message that names its
+    array's entries (JointState ``name``, ``joint_names``) is read by name
+    (:func:`_by_name`). Raises :class:`~fasttok.readers.named.BadMessage` when
+    the sample itself cannot be read (a JointTrajectory without points, fewer
+    values than names).
     """
     t = normalize_type(msgtype) or _type_of(sample)
+    return _by_name(sample, t, _plain_extractor(sample, t, field_path))
+
+
+def _plain_extractor(sample: Any, t: str, field_path: str | None) -> Extractor:
     get = (lambda m, k, d=None: m.get(k, d)) if isinstance(sample, dict) else getattr
-    if t == "sensor_msgs/JointState":
-        return _joint_state(sample, field_path)
+    if t == "sensor_msgs/JointState" and not field_path:
+        return _joint_state(sample, None)
     if field_path:
         return _from_path(sample, field_path)
     if t.startswith("std_msgs/") and t.endswith("MultiArray"):
@@ -464,14 +477,12 @@ def build_extractor(sample: Any, msgtype: str, field_path: str | None = None) ->
     if t == "trajectory_msgs/JointTrajectory":
         points = get(sample, "points", [])
         if not points:
-            raise SourceError("the first JointTrajectory message has no points", hint="pick --field")
+            raise BadMessage("no points", "is a JointTrajectory with no points (a stop/cancel message)")
         f = "positions" if _nonempty(points[0], "positions") else "velocities"
-        joint_names = [str(n) for n in get(sample, "joint_names", [])]
-        return _from_path(sample, f"points[0].{f}", joint_names or None)
+        return _from_path(sample, f"points[0].{f}")
     if t == "control_msgs/JointJog":
         f = "velocities" if _nonempty(sample, "velocities") else "displacements"
-        joint_names = [str(n) for n in get(sample, "joint_names", [])]
-        return _from_path(sample, f, joint_names or None)
+        return _from_path(sample, f)
     if t in ("geometry_msgs/Twist", "geometry_msgs/TwistStamped"):
         base = "twist." if t.endswith("Stamped") else ""
         paths = [f"{base}{part}.{ax}" for part in ("linear", "angular") for ax in "xyz"]
@@ -598,27 +609,55 @@ class TopicChoice:
     ranking: list[dict[str, Any]]
 
 
+SAMPLE_SEARCH = 1000
+"""How many messages of a topic :func:`choose_topic` reads to find one to plan from, past bad ones."""
+
+
+def _sample(topic: str, msgtype: str, first: Any, messages_of: Callable[[str], Iterable[Any]] | None,
+            field_path: str | None) -> tuple[Any, Extractor]:
+    """The first message of a topic that can be planned from (past stop/cancel and other bad messages)."""
+    try:
+        return first, build_extractor(first, msgtype, field_path)
+    except BadMessage as exc:
+        if messages_of is None:
+            raise SourceError(f"topic {topic}: message 0 {exc.text}", hint=SKIP_HINT) from None
+        for k, msg in enumerate(messages_of(topic)):
+            if k >= SAMPLE_SEARCH:
+                break
+            try:
+                return msg, build_extractor(msg, msgtype, field_path)
+            except BadMessage:
+                continue
+        raise SourceError(f"topic {topic}: message 0 {exc.text}, and so are the next messages "
+                          f"(up to {SAMPLE_SEARCH})", hint="pick another --topic or --field") from None
+
+
 def choose_topic(
     topics: Sequence[tuple[str, str, int]],
     first_message: Callable[[str], Any],
     options: ReadOptions,
     source: str,
+    messages_of: Callable[[str], Iterable[Any]] | None = None,
 ) -> TopicChoice:
     """Probe, rank and pick the action topic of a log; build its extractor (shared by MCAP and rosbag).
 
     ``topics``: (topic, message type, message count) per topic. ``first_message(topic)``
     returns the topic's first decoded message (or None); it may raise, which
     makes the topic a non-candidate (or a SourceError when ``--topic`` named it).
-    Only candidates (not excluded, with messages) and the ``--topic`` topic are
-    decoded. Raises SourceError for a log without messages, no or tied candidates,
-    a topic without readable messages or without numbers.
+    ``messages_of(topic)``, when given, iterates a topic's decoded messages: a
+    first message that cannot be planned from (a JointTrajectory stop without
+    points) is then passed over for the next good one (the plan's sample;
+    :func:`collect` still meets the bad one at its index). Only candidates (not
+    excluded, with messages) and the ``--topic`` topic are decoded. Raises
+    SourceError for a log without messages, no or tied candidates, a topic
+    without readable messages or without numbers.
     """
     if sum(n for _t, _m, n in topics) == 0:
         what = "no messages on any topic" if topics else "no topics"
         raise SourceError(f"{source} holds no steps (empty dataset: {what})",
                           hint="record some data first")
     infos: list[TopicInfo] = []
-    samples: dict[str, Any] = {}
+    samples: dict[str, tuple[Any, Extractor]] = {}
     for topic, msgtype, n in sorted(topics):
         info = TopicInfo(topic, msgtype, n)
         given = options.topic == topic
@@ -627,8 +666,8 @@ def choose_topic(
                 sample = first_message(topic)
                 if sample is None:
                     raise SourceError(f"topic {topic} has no readable messages")
-                info.dims = build_extractor(sample, msgtype, options.field if given else None).dims
-                samples[topic] = sample
+                samples[topic] = _sample(topic, msgtype, sample, messages_of, options.field if given else None)
+                info.dims = samples[topic][1].dims
             except SourceError as exc:
                 if given:
                     raise
@@ -643,10 +682,12 @@ def choose_topic(
     if topic not in samples:
         raise SourceError(f"topic {topic} in {source} has no readable messages", hint="pick another --topic")
     msgtype = next(i.type for i in infos if i.topic == topic)
-    extractor = build_extractor(samples[topic], msgtype, options.field)
+    sample, extractor = samples[topic]
+    if options.field and options.topic is None:  # probed without --field
+        sample, extractor = _sample(topic, msgtype, sample, messages_of, options.field)
     if extractor.dims == 0:
         raise SourceError(f"topic {topic} ({msgtype}) has no numeric fields", hint="pick another --topic or --field")
-    return TopicChoice(topic, msgtype, samples[topic], extractor, ranking)
+    return TopicChoice(topic, msgtype, sample, extractor, ranking)
 
 
 # --------------------------------------------------------------------------- collecting
@@ -660,14 +701,18 @@ def collect(
     n_hint: int = 0,
     block_rows: int = 1 << 16,
     spill_bytes: int | None = None,
+    skipped: Skipped | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Stream one topic into arrays: (values (T, d) float64, log_ns (T,) int64, header_ns (T,) int64 | None).
 
     Messages are decoded into a reused block of ``block_rows`` rows; full
     blocks go to :class:`~fasttok.readers.spool.Spool` columns, which spill to
     a temporary memory-mapped file past ``spill_bytes`` (256 MiB per column by
-    default), so memory stays bounded on DROID-sized logs. A message whose
-    flattened length differs from ``extractor.dims`` raises SourceError.
+    default), so memory stays bounded on DROID-sized logs. A message that
+    cannot be read like the first (flattened length ≠ ``extractor.dims``, other
+    joint names, a JointTrajectory without points) raises SourceError with its
+    index (0-based, in the topic's file order) — or, given ``skipped``, is
+    dropped and counted there.
     """
     from fasttok.readers.spool import DEFAULT_SPILL_BYTES, Spool
 
@@ -699,15 +744,25 @@ def collect(
                 fill(values, j, msg)
             else:
                 values[j] = fn(msg)
+        except BadMessage as bad:
+            if skipped is None:
+                raise SourceError(f"topic {topic}: message {i} {bad.text}", hint=SKIP_HINT) from None
+            skipped.add(i, bad)
+            i += 1
+            continue
         except (ValueError, TypeError) as exc:
             try:
                 n = len(fn(msg))
             except Exception:  # noqa: BLE001 - report the original problem below
                 n = None
             if n is not None and n != d:
+                if skipped is not None:
+                    skipped.add(i, BadMessage("length", f"has {n} values, the first had {d}"))
+                    i += 1
+                    continue
                 raise SourceError(
                     f"topic {topic}: message {i} has {n} values, the first had {d} (varying action dimension)",
-                    hint="pick a fixed-size field with --field",
+                    hint=f"pick a fixed-size field with --field; {SKIP_HINT}",
                 ) from None
             raise SourceError(f"topic {topic}: message {i} cannot be read as numbers ({exc})") from None
         except (AttributeError, KeyError, IndexError) as exc:
@@ -750,22 +805,58 @@ def episodes_from_arrays(
     ranking: list[dict[str, Any]],
     warnings: list[str] | None = None,
     metadata: dict[str, Any] | None = None,
+    skipped: Skipped | None = None,
+    interleave_hint: str | None = "the log records no per-message publisher: record one topic per publisher, "
+                                  "or pick another --topic",
 ) -> Episodes:
     """Time, clean, check and split one topic's (T, d) values into :class:`Episodes`.
 
     One log is one episode, split at time gaps (``options.gap_factor`` × the
-    median period). Non-finite values: refused with ``options.strict``, else
-    kept and counted in ``metadata["nonfinite_values"]`` (plus a warning).
-    ``options.dims`` keeps a subset of dimensions.
+    median period). Re-sent duplicates (same stamp, same values) are dropped
+    and counted (``metadata["duplicates_dropped"]``); bad messages dropped by
+    :func:`collect` are reported from ``skipped`` (``metadata["skipped_messages"]``).
+    Interleaved streams (:func:`~fasttok.readers.streams.interleave_evidence`)
+    get a warning stating the numbers plus ``interleave_hint`` (None: not checked,
+    e.g. when the publishers are already named). Non-finite values: refused with
+    ``options.strict``, else kept and counted in ``metadata["nonfinite_values"]``
+    (plus a warning). ``options.dims`` keeps a subset of dimensions.
     """
+    from fasttok.readers.streams import interleave_evidence, resent_duplicates
+
     warnings = list(warnings or [])
+    extra: dict[str, Any] = {}
+    if skipped is not None and skipped.count:
+        if len(values) == 0:
+            raise SourceError(f"topic {topic} in {source}: all {skipped.count} message(s) cannot be read like the "
+                              f"first (first: message {skipped.first_index} {skipped.first_text})",
+                              hint="pick another --topic or --field")
+        warnings.append(skipped.warning(topic, len(values) + skipped.count))
+        extra["skipped_messages"] = skipped.to_dict()
     if len(values) == 0:
         raise SourceError(f"topic {topic} in {source} holds no steps (empty dataset: no messages on the topic)",
                           hint="pick another --topic")
+    log_ns = np.asarray(log_ns, dtype=np.int64)
+    by_header = header_ns is not None and len(header_ns) == len(log_ns) and bool(np.all(header_ns > 0))
+    dups = resent_duplicates(values, header_ns if by_header else log_ns)
+    keep: np.ndarray | None = None
+    if len(dups):
+        keep = np.setdiff1d(np.arange(len(values), dtype=np.int64), dups)
+        log_ns = log_ns[keep]
+        header_ns = header_ns[keep] if header_ns is not None else None
+        warnings.append(f"topic {topic}: dropped {len(dups)} re-sent duplicate message(s) (the same "
+                        f"{'header stamp' if by_header else 'log time'} and values as an earlier message)")
+    extra["duplicates_dropped"] = int(len(dups))
+    if interleave_hint is not None:
+        evidence = interleave_evidence(log_ns, header_ns)
+        if evidence is not None:
+            warnings.append(f"topic {topic} holds interleaved message streams: {evidence['text']}; {interleave_hint}")
+            extra["interleaved"] = {k: v for k, v in evidence.items() if k != "text"}
     stamps, stamp_label, w = choose_stamps(header_ns, log_ns)
     warnings += w
     est, index = analyze(stamps, gap_factor=options.gap_factor, source=stamp_label)
     warnings += est.warnings
+    if keep is not None:
+        index = keep[index]
     if len(index) != len(values) or np.any(index[:-1] > index[1:]):
         from fasttok.readers.spool import take_rows
 
@@ -801,6 +892,7 @@ def episodes_from_arrays(
         "n_messages": int(len(values)),
         "topic_ranking": ranking,
         "topic_auto": options.topic is None,
+        **extra,
         **(metadata or {}),
     }
     if n_bad:

@@ -175,7 +175,7 @@ def estimate_rate(
     if abs(median_rate - count_rate) / max(median_rate, count_rate) > SNAP_TOLERANCE:
         warnings.append(
             f"rate estimates disagree: 1/median period = {median_rate:.4g} Hz, "
-            f"count/span = {count_rate:.4g} Hz (dropped or bursty messages?); using {fps:g} Hz"
+            f"count/span = {count_rate:.4g} Hz (the messages are not evenly spaced); using {fps:g} Hz"
         )
     if n_nonmonotonic:
         warnings.append(f"{n_nonmonotonic} non-monotonic timestamp(s) ({source}): messages sorted by time")

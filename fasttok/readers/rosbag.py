@@ -11,13 +11,18 @@ chosen topic's connections are read.
 from __future__ import annotations
 
 import re
+from array import array
 from pathlib import Path
 from typing import Any, Iterator
+
+import numpy as np
 
 from fasttok.episodes import Episodes
 from fasttok.errors import SourceError
 from fasttok.readers import ReaderSpec, ReadOptions, register
 from fasttok.readers.messages import choose_topic, collect, episodes_from_arrays
+from fasttok.readers.named import Skipped
+from fasttok.readers.streams import publisher_summary, publisher_text
 
 ROS1_MAGIC = b"#ROSBAG V2.0"
 
@@ -111,31 +116,85 @@ def _read(reader: Any, path: Path, options: ReadOptions, ros1: bool, fmt: str) -
     topics = [(t, conns[0].msgtype, sum(c.msgcount for c in conns)) for t, conns in by_topic.items()]
 
     def first_message(topic: str) -> Any:
-        conns = by_topic[topic]
-        for _conn, _t, raw in reader.messages(connections=conns):
-            return _deserializer(reader, conns[0].msgtype, ros1)(raw)
+        for msg in messages_of(topic):
+            return msg
         return None
 
-    choice = choose_topic(topics, first_message, options, str(path))
+    def messages_of(topic: str) -> Iterator[Any]:
+        conns = by_topic[topic]
+        deser = _deserializer(reader, conns[0].msgtype, ros1)
+        for _conn, _t, raw in reader.messages(connections=conns):
+            yield deser(raw)
+
+    if options.publisher is not None and not ros1:
+        raise SourceError(f"--publisher {options.publisher}: {path} is a rosbag2, which records no per-message "
+                          "publisher (ROS1 bags do, as callerid)",
+                          hint="record one topic per publisher, or pick another --topic")
+    choice = choose_topic(topics, first_message, options, str(path), messages_of)
     topic, msgtype, extractor, ranking = choice.topic, choice.msgtype, choice.extractor, choice.ranking
     conns = by_topic[topic]
+    names = sorted({_callerid(c) for c in conns})
+    conns, chosen = _select_publisher(conns, names, options.publisher, topic, path)
     deser = _deserializer(reader, msgtype, ros1)
+    pub_of = {c.id: names.index(_callerid(c)) for c in conns}
+    pub_index = array("b" if len(names) < 128 else "q")
+    log_times = array("q")
 
     def stream() -> Iterator[tuple[int, Any]]:
         try:
-            for _conn, t, raw in reader.messages(connections=conns):
+            for conn, t, raw in reader.messages(connections=conns):
+                pub_index.append(pub_of[conn.id])
+                log_times.append(t)
                 yield t, deser(raw)
         except SourceError:
             raise
         except Exception as exc:  # noqa: BLE001 - corrupt record or message body
             raise SourceError(f"{path}: cannot read a message on {topic}: {exc}") from None
 
-    values, log_ns, header_ns = collect(stream(), extractor, topic=topic, n_hint=sum(c.msgcount for c in conns))
+    skipped = Skipped() if options.skip_bad_messages else None
+    values, log_ns, header_ns = collect(stream(), extractor, topic=topic, n_hint=sum(c.msgcount for c in conns),
+                                        skipped=skipped)
+    meta: dict[str, Any] = {"storage": "bag" if ros1 else _storage(path)}
+    warnings: list[str] = []
+    named = ros1 and "" not in names
+    hint: str | None
+    if named:
+        hint = f"the bag's connection headers (callerid) name one publisher for these messages: {chosen or names[0]}"
+    else:
+        hint = (f"{'this bag' if ros1 else 'rosbag2'} records no per-message publisher: if several publishers "
+                "share the topic, record one topic per publisher, or pick another --topic")
+    if named:
+        pubs = publisher_summary(np.frombuffer(pub_index, dtype=np.int8 if pub_index.typecode == "b" else np.int64),
+                                 np.frombuffer(log_times, dtype=np.int64), names)
+        meta["publishers"] = pubs if chosen is None else [p for p in pubs if p["name"] == chosen]
+        meta["publisher"] = chosen
+        if chosen is None and len(names) > 1:
+            warnings.append(f"topic {topic} has {len(names)} publishers (callerid in the bag's connection headers): "
+                            f"{publisher_text(pubs)}; read merged, pick one with --publisher NAME")
+            hint = None  # the publishers are named: no need to infer them from the pattern
     return episodes_from_arrays(
         values, log_ns, header_ns, source=str(path), format=fmt, topic=topic, msgtype=msgtype,
-        extractor=extractor, options=options, ranking=ranking,
-        metadata={"storage": "bag" if ros1 else _storage(path)},
+        extractor=extractor, options=options, ranking=ranking, warnings=warnings, metadata=meta,
+        skipped=skipped, interleave_hint=hint,
     )
+
+
+def _callerid(conn: Any) -> str:
+    """The publishing node of a ROS1 connection ("" when the bag does not say)."""
+    return str(getattr(conn.ext, "callerid", None) or "")
+
+
+def _select_publisher(conns: list[Any], names: list[str], publisher: str | None, topic: str,
+                      path: Path) -> tuple[list[Any], str | None]:
+    """The connections of ``publisher`` (a leading "/" optional), or all of them when None."""
+    if publisher is None:
+        return conns, None
+    for name in (publisher, "/" + publisher.lstrip("/")):
+        if name and name in names:
+            return [c for c in conns if _callerid(c) == name], name
+    known = ", ".join(f"{n} ({sum(c.msgcount for c in conns if _callerid(c) == n)} msgs)" for n in names if n)
+    raise SourceError(f"topic {topic} in {path} has no publisher {publisher!r}; publishers: {known or 'not recorded'}",
+                      hint="pick one with --publisher" if known else "this bag names no publisher: drop --publisher")
 
 
 def _storage(path: Path) -> str:

@@ -39,12 +39,17 @@ CUSTOM_MSG_DEFS: dict[str, str] = {
 
 @dataclass(frozen=True)
 class LogMessage:
-    """One message to write: ``log_ns`` int nanoseconds, ``data`` the fields as a dict."""
+    """One message to write: ``log_ns`` int nanoseconds, ``data`` the fields as a dict.
+
+    ``publisher``: the publishing node; ROS1 bags record it per connection
+    (``callerid``), the other formats have no place for it and ignore it.
+    """
 
     topic: str
     msgtype: str
     log_ns: int
     data: dict[str, Any]
+    publisher: str | None = None
 
 
 def typestore(ros1: bool = False, custom: dict[str, str] | None = None) -> Any:
@@ -128,7 +133,7 @@ def write_rosbag1(path: str | Path, messages: Iterable[LogMessage]) -> Path:
         path.unlink()
     ts = typestore(ros1=True)
     with Writer(path) as writer:
-        _write_all(writer, messages, ts, ts.serialize_ros1)
+        _write_all(writer, messages, ts, ts.serialize_ros1, callerid=True)
     return path
 
 
@@ -150,13 +155,16 @@ def write_rosbag2(path: str | Path, messages: Iterable[LogMessage], storage: str
     return path
 
 
-def _write_all(writer: Any, messages: Iterable[LogMessage], ts: Any, serialize: Any) -> None:
-    """The bag writing loop (ROS1 or rosbag2): one connection per topic, messages at their log time."""
-    conns: dict[str, Any] = {}
+def _write_all(writer: Any, messages: Iterable[LogMessage], ts: Any, serialize: Any, callerid: bool = False) -> None:
+    """The bag writing loop (ROS1 or rosbag2), messages at their log time: one connection per topic,
+    or with ``callerid`` (ROS1) per (topic, publisher), the publisher recorded as the connection's callerid."""
+    conns: dict[tuple[str, str | None], Any] = {}
     for m in messages:
-        conn = conns.get(m.topic)
+        key = (m.topic, m.publisher if callerid else None)
+        conn = conns.get(key)
         if conn is None:
-            conn = conns[m.topic] = writer.add_connection(m.topic, m.msgtype, typestore=ts)
+            extra = {"callerid": m.publisher} if callerid and m.publisher is not None else {}
+            conn = conns[key] = writer.add_connection(m.topic, m.msgtype, typestore=ts, **extra)
         writer.write(conn, int(m.log_ns), serialize(to_ros(ts, m.msgtype, m.data), m.msgtype))
 
 

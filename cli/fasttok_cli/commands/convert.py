@@ -9,6 +9,7 @@ import typer
 
 from fasttok.errors import InputError
 from fasttok_cli import console
+from fasttok_cli.common import PUBLISHER_OPTION, SKIP_BAD_OPTION
 
 HELP = (
     "Convert any source to a LeRobot v3.0 dataset or an .npz, so a slow log is parsed once.\n\n"
@@ -30,6 +31,8 @@ def convert(
     field: Optional[str] = typer.Option(None, "--field", help="Field path inside the message, e.g. points[0].velocities."),
     fps: Optional[float] = typer.Option(None, "--fps", help="Control rate in Hz (overrides the source's)."),
     strict: bool = typer.Option(False, "--strict", help="Refuse NaN/inf actions instead of keeping and counting them."),
+    skip_bad_messages: bool = SKIP_BAD_OPTION,
+    publisher: Optional[str] = PUBLISHER_OPTION,
     task: Optional[str] = typer.Option(None, "--task", help="Task text for every episode (LeRobot; default: the source's)."),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON on stdout."),
 ) -> None:
@@ -47,7 +50,8 @@ def convert(
 
         ensure_replaceable(out, LEROBOT_DIR)  # before reading anything
 
-    episodes = open_cli_source(source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict)
+    episodes = open_cli_source(source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
+                               skip_bad_messages=skip_bad_messages, publisher=publisher)
     total = episodes.n_episodes
     with console.progress() as bar:
         job = bar.add_task("converting", total=total)

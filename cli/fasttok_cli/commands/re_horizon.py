@@ -21,6 +21,8 @@ from fasttok_cli.common import (
     GAP_FACTOR_OPTION,
     HORIZON_HELP,
     KEY_OPTION,
+    PUBLISHER_OPTION,
+    SKIP_BAD_OPTION,
     STRICT_OPTION,
     TOKENIZER_HELP,
     TOPIC_OPTION,
@@ -55,6 +57,8 @@ def register(app: typer.Typer) -> None:
         field: Optional[str] = FIELD_OPTION,
         gap_factor: float = GAP_FACTOR_OPTION,
         strict: bool = STRICT_OPTION,
+        skip_bad_messages: bool = SKIP_BAD_OPTION,
+        publisher: Optional[str] = PUBLISHER_OPTION,
         json_out: bool = typer.Option(False, "--json", help="Print the comparison as JSON on stdout."),
     ) -> None:
         """Use a tokenizer trained on long chunks (FAST+: 1 s) on m-step chunks.
@@ -88,7 +92,8 @@ def register(app: typer.Typer) -> None:
             from fasttok_cli.source_options import open_cli_source
 
             episodes = open_cli_source(on, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
-                                       gap_factor=gap_factor)
+                                       gap_factor=gap_factor, skip_bad_messages=skip_bad_messages,
+                                       publisher=publisher)
         rate = episodes.fps if episodes is not None else fps
         new_steps = resolve_steps(horizon, rate)
         d = action_dim if action_dim is not None else (episodes.action_dim if episodes is not None else tok.action_dim)

@@ -18,6 +18,8 @@ from fasttok_cli.common import (
     FPS_HELP,
     GAP_FACTOR_OPTION,
     KEY_OPTION,
+    PUBLISHER_OPTION,
+    SKIP_BAD_OPTION,
     STRICT_OPTION,
     TOKENIZER_HELP,
     TOPIC_OPTION,
@@ -36,7 +38,8 @@ def source_info(episodes) -> dict:
     """How a source was read, for --json: format, and for logs topic, field, message type and rates."""
     meta = episodes.metadata
     info = {"format": episodes.format, "fps_source": episodes.fps_source}
-    for key in ("topic", "msgtype", "field", "timestamps", "splits_at_gaps", "rate", "codebase_version", "keys"):
+    for key in ("topic", "msgtype", "field", "timestamps", "splits_at_gaps", "rate", "codebase_version", "keys",
+                "skipped_messages", "duplicates_dropped", "interleaved", "publishers", "publisher"):
         if key in meta:
             info[key] = meta[key]
     return info
@@ -81,6 +84,8 @@ def register(app: typer.Typer) -> None:
         field: Optional[str] = FIELD_OPTION,
         gap_factor: float = GAP_FACTOR_OPTION,
         strict: bool = STRICT_OPTION,
+        skip_bad_messages: bool = SKIP_BAD_OPTION,
+        publisher: Optional[str] = PUBLISHER_OPTION,
         budget: Optional[int] = typer.Option(None, "--B", help="Mark this token budget on the plot and report its coverage."),
         robot_units: bool = typer.Option(False, "--robot-units", help="Also report MSE per dim in robot units."),
         plot: Optional[Path] = typer.Option(None, "--plot", help="Write a PNG histogram of token lengths (p99 and B marked)."),
@@ -106,7 +111,8 @@ def register(app: typer.Typer) -> None:
         results, labels = [], []
         for src in sources:
             episodes = open_cli_source(src, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
-                                       gap_factor=gap_factor)
+                                       gap_factor=gap_factor, skip_bad_messages=skip_bad_messages,
+                                       publisher=publisher)
             steps_per_horizon = [h.to_steps(episodes.fps) for h in horizons]  # fail fast, before any work
             norm, norm_text = choose_norm(norm_stats, tok, episodes)
             console.info(f"{src}: normalization from {norm_text}")

@@ -19,6 +19,8 @@ from fasttok_cli.common import (
     GAP_FACTOR_OPTION,
     HORIZON_HELP,
     KEY_OPTION,
+    PUBLISHER_OPTION,
+    SKIP_BAD_OPTION,
     STRICT_OPTION,
     TOPIC_OPTION,
     resolve_steps,
@@ -57,6 +59,8 @@ def register(app: typer.Typer) -> None:
         field: Optional[str] = FIELD_OPTION,
         gap_factor: float = GAP_FACTOR_OPTION,
         strict: bool = STRICT_OPTION,
+        skip_bad_messages: bool = SKIP_BAD_OPTION,
+        publisher: Optional[str] = PUBLISHER_OPTION,
         json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
     ) -> None:
         """Fit normalization stats and a FAST tokenizer on episodes.
@@ -85,7 +89,8 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--val-episodes must be in [0, 1), got {val_episodes}")
         ensure_replaceable(out, TOKENIZER_DIR)  # before any work
         episodes = open_cli_source(source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
-                                       gap_factor=gap_factor)
+                                       gap_factor=gap_factor, skip_bad_messages=skip_bad_messages,
+                                       publisher=publisher)
         steps = resolve_steps(horizon, episodes.fps)
         result = train_tokenizer(
             episodes, steps, vocab_size=vocab_size, scale=scale, norm_mode=norm, val_fraction=val_episodes,
