@@ -109,6 +109,10 @@ def test_trajectory_stop_messages_refused_with_index_or_skipped(tmp_path: Path, 
     skipped = eps.metadata["skipped_messages"]
     assert skipped == {"count": 2, "by_kind": {"no points": 2}, "first_index": 0,
                        "first": "is a JointTrajectory with no points (a stop/cancel message)"}
+    vel = open_source(path, field="points[0].velocities", skip_bad_messages=True)
+    assert vel.dim_names == JOINTS and vel.n_steps == 28
+    with pytest.raises(SourceError, match="message 0 is a JointTrajectory with no points"):
+        open_source(path, field="points[0].velocities")
 
 
 def test_any_message_with_a_name_list_beside_its_array(tmp_path: Path):

@@ -470,14 +470,14 @@ def _plain_extractor(sample: Any, t: str, field_path: str | None) -> Extractor:
     get = (lambda m, k, d=None: m.get(k, d)) if isinstance(sample, dict) else getattr
     if t == "sensor_msgs/JointState" and not field_path:
         return _joint_state(sample, None)
+    if t == "trajectory_msgs/JointTrajectory" and not get(sample, "points", []):
+        raise BadMessage("no points", "is a JointTrajectory with no points (a stop/cancel message)")
     if field_path:
         return _from_path(sample, field_path)
     if t.startswith("std_msgs/") and t.endswith("MultiArray"):
         return _from_path(sample, "data")
     if t == "trajectory_msgs/JointTrajectory":
         points = get(sample, "points", [])
-        if not points:
-            raise BadMessage("no points", "is a JointTrajectory with no points (a stop/cancel message)")
         f = "positions" if _nonempty(points[0], "positions") else "velocities"
         return _from_path(sample, f"points[0].{f}")
     if t == "control_msgs/JointJog":
