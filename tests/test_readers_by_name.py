@@ -13,7 +13,7 @@ import pytest
 
 from fasttok.errors import SourceError
 from fasttok.readers import open_source
-from fasttok.writers.mcap_writer import write_mcap_json, write_mcap_ros2
+from fasttok.writers.mcap_writer import write_mcap_json, write_mcap_protobuf, write_mcap_ros2
 from fasttok.writers.rosbag_writer import LogMessage, write_rosbag1
 from test_readers_mcap import T0, _header
 
@@ -22,6 +22,8 @@ JOINTS = ["shoulder", "elbow", "wrist"]
 WRITERS = {
     "mcap": lambda d, m: write_mcap_ros2(d / "log.mcap", m),
     "rosbag1": lambda d, m: write_rosbag1(d / "log.bag", m),
+    "json": lambda d, m: write_mcap_json(d / "log.mcap", m),
+    "protobuf": lambda d, m: write_mcap_protobuf(d / "log.mcap", m),
 }
 
 
@@ -150,3 +152,33 @@ def test_cli_refuses_with_index_and_reports_the_skip_count(run_cli, tmp_path: Pa
     res = doc["results"][0] if "results" in doc else doc
     assert res["source_info"]["skipped_messages"]["count"] == 1
     assert res["source_info"]["skipped_messages"]["first_index"] == 20
+
+
+@pytest.mark.parametrize("kind", ["mcap", "rosbag1"])
+def test_joints_option_fixes_order_and_selects(tmp_path: Path, kind: str):
+    msgs = _shuffled_log(30)
+    msgs[4] = _joint_state(4, ["shoulder", "elbow"])  # lacks the wrist
+    path = WRITERS[kind](tmp_path, msgs)
+    eps = open_source(path, joints=("wrist", "shoulder"), skip_bad_messages=True)
+    assert eps.dim_names == ["wrist", "shoulder"]
+    want = _expected(30, skip=(4,))[:, [2, 0]]
+    np.testing.assert_array_equal(next(iter(eps)), want)
+    assert eps.metadata["skipped_messages"]["by_kind"] == {"names": 1}
+    with pytest.raises(SourceError, match=r"message 4 has joint names \['shoulder', 'elbow'\], without \['wrist'\]"):
+        open_source(path, joints=("wrist", "shoulder"))
+    # the elbow-only order works without the wrist, so message 4 is fine then
+    assert open_source(path, joints=("elbow",)).n_steps == 30
+    with pytest.raises(SourceError, match="message 0 has joint names .* without \\['hand'\\]"):
+        open_source(path, joints=("hand",))
+
+
+def test_cli_joints(run_cli, tmp_path: Path):
+    path = write_mcap_ros2(tmp_path / "js.mcap", _shuffled_log(30))
+    out = tmp_path / "o.npz"
+    code, _out, err = run_cli("convert", path, "-o", out, "--joints", "elbow,shoulder")
+    assert code == 0, err
+    with np.load(out) as z:
+        assert list(z["dim_names"]) == ["elbow", "shoulder"]
+        np.testing.assert_array_equal(z["actions"][:, 0] - z["actions"][:, 1], 10.0)
+    code, _out, err = run_cli("convert", path, "-o", tmp_path / "p.npz", "--joints", "elbow,elbow")
+    assert code == 2 and "distinct joints" in err

@@ -28,6 +28,10 @@ SKIP_BAD_OPTION = typer.Option(
     False, "--skip-bad-messages",
     help="Logs: drop and count messages that cannot be read like the first (other joint names, another length, "
          "a JointTrajectory without points) instead of refusing the log with the first one's index.")
+JOINTS_OPTION = typer.Option(
+    None, "--joints", metavar="A,B,C",
+    help="Logs with named joints (JointState, joint_names): read these joints in this order, leaving others out "
+         "(default: all, in the first message's order).")
 PUBLISHER_OPTION = typer.Option(
     None, "--publisher", metavar="NAME",
     help="ROS1 bags: read only this publisher's messages on the topic (callerid; stderr lists them when several).")

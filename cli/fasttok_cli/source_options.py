@@ -6,7 +6,7 @@ Use in a command::
 
     episodes = open_cli_source(
         source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict, gap_factor=gap_factor,
-        skip_bad_messages=skip_bad_messages, publisher=publisher,
+        skip_bad_messages=skip_bad_messages, publisher=publisher, joints=joints,
     )
 
 Signatures::
@@ -14,11 +14,11 @@ Signatures::
     read_options(*, key: str = "action", dims: str | None = None, topic: str | None = None,
                  field: str | None = None, fps: float | None = None, strict: bool = False,
                  gap_factor: float = 5.0, skip_bad_messages: bool = False,
-                 publisher: str | None = None) -> ReadOptions
+                 publisher: str | None = None, joints: str | None = None) -> ReadOptions
     open_cli_source(source: Path, *, key: str = "action", dims: str | None = None,
                     topic: str | None = None, field: str | None = None, fps: float | None = None,
                     strict: bool = False, gap_factor: float = 5.0, skip_bad_messages: bool = False,
-                    publisher: str | None = None, announce: bool = True) -> Episodes
+                    publisher: str | None = None, joints: str | None = None, announce: bool = True) -> Episodes
 
 ``key`` is comma-separated (``--key action,observation.state`` concatenates);
 ``dims`` is ``fasttok_cli.options.parse_dims`` syntax (``0:7,8``). With
@@ -54,6 +54,7 @@ def read_options(
     gap_factor: float = 5.0,
     skip_bad_messages: bool = False,
     publisher: str | None = None,
+    joints: str | None = None,
 ) -> ReadOptions:
     """:class:`ReadOptions` from the CLI's option strings."""
     keys = tuple(k.strip() for k in str(key or "action").split(",") if k.strip())
@@ -64,6 +65,9 @@ def read_options(
     if gap_factor <= 1.0:
         raise InputError(f"--gap-factor must be > 1, got {gap_factor}")
     parsed = parse_dims(dims)
+    joint_list = tuple(j.strip() for j in joints.split(",") if j.strip()) if joints is not None else None
+    if joint_list is not None and (not joint_list or len(set(joint_list)) != len(joint_list)):
+        raise InputError(f"--joints '{joints}' must name distinct joints", hint="e.g. --joints shoulder,elbow,wrist")
     return ReadOptions(
         keys=keys,
         dims=tuple(parsed) if parsed is not None else None,
@@ -74,6 +78,7 @@ def read_options(
         gap_factor=gap_factor,
         skip_bad_messages=skip_bad_messages,
         publisher=publisher,
+        joints=joint_list,
     )
 
 
@@ -176,11 +181,12 @@ def open_cli_source(
     gap_factor: float = 5.0,
     skip_bad_messages: bool = False,
     publisher: str | None = None,
+    joints: str | None = None,
     announce: bool = True,
 ) -> Episodes:
     """Open ``source`` with the common CLI options and report it on stderr; see the module docstring."""
     options = read_options(key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict, gap_factor=gap_factor,
-                           skip_bad_messages=skip_bad_messages, publisher=publisher)
+                           skip_bad_messages=skip_bad_messages, publisher=publisher, joints=joints)
     episodes = open_source(Path(source), options)
     report_source(episodes, announce=announce)
     return episodes

@@ -31,6 +31,8 @@ class ReadOptions:
     like the first (other joint names, another length, a JointTrajectory
     without points) instead of refusing the log at the first one.
     ``publisher``: ROS1 bags: read only this publisher's messages (``callerid``).
+    ``joints``: logs whose messages name their values (JointState): read these
+    joints in this order (the others are left out) instead of the first message's.
     """
 
     keys: tuple[str, ...] = ("action",)
@@ -42,6 +44,7 @@ class ReadOptions:
     gap_factor: float = 5.0
     skip_bad_messages: bool = False
     publisher: str | None = None
+    joints: tuple[str, ...] | None = None
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ import numpy as np
 from fasttok.episodes import Episodes
 from fasttok.errors import SourceError
 from fasttok.readers import ReadOptions
-from fasttok.readers.named import SKIP_HINT, BadMessage, Skipped, keyed, names_field, no_points_check
+from fasttok.readers.named import NAME_FIELDS, SKIP_HINT, BadMessage, Skipped, keyed, names_field, no_points_check
 from fasttok.readers.rate import analyze, choose_stamps
 
 # --------------------------------------------------------------------------- types
@@ -421,15 +421,20 @@ def _joint_state(sample: Any, field_name: str | None) -> Extractor:
     return _from_path(sample, field_name)
 
 
-def _by_name(sample: Any, t: str, ex: Extractor) -> Extractor:
+def _by_name(sample: Any, t: str, ex: Extractor, joints: Sequence[str] | None = None) -> Extractor:
     """``ex`` read by joint name when the message names its array's entries (see :mod:`fasttok.readers.named`).
 
     Applies when the message has a ``name``/``joint_names``/``names`` string list
     and ``ex`` reads one numeric array (a JointTrajectory point counts). The
-    first message fixes the order; it must itself have one value per name.
+    first message fixes the order — or ``joints``, which also selects: then each
+    message must name every one of them, other joints are left out. The first
+    message must itself have one value per name.
     """
     nf = names_field(sample)
     if nf is None:
+        if joints:
+            raise SourceError(f"--joints: the messages do not name their values (no {'/'.join(NAME_FIELDS)} list)",
+                              hint="drop --joints, or pick dimensions with --dims")
         return ex
     try:
         path = parse_field_path(ex.field)
@@ -442,15 +447,24 @@ def _by_name(sample: Any, t: str, ex: Extractor) -> Extractor:
         what = ex.names[0].rsplit("[", 1)[0] if ex.names else ""
         one_array = ex.fill is not None and ex.names == [f"{what}[{i}]" for i in range(ex.dims)]
     if not one_array:
+        if joints:
+            raise SourceError(f"--joints: field {ex.field!r} is not one array beside the {nf!r} list",
+                              hint="pick the array with --field, e.g. --field position")
         return ex
     if ex.dims != len(order):
         raise BadMessage("length", f"has {ex.dims} {what} value(s) for {len(order)} joint names")
     pre = no_points_check(sample) if t == "trajectory_msgs/JointTrajectory" else None
+    if joints:
+        want = [str(j) for j in joints]
+        fn, fill = keyed(ex.fn, ex.fill, sample, nf, want, what, pre, subset=True)
+        fn(sample)  # BadMessage when the first message lacks a joint
+        return Extractor(fn, len(want), want, ex.field, ex.stamp, fill)
     fn, fill = keyed(ex.fn, ex.fill, sample, nf, order, what, pre)
     return Extractor(fn, ex.dims, order, ex.field, ex.stamp, fill)
 
 
-def build_extractor(sample: Any, msgtype: str, field_path: str | None = None) -> Extractor:
+def build_extractor(sample: Any, msgtype: str, field_path: str | None = None,
+                    joints: Sequence[str] | None = None) -> Extractor:
     """The flattening plan for one topic, from its first decoded message.
 
     Known command types read a fixed field (JointTrajectory ``points[0].positions``
@@ -460,10 +474,10 @@ def build_extractor(sample: Any, msgtype: str, field_path: str | None = None) ->
     array's entries (JointState ``name``, ``joint_names``) is read by name
     (:func:`_by_name`). Raises :class:`~fasttok.readers.named.BadMessage` when
     the sample itself cannot be read (a JointTrajectory without points, fewer
-    values than names).
+    values than names). ``joints`` (``--joints``) fixes the order and selects.
     """
     t = normalize_type(msgtype) or _type_of(sample)
-    return _by_name(sample, t, _plain_extractor(sample, t, field_path))
+    return _by_name(sample, t, _plain_extractor(sample, t, field_path), joints)
 
 
 def _plain_extractor(sample: Any, t: str, field_path: str | None) -> Extractor:
@@ -614,10 +628,10 @@ SAMPLE_SEARCH = 1000
 
 
 def _sample(topic: str, msgtype: str, first: Any, messages_of: Callable[[str], Iterable[Any]] | None,
-            field_path: str | None) -> tuple[Any, Extractor]:
+            field_path: str | None, joints: Sequence[str] | None = None) -> tuple[Any, Extractor]:
     """The first message of a topic that can be planned from (past stop/cancel and other bad messages)."""
     try:
-        return first, build_extractor(first, msgtype, field_path)
+        return first, build_extractor(first, msgtype, field_path, joints)
     except BadMessage as exc:
         if messages_of is None:
             raise SourceError(f"topic {topic}: message 0 {exc.text}", hint=SKIP_HINT) from None
@@ -625,11 +639,11 @@ def _sample(topic: str, msgtype: str, first: Any, messages_of: Callable[[str], I
             if k >= SAMPLE_SEARCH:
                 break
             try:
-                return msg, build_extractor(msg, msgtype, field_path)
+                return msg, build_extractor(msg, msgtype, field_path, joints)
             except BadMessage:
                 continue
-        raise SourceError(f"topic {topic}: message 0 {exc.text}, and so are the next messages "
-                          f"(up to {SAMPLE_SEARCH})", hint="pick another --topic or --field") from None
+        raise SourceError(f"topic {topic}: message 0 {exc.text}, and no later message (of the first "
+                          f"{SAMPLE_SEARCH}) can be read either", hint="pick another --topic or --field") from None
 
 
 def choose_topic(
@@ -666,7 +680,8 @@ def choose_topic(
                 sample = first_message(topic)
                 if sample is None:
                     raise SourceError(f"topic {topic} has no readable messages")
-                samples[topic] = _sample(topic, msgtype, sample, messages_of, options.field if given else None)
+                samples[topic] = _sample(topic, msgtype, sample, messages_of, options.field if given else None,
+                                         options.joints if given else None)
                 info.dims = samples[topic][1].dims
             except SourceError as exc:
                 if given:
@@ -683,8 +698,8 @@ def choose_topic(
         raise SourceError(f"topic {topic} in {source} has no readable messages", hint="pick another --topic")
     msgtype = next(i.type for i in infos if i.topic == topic)
     sample, extractor = samples[topic]
-    if options.field and options.topic is None:  # probed without --field
-        sample, extractor = _sample(topic, msgtype, sample, messages_of, options.field)
+    if (options.field or options.joints) and options.topic is None:  # probed without --field / --joints
+        sample, extractor = _sample(topic, msgtype, sample, messages_of, options.field, options.joints)
     if extractor.dims == 0:
         raise SourceError(f"topic {topic} ({msgtype}) has no numeric fields", hint="pick another --topic or --field")
     return TopicChoice(topic, msgtype, sample, extractor, ranking)

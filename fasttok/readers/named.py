@@ -93,13 +93,15 @@ def keyed(
     order: Sequence[str],
     what: str,
     precheck: Callable[[Any], None] | None = None,
+    subset: bool = False,
 ) -> tuple[Callable[[Any], Any], Callable[[np.ndarray, int, Any], None]]:
-    """(fn, fill) reading ``fn``'s (n,) vector in the first message's name ``order`` (n = len(order)).
+    """(fn, fill) reading ``fn``'s vector in the name ``order`` (n = len(order) values per row).
 
     ``fn(m)`` reads the vector in ``m``'s own name order; ``what`` names it in
     messages (``position``). Same names in another order: reordered (one
     permutation per distinct order, cached). Other names or another length:
-    :class:`BadMessage`. ``precheck(m)`` may raise BadMessage first.
+    :class:`BadMessage`. With ``subset`` (``--joints``) a message may name more
+    joints than ``order``; those are left out. ``precheck(m)`` may raise BadMessage first.
     """
     order = [str(n) for n in order]
     n = len(order)
@@ -115,15 +117,20 @@ def keyed(
         key = tuple(names)
         p = perms.get(key)
         if p is None:
-            if len(names) != n or set(names) != known or len(set(names)) != n:
+            if subset:
+                missing = [x for x in order if x not in names]
+                if missing or len(set(names)) != len(names):
+                    raise BadMessage("names", f"has joint names {names}, without {missing} (--joints)"
+                                     if missing else f"has joint names {names}, some repeated")
+            elif len(names) != n or set(names) != known or len(set(names)) != n:
                 raise BadMessage("names", f"has joint names {names}, the first message had {order}")
             pos = {x: i for i, x in enumerate(names)}
             p = perms[key] = [pos[x] for x in order]
         return p
 
-    def check_len(v: Any) -> Any:
-        if len(v) != n:
-            raise BadMessage("length", f"has {len(v)} {what} value(s) for {n} joint names")
+    def check_len(v: Any, k: int = n) -> Any:
+        if len(v) != k:
+            raise BadMessage("length", f"has {len(v)} {what} value(s) for {k} joint names")
         return v
 
     def read(m: Any) -> Any:
@@ -133,7 +140,7 @@ def keyed(
         if names == order:
             return check_len(fn(m))
         p = perm_for(names)
-        v = check_len(fn(m))
+        v = check_len(fn(m), len(names))
         return [v[i] for i in p]
 
     def fill_row(values: np.ndarray, i: int, m: Any) -> None:
@@ -150,7 +157,7 @@ def keyed(
             values[i] = check_len(fn(m))
             return
         p = perm_for(names)
-        values[i] = np.asarray(check_len(fn(m)), dtype=np.float64)[p]
+        values[i] = np.asarray(check_len(fn(m), len(names)), dtype=np.float64)[p]
 
     return read, fill_row
 

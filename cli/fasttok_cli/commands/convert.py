@@ -9,7 +9,7 @@ import typer
 
 from fasttok.errors import InputError
 from fasttok_cli import console
-from fasttok_cli.common import PUBLISHER_OPTION, SKIP_BAD_OPTION
+from fasttok_cli.common import JOINTS_OPTION, PUBLISHER_OPTION, SKIP_BAD_OPTION
 
 HELP = (
     "Convert any source to a LeRobot v3.0 dataset or an .npz, so a slow log is parsed once.\n\n"
@@ -33,6 +33,7 @@ def convert(
     strict: bool = typer.Option(False, "--strict", help="Refuse NaN/inf actions instead of keeping and counting them."),
     skip_bad_messages: bool = SKIP_BAD_OPTION,
     publisher: Optional[str] = PUBLISHER_OPTION,
+    joints: Optional[str] = JOINTS_OPTION,
     task: Optional[str] = typer.Option(None, "--task", help="Task text for every episode (LeRobot; default: the source's)."),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON on stdout."),
 ) -> None:
@@ -51,7 +52,7 @@ def convert(
         ensure_replaceable(out, LEROBOT_DIR)  # before reading anything
 
     episodes = open_cli_source(source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
-                               skip_bad_messages=skip_bad_messages, publisher=publisher)
+                               skip_bad_messages=skip_bad_messages, publisher=publisher, joints=joints)
     total = episodes.n_episodes
     with console.progress() as bar:
         job = bar.add_task("converting", total=total)

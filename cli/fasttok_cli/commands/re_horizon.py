@@ -20,6 +20,7 @@ from fasttok_cli.common import (
     FPS_HELP,
     GAP_FACTOR_OPTION,
     HORIZON_HELP,
+    JOINTS_OPTION,
     KEY_OPTION,
     PUBLISHER_OPTION,
     SKIP_BAD_OPTION,
@@ -59,6 +60,7 @@ def register(app: typer.Typer) -> None:
         strict: bool = STRICT_OPTION,
         skip_bad_messages: bool = SKIP_BAD_OPTION,
         publisher: Optional[str] = PUBLISHER_OPTION,
+        joints: Optional[str] = JOINTS_OPTION,
         json_out: bool = typer.Option(False, "--json", help="Print the comparison as JSON on stdout."),
     ) -> None:
         """Use a tokenizer trained on long chunks (FAST+: 1 s) on m-step chunks.
@@ -93,7 +95,7 @@ def register(app: typer.Typer) -> None:
 
             episodes = open_cli_source(on, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
                                        gap_factor=gap_factor, skip_bad_messages=skip_bad_messages,
-                                       publisher=publisher)
+                                       publisher=publisher, joints=joints)
         rate = episodes.fps if episodes is not None else fps
         new_steps = resolve_steps(horizon, rate)
         d = action_dim if action_dim is not None else (episodes.action_dim if episodes is not None else tok.action_dim)

@@ -17,6 +17,7 @@ from fasttok_cli.common import (
     FIELD_OPTION,
     FPS_HELP,
     GAP_FACTOR_OPTION,
+    JOINTS_OPTION,
     KEY_OPTION,
     PUBLISHER_OPTION,
     SKIP_BAD_OPTION,
@@ -86,6 +87,7 @@ def register(app: typer.Typer) -> None:
         strict: bool = STRICT_OPTION,
         skip_bad_messages: bool = SKIP_BAD_OPTION,
         publisher: Optional[str] = PUBLISHER_OPTION,
+        joints: Optional[str] = JOINTS_OPTION,
         budget: Optional[int] = typer.Option(None, "--B", help="Mark this token budget on the plot and report its coverage."),
         robot_units: bool = typer.Option(False, "--robot-units", help="Also report MSE per dim in robot units."),
         plot: Optional[Path] = typer.Option(None, "--plot", help="Write a PNG histogram of token lengths (p99 and B marked)."),
@@ -112,7 +114,7 @@ def register(app: typer.Typer) -> None:
         for src in sources:
             episodes = open_cli_source(src, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
                                        gap_factor=gap_factor, skip_bad_messages=skip_bad_messages,
-                                       publisher=publisher)
+                                       publisher=publisher, joints=joints)
             steps_per_horizon = [h.to_steps(episodes.fps) for h in horizons]  # fail fast, before any work
             norm, norm_text = choose_norm(norm_stats, tok, episodes)
             console.info(f"{src}: normalization from {norm_text}")

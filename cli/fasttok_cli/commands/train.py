@@ -18,6 +18,7 @@ from fasttok_cli.common import (
     FPS_HELP,
     GAP_FACTOR_OPTION,
     HORIZON_HELP,
+    JOINTS_OPTION,
     KEY_OPTION,
     PUBLISHER_OPTION,
     SKIP_BAD_OPTION,
@@ -61,6 +62,7 @@ def register(app: typer.Typer) -> None:
         strict: bool = STRICT_OPTION,
         skip_bad_messages: bool = SKIP_BAD_OPTION,
         publisher: Optional[str] = PUBLISHER_OPTION,
+        joints: Optional[str] = JOINTS_OPTION,
         json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
     ) -> None:
         """Fit normalization stats and a FAST tokenizer on episodes.
@@ -90,7 +92,7 @@ def register(app: typer.Typer) -> None:
         ensure_replaceable(out, TOKENIZER_DIR)  # before any work
         episodes = open_cli_source(source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
                                        gap_factor=gap_factor, skip_bad_messages=skip_bad_messages,
-                                       publisher=publisher)
+                                       publisher=publisher, joints=joints)
         steps = resolve_steps(horizon, episodes.fps)
         result = train_tokenizer(
             episodes, steps, vocab_size=vocab_size, scale=scale, norm_mode=norm, val_fraction=val_episodes,
