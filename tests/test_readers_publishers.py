@@ -98,7 +98,7 @@ def test_cli_publisher_on_a_ros1_bag_and_refusal_on_mcap(run_cli, tmp_path: Path
     assert res["source_info"]["publishers"] == [{"name": "/teleop", "n_messages": N_TELEOP, "rate_hz": 50.0}]
     mcap = write_mcap_ros2(tmp_path / "cmd_vel.mcap", two_publishers())
     code, out, err = run_cli("convert", mcap, "-o", tmp_path / "o.npz", "--publisher", "/teleop")
-    assert code == 2 and err.count("fasttok: error") == 1 and "records no per-message publisher" in err
+    assert code == 2 and err.count("fasttok: error") == 1 and "--publisher does not apply" in err
 
 
 def test_one_jittery_publisher_is_not_called_interleaved():

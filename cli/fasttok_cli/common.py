@@ -2,34 +2,48 @@
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from fasttok.errors import InputError
-from fasttok.horizon import parse_horizon
+from fasttok.horizon import Horizon, parse_horizon
 from fasttok.stats import TokenStats
 from fasttok.tokenizer import FastTokenizer
+from fasttok_cli import console
 
 TOKENIZER_HELP = "Tokenizer: 'fast-plus' (bundled FAST+) or a directory with tokenizer.json + processor_config.json."
-HORIZON_HELP = "Chunk length: 400ms, 0.4s, 6steps or a bare integer (steps). Seconds need the rate (--fps or the source's)."
+HORIZON_HELP = "Chunk length: 400ms, 0.4s, 6steps or a bare integer (steps; over 2 s of steps warns). Seconds need the rate (--fps or the source's)."
 FPS_HELP = "Control rate in Hz (overrides what the source records)."
 
 
 # Source options shared by the commands that read episodes (one definition, one help text).
-KEY_OPTION = typer.Option("action", "--key", help="Feature(s)/column(s) to read; comma-separated to concatenate.")
+# An option given for a format it does not apply to is refused (see fasttok_cli.source_options.APPLIES_TO).
+KEY_OPTION = typer.Option(
+    "action", "--key",
+    help="Feature(s)/column(s) to read; comma-separated to concatenate. LeRobot, .npz, .parquet only (refused for others).",
+)
 DIMS_OPTION = typer.Option(None, "--dims", help="Dimensions to keep after concatenation, e.g. 0:7,8.")
-TOPIC_OPTION = typer.Option(None, "--topic", help="Log topic (MCAP/bags); default: auto-detected from a ranking.")
-FIELD_OPTION = typer.Option(None, "--field", help="Message field path, e.g. points[0].velocities.")
-GAP_FACTOR_OPTION = typer.Option(5.0, "--gap-factor", help="Logs: split episodes at time gaps above this × the median period.")
+TOPIC_OPTION = typer.Option(
+    None, "--topic", help="Log topic, MCAP/bags only (refused for others); default: auto-detected from a ranking."
+)
+FIELD_OPTION = typer.Option(
+    None, "--field", help="Message field path, e.g. points[0].velocities. MCAP/bags only (refused for others)."
+)
+GAP_FACTOR_OPTION = typer.Option(
+    5.0, "--gap-factor",
+    help="MCAP/bags only (refused for others): split episodes at time gaps above this × the median period.",
+)
 STRICT_OPTION = typer.Option(False, "--strict", help="Refuse NaN/inf actions instead of dropping the chunks that hold them.")
 SKIP_BAD_OPTION = typer.Option(
     False, "--skip-bad-messages",
     help="Logs: drop and count messages that cannot be read like the first (other joint names, another length, "
          "a JointTrajectory without points) instead of refusing the log with the first one's index.")
 JOINTS_OPTION = typer.Option(
-    None, "--joints", metavar="A,B,C",
+    None, "--joints", metavar="NAMES",
     help="Logs with named joints (JointState, joint_names): read these joints in this order, leaving others out "
          "(default: all, in the first message's order).")
 PUBLISHER_OPTION = typer.Option(
@@ -44,7 +58,16 @@ def load_tokenizer(name: str) -> FastTokenizer:
 
 def resolve_steps(horizon: str, fps: float | None) -> int:
     """Horizon text → steps at ``fps`` (raises HorizonError with both neighbours)."""
-    return parse_horizon(horizon).to_steps(fps)
+    return horizon_to_steps(parse_horizon(horizon), fps)
+
+
+def horizon_to_steps(horizon: Horizon, fps: float | None) -> int:
+    """Steps at ``fps``; warns (stderr) when a bare integer is longer than 2 s there (ms meant?)."""
+    steps = horizon.to_steps(fps)
+    note = horizon.bare_steps_warning(fps)
+    if note:
+        console.warn(note)
+    return steps
 
 
 def fmt_float(value: float, digits: int = 3) -> str:
@@ -58,12 +81,17 @@ def fmt_float(value: float, digits: int = 3) -> str:
 
 
 def stats_table(results: Sequence[TokenStats], labels: Sequence[str] | None = None, title: str | None = None) -> Table:
-    """One column per result, one row per metric (side-by-side comparison)."""
+    """One column per result, one row per metric (side-by-side comparison).
+
+    Cells fold rather than truncate; print it with :func:`console.print_table`
+    (full width off a terminal). Per-dimension MSE rows follow the overall
+    MSE, in robot units too when the results carry them (``--robot-units``).
+    """
     table = Table(title=title, show_lines=False)
-    table.add_column("metric", style="bold")
+    table.add_column("metric", style="bold", overflow="fold")
     labels = list(labels) if labels else [f"{r.source} @ {r.horizon}" for r in results]
     for label in labels:
-        table.add_column(label, justify="right")
+        table.add_column(label, justify="right", overflow="fold")
 
     def row(name: str, values: list[str]) -> None:
         table.add_row(name, *values)
@@ -78,6 +106,15 @@ def stats_table(results: Sequence[TokenStats], labels: Sequence[str] | None = No
     for cov in ("0.95", "0.99", "1.0"):
         row(f"B for {float(cov):.0%}", ["–" if r.suggested_B[cov] is None else str(r.suggested_B[cov]) for r in results])
     row("MSE (normalized)", [fmt_float(r.mse) for r in results])
+    names = _dim_labels(results)
+    for i, name in enumerate(names):
+        row(f"  MSE {name}", [fmt_float(r.mse_per_dim[i]) if i < len(r.mse_per_dim) else "–" for r in results])
+    if any(r.mse_robot_units is not None for r in results):
+        for i, name in enumerate(names):
+            row(f"  MSE {name} (robot units)", [
+                fmt_float(r.mse_robot_units[i]) if r.mse_robot_units is not None and i < len(r.mse_robot_units) else "–"
+                for r in results
+            ])
     row("max |error|", [fmt_float(r.max_abs_error) for r in results])
     row("compression (H·d/tokens)", [fmt_float(r.compression_ratio) for r in results])
     row("decode failures", [str(r.decode_failures) for r in results])
@@ -89,6 +126,21 @@ def stats_table(results: Sequence[TokenStats], labels: Sequence[str] | None = No
     return table
 
 
-def require_positive(name: str, value: float | int | None) -> None:
-    if value is not None and value <= 0:
-        raise InputError(f"{name} must be positive, got {value}")
+def _dim_labels(results: Sequence[TokenStats]) -> list[str]:
+    """Row names for the per-dimension rows: the dims' names when all results agree, else ``dim i``."""
+    d = max((len(r.mse_per_dim) for r in results), default=0)
+    named = [r.dim_names for r in results if r.dim_names]
+    if named and all(n == named[0] for n in named) and len(named[0]) == d:
+        return [f"{i} {escape(str(n))}" for i, n in enumerate(named[0])]
+    return [f"dim {i}" for i in range(d)]
+
+
+def require_positive(name: str, value: float | int | None, hint: str | None = None) -> None:
+    """InputError unless ``value`` is None or a finite number > 0 (NaN and inf are refused)."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise InputError(f"{name} must be a positive finite number, got {value}", hint=hint)
+
+
+def check_fps(fps: float | None) -> None:
+    """--fps: None, or a finite rate > 0 in Hz."""
+    require_positive("--fps", fps, hint="the control rate in Hz, e.g. --fps 50")

@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 from rich.markup import escape
 
-from fasttok.artifacts import ensure_replaceable
+from fasttok.outputs import check_output
 from fasttok.constraints.tables import CONSTRAINTS_DIR
 from fasttok_cli import console
 from fasttok_cli.common import (
@@ -16,6 +16,8 @@ from fasttok_cli.common import (
     FIELD_OPTION,
     KEY_OPTION,
     TOPIC_OPTION,
+    horizon_to_steps,
+    check_fps,
 )
 
 _HELP = """Build constraint tables so every decode ends within B tokens with a valid chunk.
@@ -76,7 +78,7 @@ def register(app: typer.Typer) -> None:
             None, "--control-period", help="Control period Δt, e.g. 66.7ms (default 1/fps)."
         ),
         external_latency: str = typer.Option("0ms", "--external-latency", help="External latency ε (network, sensors), e.g. 9ms."),
-        json_out: bool = typer.Option(False, "--json", help="One JSON object on stdout."),
+        json_out: bool = typer.Option(False, "--json", help="One JSON object on stdout (fields: docs/json.md)."),
     ) -> None:
         from fasttok.constraints import build_tables
         from fasttok.constraints.coverage import check_admitted, token_lengths
@@ -87,7 +89,12 @@ def register(app: typer.Typer) -> None:
 
         if mode not in ("exact", "capacity"):
             raise InputError(f"unknown --mode '{mode}'", hint="use exact or capacity")
-        ensure_replaceable(output, CONSTRAINTS_DIR)  # before any work
+        check_output(output, "-o", directory=CONSTRAINTS_DIR)  # before any work
+        check_fps(fps)
+        if coverage is not None:
+            from fasttok_cli.source_options import check_sources
+
+            check_sources([coverage], key=key, dims=dims, topic=topic, field=field, fps=fps)
         chosen = [name for name, v in (("--B", B), ("--auto-B", auto_B), ("--latency-profile", latency_profile)) if v is not None]
         if len(chosen) != 1:
             raise InputError(
@@ -103,6 +110,7 @@ def register(app: typer.Typer) -> None:
         if stride <= 0:
             raise InputError(f"--stride must be positive, got {stride}")
         tok = FastTokenizer.load(tokenizer)
+        profile = LatencyProfile.load(latency_profile) if latency_profile is not None else None  # before reading data
 
         episodes = None
         if coverage is not None:
@@ -119,11 +127,12 @@ def register(app: typer.Typer) -> None:
             if h_from != steps:
                 raise InputError(f"--steps {steps} and --horizon {horizon} ({h_from} steps) disagree", hint="give one")
         if steps is not None:
-            m = int(steps)
+            m, horizon_text = int(steps), horizon or f"{int(steps)}steps"
         elif horizon is not None:
-            m = parse_horizon(horizon).to_steps(rate)
+            m, horizon_text = horizon_to_steps(parse_horizon(horizon), rate), horizon
         elif tok.time_horizon is not None:
             m = int(tok.time_horizon)
+            horizon_text = f"{m}steps"
             tok_fps = (tok.config.get("fasttok") or {}).get("fps")
             if tok_fps and rate and abs(float(tok_fps) - float(rate)) > 1e-6 * float(tok_fps):
                 console.warn(
@@ -164,8 +173,7 @@ def register(app: typer.Typer) -> None:
             assert report is not None
             budget, how = report.smallest_B(float(auto_B)), f"--auto-B {auto_B:g}"
         else:
-            assert latency_profile is not None
-            profile = LatencyProfile.load(latency_profile)
+            assert latency_profile is not None and profile is not None
             if control_period is not None:
                 period_s = parse_duration(control_period, "--control-period")
             elif rate is not None:
@@ -203,6 +211,7 @@ def register(app: typer.Typer) -> None:
             "B": budget,
             "B_source": how,
             "C": tables.C,
+            "horizon": horizon_text,
             "horizon_steps": m,
             "action_dim": d,
             "mode": mode,

@@ -9,9 +9,10 @@ import typer
 
 from fasttok.errors import InputError
 from fasttok.fitting import sample_chunks
+from fasttok.horizon import parse_horizon
 from fasttok.normalize import compute_norm_stats
 from fasttok.rehorizon import compare_horizons, old_horizon_steps, rehorizon
-from fasttok.artifacts import ensure_replaceable
+from fasttok.outputs import check_output
 from fasttok.tokenizer import TOKENIZER_DIR, FastTokenizer
 from fasttok_cli import console
 from fasttok_cli.common import (
@@ -27,10 +28,33 @@ from fasttok_cli.common import (
     STRICT_OPTION,
     TOKENIZER_HELP,
     TOPIC_OPTION,
+    check_fps,
     load_tokenizer,
     resolve_steps,
     stats_table,
 )
+
+
+def check_action_dim(d: int | None, flag: int | None, tok: FastTokenizer, episodes, on: Path | None) -> None:
+    """Refuse an action dimension that disagrees with the data or with the tokenizer's norm stats.
+
+    ``d``: the dimension the output would record (``flag``: ``--action-dim`` as
+    given, or None). The output's config and norm_stats.json must agree.
+    """
+    if flag is not None and flag < 1:
+        raise InputError(f"--action-dim must be ≥ 1, got {flag}")
+    if flag is not None and episodes is not None and flag != episodes.action_dim:
+        raise InputError(
+            f"--action-dim {flag} disagrees with {on}, whose actions have {episodes.action_dim} dimension(s)",
+            hint="drop --action-dim (the data's dimension is used), or select dims with --dims",
+        )
+    if tok.norm_stats is not None and d is not None and d != tok.norm_stats.dim:
+        what = f"--action-dim {flag}" if flag is not None else f"{on}'s {d} dimension(s)"
+        raise InputError(
+            f"{what} disagrees with the tokenizer's norm stats ({tok.norm_stats.origin}: "
+            f"{tok.norm_stats.dim} dimension(s)); the output's config and norm_stats.json would differ",
+            hint=f"use --action-dim {tok.norm_stats.dim} and data of that dimension, or a tokenizer without norm stats",
+        )
 
 
 def register(app: typer.Typer) -> None:
@@ -40,7 +64,7 @@ def register(app: typer.Typer) -> None:
         horizon: str = typer.Option(..., "--horizon", "-H", help="New chunk length m. " + HORIZON_HELP),
         out: Path = typer.Option(..., "-o", "--out", "--output", help="Output tokenizer directory (written atomically)."),
         fps: Optional[float] = typer.Option(None, "--fps", help=FPS_HELP + " Needed for seconds without --on."),
-        action_dim: Optional[int] = typer.Option(None, "--action-dim", help="Action dimension d to record (default: the data's)."),
+        action_dim: Optional[int] = typer.Option(None, "--action-dim", help="Action dimension d to record (default: the data's); must agree with --on and the tokenizer's norm stats."),
         on: Optional[Path] = typer.Option(None, "--on", help="Episodes to measure token lengths and MSE on, at the old and the new horizon."),
         retrain: bool = typer.Option(False, "--retrain", help="Refit the merges on the new horizon's chunks (needs --on); DIR gets the retrained tokenizer."),
         vocab_size: Optional[int] = typer.Option(None, "--vocab-size", help="Vocab size for --retrain (default: the old tokenizer's)."),
@@ -61,7 +85,9 @@ def register(app: typer.Typer) -> None:
         skip_bad_messages: bool = SKIP_BAD_OPTION,
         publisher: Optional[str] = PUBLISHER_OPTION,
         joints: Optional[str] = JOINTS_OPTION,
-        json_out: bool = typer.Option(False, "--json", help="Print the comparison as JSON on stdout."),
+        json_out: bool = typer.Option(
+            False, "--json", help="JSON on stdout: the written tokenizer and results, one per column (docs/json.md)."
+        ),
     ) -> None:
         """Use a tokenizer trained on long chunks (FAST+: 1 s) on m-step chunks.
 
@@ -79,7 +105,14 @@ def register(app: typer.Typer) -> None:
         output tokenizer normalizes the way it was measured. The control rate is
         recorded in the config's fasttok block, so build-dp can warn about a
         source at another rate."""
-        ensure_replaceable(out, TOKENIZER_DIR)  # before any work
+        check_output(out, "-o", directory=TOKENIZER_DIR)  # before any work
+        check_fps(fps)
+        parse_horizon(horizon)  # its syntax; the steps may need the source's rate
+        if on is not None:
+            from fasttok_cli.source_options import check_sources
+
+            check_sources([on], key=key, dims=dims, topic=topic, field=field, fps=fps, gap_factor=gap_factor,
+                          skip_bad_messages=skip_bad_messages, publisher=publisher, joints=joints)
         if retrain and on is None:
             raise InputError("--retrain needs data", hint="pass --on SOURCE")
         if not 0.0 <= val_episodes < 1.0:
@@ -99,14 +132,17 @@ def register(app: typer.Typer) -> None:
         rate = episodes.fps if episodes is not None else fps
         new_steps = resolve_steps(horizon, rate)
         d = action_dim if action_dim is not None else (episodes.action_dim if episodes is not None else tok.action_dim)
+        check_action_dim(d, action_dim, tok, episodes, on)  # before any measuring or writing
         new_tok = rehorizon(tok, new_steps, d)
-        report: dict = {"tokenizer": tokenizer, "tokenizer_sha256": tok.sha256, "horizon": horizon,
-                        "horizon_steps": new_steps, "action_dim": d, "out": str(out)}
+        report: dict = {"output": str(out), "source_tokenizer": tokenizer, "source_tokenizer_sha256": tok.sha256,
+                        "horizon": horizon, "horizon_steps": new_steps, "action_dim": d}
+        results: list[dict] = []
         if episodes is not None:
             train_eps = eval_eps = episodes
             if retrain and val_episodes > 0:
                 if episodes.count() >= 2:
                     train_eps, eval_eps = episodes.split(val_episodes, seed=seed)
+                    report["n_held_out_episodes"] = eval_eps.count()
                     console.info(f"retraining on {train_eps.count()} episodes; every column is measured on the "
                                  f"{eval_eps.count()} held-out episodes")
                 else:
@@ -145,14 +181,15 @@ def register(app: typer.Typer) -> None:
                 console.warn(w)
             report["old_horizon"] = old_text
             report["normalization"] = normalization
-            report["results"] = [{"label": l, **r.to_dict()} for l, r in zip(comparison.labels, comparison.results)]
+            split = "held_out" if eval_eps is not episodes else "all"
+            results = [{"label": l, "split": split, **r.to_dict()} for l, r in zip(comparison.labels, comparison.results)]
         new_tok.save(out, source_tokenizer=tokenizer, source_tokenizer_sha256=tok.sha256, horizon=horizon,
                      horizon_steps=new_steps, fps=rate, retrained=retrain)
-        report["out_tokenizer_sha256"] = new_tok.sha256
+        report["tokenizer_sha256"] = new_tok.sha256
         if json_out:
-            console.emit_json(report)
+            console.emit_results(results, **report)
             return
         if episodes is not None:
-            console.out.print(stats_table(comparison.results, comparison.labels,
+            console.print_table(stats_table(comparison.results, comparison.labels,
                                           title=f"{tokenizer} re-horizoned to {horizon} on {on}"))
         console.out.print(f"wrote {out} (time_horizon={new_steps}, action_dim={d}, sha256 {new_tok.sha256[:12]}…)")

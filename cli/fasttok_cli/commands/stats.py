@@ -10,6 +10,7 @@ import typer
 from fasttok.errors import InputError
 from fasttok.horizon import parse_horizon_list
 from fasttok.normalize import NormStats, compute_norm_stats
+from fasttok.normstats import read_norm_stats_file
 from fasttok.stats import token_stats
 from fasttok_cli import console
 from fasttok_cli.common import (
@@ -24,6 +25,7 @@ from fasttok_cli.common import (
     STRICT_OPTION,
     TOKENIZER_HELP,
     TOPIC_OPTION,
+    horizon_to_steps,
     load_tokenizer,
     stats_table,
 )
@@ -31,8 +33,27 @@ from fasttok_cli.common import (
 NORM_HELP = (
     "Normalization: auto (the tokenizer's norm_stats.json if it has one, else exact quantiles of SOURCE), "
     "tokenizer, source (exact q01/q99 of SOURCE), dataset (a LeRobot meta/stats.json — per-episode-aggregated "
-    "quantiles, which can differ a lot from the global ones), or a norm_stats.json path."
+    "quantiles, which can differ a lot from the global ones), or a FILE: fasttok's or openpi's norm_stats.json "
+    "or a LeRobot meta/stats.json (detected by content; the entry/feature of --key, openpi's 'actions' for the "
+    "default), or a directory holding norm_stats.json or meta/stats.json."
 )
+NORM_KEYWORDS = ("auto", "tokenizer", "source", "dataset")
+
+
+def load_norm_file(spec: str, key: str, dims: str | None) -> NormStats | None:
+    """The validated stats of ``--norm-stats FILE`` (None for a keyword), read once before any source."""
+    if spec in NORM_KEYWORDS:
+        return None
+    path = Path(spec)
+    if path.is_dir():  # openpi's assets directory, or a LeRobot dataset
+        path = next((f for f in (path / "norm_stats.json", path / "meta" / "stats.json") if f.is_file()), path)
+    if not path.is_file():
+        raise InputError(f"--norm-stats '{spec}' is neither {'/'.join(NORM_KEYWORDS)} nor a stats file",
+                         hint="a directory must hold norm_stats.json or meta/stats.json")
+    from fasttok_cli.source_options import read_options
+
+    opts = read_options(key=key, dims=dims)
+    return read_norm_stats_file(path, opts.keys, opts.dims)
 
 
 def source_info(episodes) -> dict:
@@ -46,13 +67,22 @@ def source_info(episodes) -> dict:
     return info
 
 
-def choose_norm(spec: str, tok, episodes) -> tuple[NormStats, str]:
-    """The normalization for one source, and a sentence saying which it is."""
+def choose_norm(spec: str, tok, episodes, file_stats: NormStats | None = None) -> tuple[NormStats, str]:
+    """The normalization for one source, and a sentence saying which it is.
+
+    Stats from a file (the tokenizer's, the dataset's or ``file_stats``) must
+    have the source's dimension count; otherwise one line names the file.
+    """
+    data = f"the actions of {episodes.source}"
+    if file_stats is not None:
+        file_stats.check_dim(episodes.action_dim, data)
+        return file_stats, f"{file_stats.origin}"
     if spec == "auto":
         spec = "tokenizer" if tok.norm_stats is not None else "source"
     if spec == "tokenizer":
         if tok.norm_stats is None:
             raise InputError("the tokenizer has no norm_stats.json", hint="use --norm-stats source")
+        tok.norm_stats.check_dim(episodes.action_dim, data)
         return tok.norm_stats, "the tokenizer's norm_stats.json"
     if spec == "source":
         return (
@@ -63,11 +93,11 @@ def choose_norm(spec: str, tok, episodes) -> tuple[NormStats, str]:
         st = episodes.metadata.get("lerobot_stats")
         if not st:
             raise InputError("--norm-stats dataset needs a LeRobot dataset with meta/stats.json for this key")
-        return NormStats.from_lerobot_stats(st, episodes.dim_names), "the dataset's meta/stats.json q01/q99"
-    path = Path(spec)
-    if not path.is_file():
-        raise InputError(f"--norm-stats '{spec}' is neither auto/tokenizer/source/dataset nor a file")
-    return NormStats.load(path), f"{path}"
+        stats_file = str(episodes.metadata.get("lerobot_stats_source") or "meta/stats.json").split(" ")[0]
+        norm = NormStats.from_lerobot_stats(st, episodes.dim_names, where=str(Path(episodes.source) / stats_file))
+        norm.check_dim(episodes.action_dim, data)
+        return norm, "the dataset's meta/stats.json q01/q99"
+    raise InputError(f"--norm-stats '{spec}' is neither {'/'.join(NORM_KEYWORDS)} nor a file")  # pragma: no cover
 
 
 def register(app: typer.Typer) -> None:
@@ -90,8 +120,12 @@ def register(app: typer.Typer) -> None:
         joints: Optional[str] = JOINTS_OPTION,
         budget: Optional[int] = typer.Option(None, "--B", help="Mark this token budget on the plot and report its coverage."),
         robot_units: bool = typer.Option(False, "--robot-units", help="Also report MSE per dim in robot units."),
-        plot: Optional[Path] = typer.Option(None, "--plot", help="Write a PNG histogram of token lengths (p99 and B marked)."),
-        json_out: bool = typer.Option(False, "--json", help="JSON on stdout: one object, or {\"results\": [...]} for several."),
+        plot: Optional[Path] = typer.Option(
+            None, "--plot",
+            help="Write a histogram of token lengths (p99 and B marked): .png, .svg or .pdf by the extension; "
+            "replaces only a plot fasttok wrote.",
+        ),
+        json_out: bool = typer.Option(False, "--json", help="JSON on stdout: {\"format\": 1, \"results\": [...]}, one result per source and horizon (docs/json.md)."),
     ) -> None:
         """How many tokens a chunk takes, how much B must cover, and what the tokenizer loses.
 
@@ -102,21 +136,32 @@ def register(app: typer.Typer) -> None:
         share of chunks ≤ B tokens), reconstruction MSE on normalized actions
         (overall, per dim) and max |error|, compression H·d/mean tokens, decode
         failures and clipped values. Progress and warnings go to stderr."""
-        from fasttok_cli.source_options import open_cli_source
+        from fasttok_cli.source_options import check_sources, open_cli_source
 
         if stride < 1:
             raise InputError(f"--stride must be ≥ 1, got {stride}")
         if budget is not None and budget < 1:
             raise InputError(f"--B must be ≥ 1, got {budget}")
-        tok = load_tokenizer(tokenizer)
+        if plot is not None:  # before any work: the plot's format and location
+            from fasttok.outputs import check_output
+            from fasttok.plots import PLOT_FILE, plot_format
+
+            plot_format(plot)
+            check_output(plot, "--plot", file=PLOT_FILE)
         horizons = parse_horizon_list(horizon)
+        file_stats = load_norm_file(norm_stats, key, dims)
+        check_sources(sources, key=key, dims=dims, topic=topic, field=field, fps=fps, gap_factor=gap_factor,
+                      skip_bad_messages=skip_bad_messages, publisher=publisher, joints=joints)
+        tok = load_tokenizer(tokenizer)
+        if norm_stats == "tokenizer" and tok.norm_stats is None:
+            raise InputError(f"--norm-stats tokenizer: {tokenizer} has no norm_stats.json", hint="use --norm-stats source")
         results, labels = [], []
         for src in sources:
             episodes = open_cli_source(src, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
                                        gap_factor=gap_factor, skip_bad_messages=skip_bad_messages,
                                        publisher=publisher, joints=joints)
-            steps_per_horizon = [h.to_steps(episodes.fps) for h in horizons]  # fail fast, before any work
-            norm, norm_text = choose_norm(norm_stats, tok, episodes)
+            steps_per_horizon = [horizon_to_steps(h, episodes.fps) for h in horizons]  # fail fast, before any work
+            norm, norm_text = choose_norm(norm_stats, tok, episodes, file_stats)
             console.info(f"{src}: normalization from {norm_text}")
             for h, steps in zip(horizons, steps_per_horizon):
                 with console.progress() as bar:
@@ -154,13 +199,13 @@ def register(app: typer.Typer) -> None:
             console.info(f"wrote {plot}")
         if json_out:
             dicts = []
-            for r in results:
-                d = r.to_dict()
+            for r, label in zip(results, labels):
+                d = {"label": label, **r.to_dict()}
                 if budget is not None:
                     d["coverage_of_B"] = {"B": budget, "share": r.coverage(budget)}
                 dicts.append(d)
-            console.emit_json(dicts[0] if len(dicts) == 1 else {"results": dicts})
+            console.emit_results(dicts)
             return
-        console.out.print(stats_table(results, labels, title=f"token statistics with {tokenizer}"))
+        console.print_table(stats_table(results, labels, title=f"token statistics with {tokenizer}"))
         if budget is not None:
             console.out.print(", ".join(f"{l}: B={budget} covers {r.coverage(budget):.2%}" for l, r in zip(labels, results)))

@@ -7,10 +7,11 @@ from typing import Optional
 
 import typer
 
-from fasttok.artifacts import ensure_replaceable
+from fasttok.outputs import check_output
 from fasttok.errors import InputError
 from fasttok.tokenizer import TOKENIZER_DIR
 from fasttok.fitting import train_tokenizer
+from fasttok.horizon import parse_horizon
 from fasttok_cli import console
 from fasttok_cli.common import (
     DIMS_OPTION,
@@ -63,7 +64,15 @@ def register(app: typer.Typer) -> None:
         skip_bad_messages: bool = SKIP_BAD_OPTION,
         publisher: Optional[str] = PUBLISHER_OPTION,
         joints: Optional[str] = JOINTS_OPTION,
-        json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
+        export_norm_stats: Optional[str] = typer.Option(
+            None, "--export-norm-stats", metavar="FORMAT",
+            help="openpi: DIR/norm_stats.json also carries openpi's block {\"norm_stats\": {\"actions\": "
+            "{mean, std, q01, q99}}}, so openpi's normalize.load(DIR) reads the same file (it ignores fasttok's keys).",
+        ),
+        json_out: bool = typer.Option(
+            False, "--json",
+            help="JSON on stdout: the summary, with results [train, held_out] (docs/json.md).",
+        ),
     ) -> None:
         """Fit normalization stats and a FAST tokenizer on episodes.
 
@@ -72,8 +81,8 @@ def register(app: typer.Typer) -> None:
         lengths, reconstruction MSE (on normalized actions) and compression on the
         training AND the held-out episodes. DIR holds tokenizer.json,
         processor_config.json (with the fasttok version, command line and seed) and
-        norm_stats.json."""
-        from fasttok_cli.source_options import open_cli_source
+        norm_stats.json (which openpi reads too with --export-norm-stats openpi)."""
+        from fasttok_cli.source_options import check_sources, open_cli_source
 
         if norm not in ("quantile", "zscore"):
             raise InputError(f"--norm must be quantile or zscore, got '{norm}'")
@@ -89,7 +98,12 @@ def register(app: typer.Typer) -> None:
             raise InputError("--stride, --max-train-chunks and --min-frequency must be ≥ 1")
         if not 0.0 <= val_episodes < 1.0:
             raise InputError(f"--val-episodes must be in [0, 1), got {val_episodes}")
-        ensure_replaceable(out, TOKENIZER_DIR)  # before any work
+        if export_norm_stats not in (None, "openpi"):
+            raise InputError(f"--export-norm-stats must be openpi, got '{export_norm_stats}'")
+        check_output(out, "-o", directory=TOKENIZER_DIR)  # before any work
+        parse_horizon(horizon)  # its syntax; the steps need the source's rate
+        check_sources([source], key=key, dims=dims, topic=topic, field=field, fps=fps, gap_factor=gap_factor,
+                      skip_bad_messages=skip_bad_messages, publisher=publisher, joints=joints)
         episodes = open_cli_source(source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
                                        gap_factor=gap_factor, skip_bad_messages=skip_bad_messages,
                                        publisher=publisher, joints=joints)
@@ -102,6 +116,7 @@ def register(app: typer.Typer) -> None:
             show_progress=console.verbosity() >= 0 and console.err.is_terminal,
         )
         tok = result.tokenizer
+        tok.norm_stats.export_openpi = export_norm_stats == "openpi"
         tok.save(out, seed=seed, source=str(source), horizon=horizon, horizon_steps=steps, fps=episodes.fps,
                  normalization=norm, training=result.info)
         if result.info["stopped_early"]:
@@ -112,21 +127,23 @@ def register(app: typer.Typer) -> None:
         if result.info["n_dead_ids"]:
             console.warn(f"{result.info['n_dead_ids']} dead id(s): vocab entries the encoder can never emit")
         summary = {
-            "out": str(out),
+            "output": str(out),
             "tokenizer_sha256": tok.sha256,
+            "horizon": horizon,
+            "horizon_steps": steps,
             **result.info,
             "min_token": tok.min_token,
             "min_coefficient": tok.min_coefficient,
             "max_token": tok.max_token,
-            "train": result.train.to_dict(),
-            "val": result.val.to_dict() if result.val else None,
         }
-        if json_out:
-            console.emit_json(summary)
-            return
         results = [result.train] + ([result.val] if result.val else [])
         labels = ["train episodes"] + (["held-out episodes"] if result.val else [])
-        console.out.print(stats_table(results, labels, title=f"tokenizer {out} at {horizon}"))
+        if json_out:
+            splits = ["train", "held_out"]
+            console.emit_results([{"split": s, "label": l, **r.to_dict()} for s, l, r in zip(splits, labels, results)],
+                                 **summary)
+            return
+        console.print_table(stats_table(results, labels, title=f"tokenizer {out} at {horizon}"))
         console.out.print(
             f"alphabet: {summary['alphabet_size']} coefficient values ({tok.min_coefficient}..{tok.max_token}) "
             f"as characters from U+{summary['first_code_point']:04X} (min_token {tok.min_token}), "
