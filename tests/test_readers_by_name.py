@@ -182,3 +182,10 @@ def test_cli_joints(run_cli, tmp_path: Path):
         np.testing.assert_array_equal(z["actions"][:, 0] - z["actions"][:, 1], 10.0)
     code, _out, err = run_cli("convert", path, "-o", tmp_path / "p.npz", "--joints", "elbow,elbow")
     assert code == 2 and "distinct joints" in err
+
+
+def test_log_options_refused_on_array_files(run_cli, tmp_path: Path, episodes_npz):
+    path, _eps = episodes_npz
+    for flags in (["--skip-bad-messages"], ["--joints", "a,b"], ["--publisher", "/teleop"]):
+        code, _out, err = run_cli("convert", path, "-o", tmp_path / "o.npz", *flags)
+        assert code == 2 and f"{flags[0]} does not apply" in err, (flags, err)
