@@ -38,6 +38,17 @@ GAP_FACTOR_OPTION = typer.Option(
     help="MCAP/bags only (refused for others): split episodes at time gaps above this × the median period.",
 )
 STRICT_OPTION = typer.Option(False, "--strict", help="Refuse NaN/inf actions instead of dropping the chunks that hold them.")
+SKIP_BAD_OPTION = typer.Option(
+    False, "--skip-bad-messages",
+    help="Logs: drop and count messages that cannot be read like the first (other joint names, another length, "
+         "a JointTrajectory without points) instead of refusing the log with the first one's index.")
+JOINTS_OPTION = typer.Option(
+    None, "--joints", metavar="NAMES",
+    help="Logs with named joints (JointState, joint_names): read these joints in this order, leaving others out "
+         "(default: all, in the first message's order).")
+PUBLISHER_OPTION = typer.Option(
+    None, "--publisher", metavar="NAME",
+    help="ROS1 bags: read only this publisher's messages on the topic (callerid; stderr lists them when several).")
 
 
 def load_tokenizer(name: str) -> FastTokenizer:

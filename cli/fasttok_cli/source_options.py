@@ -5,17 +5,20 @@ Use in a command::
     from fasttok_cli.source_options import open_cli_source
 
     episodes = open_cli_source(
-        source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict, gap_factor=gap_factor
+        source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict, gap_factor=gap_factor,
+        skip_bad_messages=skip_bad_messages, publisher=publisher, joints=joints,
     )
 
 Signatures::
 
     read_options(*, key: str = "action", dims: str | None = None, topic: str | None = None,
                  field: str | None = None, fps: float | None = None, strict: bool = False,
-                 gap_factor: float = 5.0) -> ReadOptions
+                 gap_factor: float = 5.0, skip_bad_messages: bool = False,
+                 publisher: str | None = None, joints: str | None = None) -> ReadOptions
     open_cli_source(source: Path, *, key: str = "action", dims: str | None = None,
                     topic: str | None = None, field: str | None = None, fps: float | None = None,
-                    strict: bool = False, gap_factor: float = 5.0, announce: bool = True) -> Episodes
+                    strict: bool = False, gap_factor: float = 5.0, skip_bad_messages: bool = False,
+                    publisher: str | None = None, joints: str | None = None, announce: bool = True) -> Episodes
     check_sources(sources: list[Path], **values) -> None  # every path and option, before any is read
 
 ``key`` is comma-separated (``--key action,observation.state`` concatenates);
@@ -51,9 +54,14 @@ APPLIES_TO = {
     "--topic": ("mcap", "rosbag"),
     "--field": ("mcap", "rosbag"),
     "--gap-factor": ("mcap", "rosbag"),
+    "--skip-bad-messages": ("mcap", "rosbag"),
+    "--joints": ("mcap", "rosbag"),
+    "--publisher": ("rosbag",),  # ROS1 only: the rosbag reader refuses it on a rosbag2, which names no publisher
 }
-_PARAM_NAMES = {"--key": "key", "--topic": "topic", "--field": "field", "--gap-factor": "gap_factor"}
-_DEFAULTS = {"--key": "action", "--topic": None, "--field": None, "--gap-factor": 5.0}
+_PARAM_NAMES = {"--key": "key", "--topic": "topic", "--field": "field", "--gap-factor": "gap_factor",
+                "--skip-bad-messages": "skip_bad_messages", "--joints": "joints", "--publisher": "publisher"}
+_DEFAULTS = {"--key": "action", "--topic": None, "--field": None, "--gap-factor": 5.0,
+             "--skip-bad-messages": False, "--joints": None, "--publisher": None}
 
 
 def read_options(
@@ -65,6 +73,9 @@ def read_options(
     fps: float | None = None,
     strict: bool = False,
     gap_factor: float = 5.0,
+    skip_bad_messages: bool = False,
+    publisher: str | None = None,
+    joints: str | None = None,
 ) -> ReadOptions:
     """:class:`ReadOptions` from the CLI's option strings."""
     keys = tuple(k.strip() for k in str(key or "action").split(",") if k.strip())
@@ -74,6 +85,9 @@ def read_options(
     if not gap_factor > 1.0:  # also refuses NaN
         raise InputError(f"--gap-factor must be > 1, got {gap_factor}")
     parsed = parse_dims(dims)
+    joint_list = tuple(j.strip() for j in joints.split(",") if j.strip()) if joints is not None else None
+    if joint_list is not None and (not joint_list or len(set(joint_list)) != len(joint_list)):
+        raise InputError(f"--joints '{joints}' must name distinct joints", hint="e.g. --joints shoulder,elbow,wrist")
     return ReadOptions(
         keys=keys,
         dims=tuple(parsed) if parsed is not None else None,
@@ -82,6 +96,9 @@ def read_options(
         fps=fps,
         strict=strict,
         gap_factor=gap_factor,
+        skip_bad_messages=skip_bad_messages,
+        publisher=publisher,
+        joints=joint_list,
     )
 
 
@@ -116,10 +133,11 @@ def check_sources(sources: list[Path] | tuple[Path, ...], **values: Any) -> None
     Each path must exist and be of a supported format, and every
     format-specific option given must apply to each source's format (see
     :data:`APPLIES_TO`); the option values themselves are parsed too.
-    ``values``: the command's ``key``, ``dims``, ``topic``, ``field``, ``fps``, ``gap_factor``.
+    ``values``: the command's ``key``, ``dims``, ``topic``, ``field``, ``fps``, ``gap_factor``,
+    ``skip_bad_messages``, ``publisher``, ``joints``.
     """
-    read_options(**{k: v for k, v in values.items() if k in ("key", "dims", "topic", "field", "fps", "gap_factor")
-                    and v is not None})
+    read_options(**{k: v for k, v in values.items()
+                    if k in ("key", "dims", "topic", "field", "fps", "gap_factor", "joints") and v is not None})
     given = given_options(**values)
     for src in sources:
         spec = find_reader(Path(src))
@@ -231,11 +249,16 @@ def open_cli_source(
     fps: float | None = None,
     strict: bool = False,
     gap_factor: float = 5.0,
+    skip_bad_messages: bool = False,
+    publisher: str | None = None,
+    joints: str | None = None,
     announce: bool = True,
 ) -> Episodes:
     """Open ``source`` with the common CLI options and report it on stderr; see the module docstring."""
-    check_sources([source], key=key, dims=dims, topic=topic, field=field, fps=fps, gap_factor=gap_factor)
-    options = read_options(key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict, gap_factor=gap_factor)
+    check_sources([source], key=key, dims=dims, topic=topic, field=field, fps=fps, gap_factor=gap_factor,
+                  skip_bad_messages=skip_bad_messages, publisher=publisher, joints=joints)
+    options = read_options(key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict, gap_factor=gap_factor,
+                           skip_bad_messages=skip_bad_messages, publisher=publisher, joints=joints)
     episodes = open_source(Path(source), options)
     report_source(episodes, announce=announce)
     return episodes

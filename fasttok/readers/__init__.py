@@ -28,6 +28,12 @@ class ReadOptions:
     (``points[0].velocities``) for logs. ``fps``: override of the control rate
     (Hz). ``strict``: refuse NaN/inf instead of counting and dropping.
     ``gap_factor``: split episodes at time gaps above this × the median period.
+    ``skip_bad_messages``: logs: drop and count messages that cannot be read
+    like the first (other joint names, another length, a JointTrajectory
+    without points) instead of refusing the log at the first one.
+    ``publisher``: ROS1 bags: read only this publisher's messages (``callerid``).
+    ``joints``: logs whose messages name their values (JointState): read these
+    joints in this order (the others are left out) instead of the first message's.
     """
 
     keys: tuple[str, ...] = ("action",)
@@ -37,6 +43,9 @@ class ReadOptions:
     fps: float | None = None
     strict: bool = False
     gap_factor: float = 5.0
+    skip_bad_messages: bool = False
+    publisher: str | None = None
+    joints: tuple[str, ...] | None = None
 
 
 @dataclass(frozen=True)

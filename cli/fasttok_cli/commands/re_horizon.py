@@ -21,7 +21,10 @@ from fasttok_cli.common import (
     FPS_HELP,
     GAP_FACTOR_OPTION,
     HORIZON_HELP,
+    JOINTS_OPTION,
     KEY_OPTION,
+    PUBLISHER_OPTION,
+    SKIP_BAD_OPTION,
     STRICT_OPTION,
     TOKENIZER_HELP,
     TOPIC_OPTION,
@@ -79,6 +82,9 @@ def register(app: typer.Typer) -> None:
         field: Optional[str] = FIELD_OPTION,
         gap_factor: float = GAP_FACTOR_OPTION,
         strict: bool = STRICT_OPTION,
+        skip_bad_messages: bool = SKIP_BAD_OPTION,
+        publisher: Optional[str] = PUBLISHER_OPTION,
+        joints: Optional[str] = JOINTS_OPTION,
         json_out: bool = typer.Option(
             False, "--json", help="JSON on stdout: the written tokenizer and results, one per column (docs/json.md)."
         ),
@@ -105,7 +111,8 @@ def register(app: typer.Typer) -> None:
         if on is not None:
             from fasttok_cli.source_options import check_sources
 
-            check_sources([on], key=key, dims=dims, topic=topic, field=field, fps=fps, gap_factor=gap_factor)
+            check_sources([on], key=key, dims=dims, topic=topic, field=field, fps=fps, gap_factor=gap_factor,
+                          skip_bad_messages=skip_bad_messages, publisher=publisher, joints=joints)
         if retrain and on is None:
             raise InputError("--retrain needs data", hint="pass --on SOURCE")
         if not 0.0 <= val_episodes < 1.0:
@@ -120,7 +127,8 @@ def register(app: typer.Typer) -> None:
             from fasttok_cli.source_options import open_cli_source
 
             episodes = open_cli_source(on, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
-                                       gap_factor=gap_factor)
+                                       gap_factor=gap_factor, skip_bad_messages=skip_bad_messages,
+                                       publisher=publisher, joints=joints)
         rate = episodes.fps if episodes is not None else fps
         new_steps = resolve_steps(horizon, rate)
         d = action_dim if action_dim is not None else (episodes.action_dim if episodes is not None else tok.action_dim)

@@ -18,7 +18,10 @@ from fasttok_cli.common import (
     FIELD_OPTION,
     FPS_HELP,
     GAP_FACTOR_OPTION,
+    JOINTS_OPTION,
     KEY_OPTION,
+    PUBLISHER_OPTION,
+    SKIP_BAD_OPTION,
     STRICT_OPTION,
     TOKENIZER_HELP,
     TOPIC_OPTION,
@@ -57,7 +60,8 @@ def source_info(episodes) -> dict:
     """How a source was read, for --json: format, and for logs topic, field, message type and rates."""
     meta = episodes.metadata
     info = {"format": episodes.format, "fps_source": episodes.fps_source}
-    for key in ("topic", "msgtype", "field", "timestamps", "splits_at_gaps", "rate", "codebase_version", "keys"):
+    for key in ("topic", "msgtype", "field", "timestamps", "splits_at_gaps", "rate", "codebase_version", "keys",
+                "skipped_messages", "duplicates_dropped", "interleaved", "publishers", "publisher"):
         if key in meta:
             info[key] = meta[key]
     return info
@@ -111,6 +115,9 @@ def register(app: typer.Typer) -> None:
         field: Optional[str] = FIELD_OPTION,
         gap_factor: float = GAP_FACTOR_OPTION,
         strict: bool = STRICT_OPTION,
+        skip_bad_messages: bool = SKIP_BAD_OPTION,
+        publisher: Optional[str] = PUBLISHER_OPTION,
+        joints: Optional[str] = JOINTS_OPTION,
         budget: Optional[int] = typer.Option(None, "--B", help="Mark this token budget on the plot and report its coverage."),
         robot_units: bool = typer.Option(False, "--robot-units", help="Also report MSE per dim in robot units."),
         plot: Optional[Path] = typer.Option(
@@ -143,14 +150,16 @@ def register(app: typer.Typer) -> None:
             check_output(plot, "--plot", file=PLOT_FILE)
         horizons = parse_horizon_list(horizon)
         file_stats = load_norm_file(norm_stats, key, dims)
-        check_sources(sources, key=key, dims=dims, topic=topic, field=field, fps=fps, gap_factor=gap_factor)
+        check_sources(sources, key=key, dims=dims, topic=topic, field=field, fps=fps, gap_factor=gap_factor,
+                      skip_bad_messages=skip_bad_messages, publisher=publisher, joints=joints)
         tok = load_tokenizer(tokenizer)
         if norm_stats == "tokenizer" and tok.norm_stats is None:
             raise InputError(f"--norm-stats tokenizer: {tokenizer} has no norm_stats.json", hint="use --norm-stats source")
         results, labels = [], []
         for src in sources:
             episodes = open_cli_source(src, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
-                                       gap_factor=gap_factor)
+                                       gap_factor=gap_factor, skip_bad_messages=skip_bad_messages,
+                                       publisher=publisher, joints=joints)
             steps_per_horizon = [horizon_to_steps(h, episodes.fps) for h in horizons]  # fail fast, before any work
             norm, norm_text = choose_norm(norm_stats, tok, episodes, file_stats)
             console.info(f"{src}: normalization from {norm_text}")

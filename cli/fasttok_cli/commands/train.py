@@ -19,7 +19,10 @@ from fasttok_cli.common import (
     FPS_HELP,
     GAP_FACTOR_OPTION,
     HORIZON_HELP,
+    JOINTS_OPTION,
     KEY_OPTION,
+    PUBLISHER_OPTION,
+    SKIP_BAD_OPTION,
     STRICT_OPTION,
     TOPIC_OPTION,
     resolve_steps,
@@ -58,6 +61,9 @@ def register(app: typer.Typer) -> None:
         field: Optional[str] = FIELD_OPTION,
         gap_factor: float = GAP_FACTOR_OPTION,
         strict: bool = STRICT_OPTION,
+        skip_bad_messages: bool = SKIP_BAD_OPTION,
+        publisher: Optional[str] = PUBLISHER_OPTION,
+        joints: Optional[str] = JOINTS_OPTION,
         export_norm_stats: Optional[str] = typer.Option(
             None, "--export-norm-stats", metavar="FORMAT",
             help="openpi: DIR/norm_stats.json also carries openpi's block {\"norm_stats\": {\"actions\": "
@@ -96,9 +102,11 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--export-norm-stats must be openpi, got '{export_norm_stats}'")
         check_output(out, "-o", directory=TOKENIZER_DIR)  # before any work
         parse_horizon(horizon)  # its syntax; the steps need the source's rate
-        check_sources([source], key=key, dims=dims, topic=topic, field=field, fps=fps, gap_factor=gap_factor)
+        check_sources([source], key=key, dims=dims, topic=topic, field=field, fps=fps, gap_factor=gap_factor,
+                      skip_bad_messages=skip_bad_messages, publisher=publisher, joints=joints)
         episodes = open_cli_source(source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
-                                       gap_factor=gap_factor)
+                                       gap_factor=gap_factor, skip_bad_messages=skip_bad_messages,
+                                       publisher=publisher, joints=joints)
         steps = resolve_steps(horizon, episodes.fps)
         result = train_tokenizer(
             episodes, steps, vocab_size=vocab_size, scale=scale, norm_mode=norm, val_fraction=val_episodes,
