@@ -163,8 +163,8 @@ def token_stats(
             return
         x = np.ascontiguousarray(np.concatenate(pending))
         pending, pending_n = [], 0
-        ids = tok.encode(x)
-        coef_clamped += tok.last_encode_report.clamped
+        ids, report = tok.encode_with_report(x)
+        coef_clamped += report.clamped
         lengths = np.fromiter((len(s) for s in ids), dtype=np.int64, count=len(ids))
         top = int(lengths.max()) + 1
         if top > hist.size:

@@ -78,8 +78,8 @@ def test_exact_automaton_admits_the_adversarial_encodings(fast_plus, h, d):
     rng = np.random.default_rng(h)
     adv = np.repeat(_adversarial(h), d, axis=2)
     adv[:, :, 1:] *= rng.choice([-1.0, 1.0], size=(adv.shape[0], 1, d - 1))  # mix the dims' signs
-    enc = fast_plus.encode(adv)
-    assert fast_plus.last_encode_report.clamped == 0
+    enc, report = fast_plus.encode_with_report(adv)
+    assert report.clamped == 0
     assert fast_plus.decode(enc, horizon=h, action_dim=d).valid.all()
     B = max(len(s) for s in enc)
     tables = build_tables(fast_plus, B=B, horizon_steps=h, action_dim=d)

@@ -39,22 +39,20 @@ def test_lost_byte_is_refused_by_default(tmp_path):
     msg = str(err.value)
     assert "2 of 4 chunk(s) lose 3 byte(s)" in msg and "0x0a" in msg and "on_lost_bytes='count'" in msg
     assert "\n" not in msg
-    assert tok.last_encode_report.lost_chunks == 2 and tok.last_encode_report.lost_bytes == 3
 
 
 def test_lost_bytes_are_counted_when_asked(tmp_path):
     tok = _tokenizer_without_byte(tmp_path)
     x = np.array([[0.1, 0.5, 0.3], [0.0, 0.5, 0.3], [0.2, 0.0, 0.0], [-0.4, 0.9, 1.0]])[:, None, :]
-    ids = tok.encode(x, on_lost_bytes="count")
-    rep = tok.last_encode_report
+    ids, rep = tok.encode_with_report(x, on_lost_bytes="count")
     assert (rep.lost_chunks, rep.lost_bytes) == (2, 3) and rep.to_dict()["lost_chunks"] == 2
     # why it matters: the damaged rows decode to fewer than H·d coefficients
     res = tok.decode(ids, horizon=1, action_dim=3)
     assert res.valid.tolist() == [True, False, False, True]
     assert res.reasons[1] == "decodes to 2 coefficients, expected 3"
     # a batch without the missing byte reports nothing
-    tok.encode(x[[0, 3]])
-    assert tok.last_encode_report.lost_chunks == 0 and tok.last_encode_report.lost_bytes == 0
+    _, rep = tok.encode_with_report(x[[0, 3]])
+    assert rep.lost_chunks == 0 and rep.lost_bytes == 0
     with pytest.raises(InputError, match="on_lost_bytes"):
         tok.encode(x, on_lost_bytes="ignore")
 
@@ -77,6 +75,6 @@ def test_fit_always_includes_the_256_byte_symbols(alphabet):
     vocab = tok.bpe.get_vocab()
     assert all(ch in vocab for ch in bytes_to_unicode().values())
     x = smooth_chunks(np.random.default_rng(5), 20000, 8, 3, noise=0.15)
-    ids = tok.encode(x)  # would refuse a lost byte
-    assert tok.last_encode_report.lost_chunks == 0
+    ids, rep = tok.encode_with_report(x)  # would refuse a lost byte
+    assert rep.lost_chunks == 0
     assert tok.decode(ids, horizon=8, action_dim=3).valid.all()

@@ -73,8 +73,7 @@ def test_decode_needs_shape(fast_plus):
 def test_encode_counts_and_clamps_out_of_range(fast_plus):
     x = np.full((2, 6, 4), 0.0)
     x[0, :, 0] = 5.0  # not normalized: DC coefficient far above √H
-    ids = fast_plus.encode(x)
-    rep = fast_plus.last_encode_report
+    ids, rep = fast_plus.encode_with_report(x)
     assert rep.above_max == 1 and rep.clamped_chunks == 1
     assert fast_plus.decode(ids, horizon=6, action_dim=4).valid.all()
     with pytest.raises(InputError, match="outside the tokenizer's range"):

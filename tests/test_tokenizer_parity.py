@@ -44,10 +44,10 @@ def test_fast_plus_encode_matches_reference(fast_plus, ref_fast_plus, h, d, kind
     rng = np.random.default_rng(h * 100 + d)
     x = rng.uniform(-1, 1, (300, h, d)) if kind == "random" else smooth_chunks(rng, 300, h, d)
     x = x.astype(dtype)
-    ours = fast_plus.encode(x)
+    ours, report = fast_plus.encode_with_report(x)
     ref = reference_encode(ref_fast_plus, x, fast_plus.scale, fast_plus.min_token)
     assert ours == ref
-    assert fast_plus.last_encode_report.clamped == 0
+    assert report.clamped == 0
 
 
 def test_fast_plus_decode_matches_reference(fast_plus, ref_fast_plus):

@@ -11,32 +11,33 @@ Definitions (C = m·d, the number of coefficients a chunk needs):
 The paper's mask at 0-based decode step ``j`` (``j`` tokens emitted, ``acc``
 capacity used) allows token ``v`` iff ``acc + C_v ≤ C`` and
 ``T_DP[B − j − 1, C − acc − C_v]``; EOS only when ``acc == C``. A token's raw
-bytes come from :func:`token_bytes`, which follows the BPE's ByteLevel decoder
-exactly.
+bytes and its C_v come from the tokenizer's byte view
+(:mod:`fasttok.tokenizer.vocab`, the one place the C_v rule lives), which
+follows the BPE's ByteLevel decoder exactly.
 """
 
 from __future__ import annotations
 
-
 import numpy as np
 
-from fasttok.bytelevel import capacity_from_bytes
 from fasttok.errors import InputError
+from fasttok.tokenizer.vocab import capacity_from_bytes
+
+__all__ = ["build_dp_table", "capacity_from_bytes", "capacity_per_id", "min_tokens_capacity", "token_bytes"]
 
 
 def token_bytes(tok) -> list[bytes]:
-    """Raw bytes the BPE decoder produces for every token id (index = id), length V.
+    """Raw bytes the BPE decoder produces for every token id (index = id), length V (a new list).
 
-    The tokenizer's :meth:`~fasttok.tokenizer.FastTokenizer.id_bytes`, which
-    follows the ``ByteLevel`` decoder exactly (see
-    :func:`fasttok.bytelevel.entry_bytes`); ids missing from the vocab get ``b""``.
+    The tokenizer's :meth:`~fasttok.tokenizer.FastTokenizer.id_bytes`; ids
+    missing from the vocab get ``b""``.
     """
     return list(tok.id_bytes())
 
 
 def capacity_per_id(tok) -> np.ndarray:
-    """C_v (V,) int32 for a :class:`fasttok.tokenizer.FastTokenizer` (decoder-faithful bytes)."""
-    return capacity_from_bytes(token_bytes(tok))
+    """C_v (V,) int32 for a :class:`fasttok.tokenizer.FastTokenizer`: its :meth:`capacity_per_id`."""
+    return tok.capacity_per_id()
 
 
 def build_dp_table(C_v: np.ndarray, B: int, C: int) -> np.ndarray:

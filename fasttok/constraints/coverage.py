@@ -135,8 +135,8 @@ def token_lengths(
         if action_dim is not None and d != action_dim:
             raise InputError(f"the source has {d} action dimension(s), the tables need {action_dim}", hint="use --dims or --action-dim")
         C = int(horizon_steps) * d
-        seqs = tok.encode(batch)
-        clamped += tok.last_encode_report.clamped
+        seqs, report = tok.encode_with_report(batch)
+        clamped += report.clamped
         lengths = np.fromiter((len(s) for s in seqs), dtype=np.int64, count=len(seqs))
         flat = np.fromiter((t for s in seqs for t in s), dtype=np.int64, count=int(lengths.sum()))
         sums = np.add.reduceat(C_v[flat], np.cumsum(lengths) - lengths) if flat.size else np.zeros(len(seqs), np.int64)

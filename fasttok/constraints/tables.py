@@ -40,7 +40,7 @@ from fasttok.artifacts import (
     write_json_atomic,
 )
 from fasttok.constraints.automaton import Utf8RangeAutomaton, finish_steps, finish_table
-from fasttok.constraints.capacity import build_dp_table, capacity_from_bytes, min_tokens_capacity, token_bytes
+from fasttok.constraints.capacity import build_dp_table, min_tokens_capacity, token_bytes
 from fasttok.errors import ArtifactError, InputError
 
 CONSTRAINTS_FORMAT = 1
@@ -526,7 +526,7 @@ def build_tables(
     C = m * d
     t0 = time.perf_counter()
     raw = token_bytes(tok)
-    C_v = capacity_from_bytes(raw)
+    C_v = tok.capacity_per_id()
     T_DP = build_dp_table(C_v, B, C)
     t_dp = time.perf_counter() - t0
     a, b = code_range(tok, m)

@@ -1,0 +1,130 @@
+"""The BPE pipeline: coefficient strings → token ids through ``tokenizer.json``, with its fast paths.
+
+Two fast paths give the same ids as one plain ``encode_batch`` call: each
+distinct string is encoded once (``cache``), and strings made only of letters
+skip the byte-level pre-tokenizer's GPT-2 regex (it keeps such a string whole
+anyway). A byte the BPE drops (its byte-level symbol is missing from the
+vocab) is found by comparing each string's UTF-8 length with its ids' bytes.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any, Literal, Sequence
+
+import numpy as np
+
+from fasttok.errors import InputError, TokenizerError
+from fasttok.tokenizer.results import EncodeReport
+from fasttok.tokenizer.vocab import missing_byte_symbols, row_byte_totals, utf8_row_lengths
+
+
+class BpePipeline:
+    """A ``tokenizers.Tokenizer`` parsed from ``tokenizer.json`` text (``where`` names it in errors)."""
+
+    def __init__(self, tokenizer_json: str, where: Any = "tokenizer.json") -> None:
+        from tokenizers import Tokenizer
+
+        try:
+            self.bpe = Tokenizer.from_str(tokenizer_json)
+        except Exception as exc:  # tokenizers raises its own Exception subclass
+            raise TokenizerError(f"{where} cannot be parsed: {exc}") from None
+        self.tokenizer_json = tokenizer_json
+        self.vocab_size = int(self.bpe.get_vocab_size())
+        self._whole = None
+
+    def vocab(self) -> dict[str, int]:
+        """Entry → id, added tokens included."""
+        return self.bpe.get_vocab(with_added_tokens=True)
+
+    def encode_strings(
+        self, strings: list[str], *, cache: bool = True, single_word: np.ndarray | None = None
+    ) -> list[list[int]]:
+        """Coefficient strings → token ids through the BPE (batched Rust calls).
+
+        ``single_word`` (N,) marks strings made only of letters (\\p{L}): the
+        byte-level pre-tokenizer's GPT-2 regex keeps such a string whole, so
+        they take a pipeline without the regex split (same ids, less work).
+        With ``cache`` each distinct string is encoded once.
+        """
+        if cache:
+            index: dict[str, int] = {}
+            inverse = [index.setdefault(s, len(index)) for s in strings]
+            if len(index) < len(strings):
+                unique = list(index)
+                flags = None
+                if single_word is not None:
+                    flags = np.zeros(len(unique), dtype=bool)
+                    flags[np.asarray(inverse)] = single_word
+                ids = self._run(unique, flags)
+                return [list(ids[i]) for i in inverse]
+        return self._run(strings, single_word)
+
+    def _run(self, strings: list[str], single_word: np.ndarray | None) -> list[list[int]]:
+        if single_word is None or not single_word.any():
+            return [e.ids for e in self.bpe.encode_batch_fast(strings, add_special_tokens=False)]
+        whole = self._whole_word()
+        if single_word.all():
+            return [e.ids for e in whole.encode_batch_fast(strings, add_special_tokens=False)]
+        out: list[list[int]] = [[]] * len(strings)
+        idx_w = np.flatnonzero(single_word).tolist()
+        idx_r = np.flatnonzero(~single_word).tolist()
+        for idx, bpe in ((idx_w, whole), (idx_r, self.bpe)):
+            encoded = bpe.encode_batch_fast([strings[i] for i in idx], add_special_tokens=False)
+            for i, e in zip(idx, encoded):
+                out[i] = e.ids
+        return out
+
+    def _whole_word(self):
+        """The same BPE with the byte-level pre-tokenizer's regex split off (for one-word strings)."""
+        if self._whole is None:
+            from tokenizers import Tokenizer
+
+            spec = json.loads(self.tokenizer_json)
+            pre = spec.get("pre_tokenizer") or {}
+            if pre.get("type") == "ByteLevel" and not pre.get("add_prefix_space", False):
+                spec["pre_tokenizer"] = {**pre, "use_regex": False}
+                spec["post_processor"] = None
+                self._whole = Tokenizer.from_str(json.dumps(spec))
+            else:  # an unusual pipeline: no shortcut
+                self._whole = self.bpe
+        return self._whole
+
+    def check_lost_bytes(
+        self, codes: np.ndarray, strings: Sequence[str], ids: Sequence[Sequence[int]], id_lengths: np.ndarray,
+        report: EncodeReport, on_lost_bytes: Literal["error", "count"],
+    ) -> None:
+        """Count in ``report`` the bytes of ``codes`` (N, L) that ``ids`` do not carry; refuse them unless "count".
+
+        ``id_lengths`` (V,): raw byte length of each id.
+        """
+        lost = utf8_row_lengths(codes) - row_byte_totals(ids, id_lengths)
+        rows = np.flatnonzero(lost)
+        if rows.size:
+            report.lost_bytes, report.lost_chunks = int(lost[rows].sum()), int(rows.size)
+            if on_lost_bytes == "error":
+                lost_rows = [strings[i] for i in rows[:1000].tolist()]
+                raise lost_bytes_error(lost_rows, report, self.vocab())
+
+
+def lost_bytes_error(lost_rows: Sequence[str], report: Any, vocab: dict[str, int]) -> InputError:
+    """The one-line refusal for chunks whose encoding lost bytes (``lost_rows``: some of their strings).
+
+    ``report`` is the encode report with ``lost_chunks``, ``n_chunks`` and
+    ``lost_bytes`` set; the bytes named are those of ``lost_rows`` that have
+    no byte-level symbol in ``vocab``.
+    """
+    missing = set(missing_byte_symbols(vocab))
+    seen = set().union(*(s.encode("utf-8") for s in lost_rows)) & missing
+    why = (
+        f"byte(s) {', '.join(f'0x{b:02x}' for b in sorted(seen))}: the tokenizer's vocab has no byte-level "
+        "symbol for them, so the BPE drops them"
+        if seen
+        else "the BPE dropped them"
+    )
+    return InputError(
+        f"{report.lost_chunks} of {report.n_chunks} chunk(s) lose {report.lost_bytes} byte(s) in encoding "
+        f"({why}, and those chunks would not decode to H·d coefficients)",
+        hint="retrain the tokenizer with this fasttok (fit always includes the 256 byte-level symbols), "
+        "or encode with on_lost_bytes='count' to count the losses",
+    )
