@@ -10,7 +10,8 @@ import numpy as np
 from fasttok.chunks import normalized_windows
 from fasttok.episodes import Episodes
 from fasttok.errors import InputError
-from fasttok.normalize import NormStats, compute_norm_stats
+from fasttok.normalize import NormStats
+from fasttok.normstats import resolve_norm_stats
 from fasttok.stats import TokenStats, token_stats
 from fasttok.tokenizer import FastTokenizer
 
@@ -118,7 +119,7 @@ def train_tokenizer(
     else:
         train_eps, val_eps = episodes, None
     say(f"normalization stats ({norm_mode}, exact) on {train_eps.count()} training episodes")
-    norm = compute_norm_stats(train_eps, norm_mode, names=episodes.dim_names, source=episodes.source)
+    norm = resolve_norm_stats("source", episodes=episodes, fit_on=train_eps, mode=norm_mode).stats
     sample = sample_chunks(train_eps, horizon_steps, norm, stride=stride, max_chunks=max_train_chunks, seed=seed)
     say(f"training the BPE on {len(sample.chunks)} chunks of {horizon_steps} steps")
     tok = FastTokenizer.fit(

@@ -1,26 +1,22 @@
 """Open a data source from the common CLI options (shared by convert, stats, train, build-dp).
 
-Use in a command::
+Use in a command (its source options declared by :func:`fasttok_cli.source_params.source_options`)::
 
-    from fasttok_cli.source_options import open_cli_source
+    from fasttok_cli.source_options import check_sources, open_cli_source
 
-    episodes = open_cli_source(
-        source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict, gap_factor=gap_factor,
-        skip_bad_messages=skip_bad_messages, publisher=publisher, joints=joints,
-    )
+    check_sources(sources, opts)          # every path and option, before any is read
+    episodes = open_cli_source(source, opts)
 
 Signatures::
 
-    read_options(*, key: str = "action", dims: str | None = None, topic: str | None = None,
-                 field: str | None = None, fps: float | None = None, strict: bool = False,
-                 gap_factor: float = 5.0, skip_bad_messages: bool = False,
-                 publisher: str | None = None, joints: str | None = None) -> ReadOptions
-    open_cli_source(source: Path, *, key: str = "action", dims: str | None = None,
-                    topic: str | None = None, field: str | None = None, fps: float | None = None,
-                    strict: bool = False, gap_factor: float = 5.0, skip_bad_messages: bool = False,
-                    publisher: str | None = None, joints: str | None = None, announce: bool = True) -> Episodes
-    check_sources(sources: list[Path], **values) -> None  # every path and option, before any is read
+    check_sources(sources: list[Path], options: SourceOptions | None = None, **values) -> None
+    open_cli_source(source: Path, options: SourceOptions | None = None, *, announce: bool = True,
+                    **values) -> Episodes
+    read_options(**values) -> ReadOptions
 
+``values``: the option values by keyword instead of a :class:`SourceOptions`
+(``key="action"``, ``dims=None``, ``topic=``, ``field=``, ``fps=``, ``strict=``,
+``gap_factor=5.0``, ``skip_bad_messages=``, ``publisher=``, ``joints=``; None means the default).
 ``key`` is comma-separated (``--key action,observation.state`` concatenates);
 ``dims`` is ``fasttok_cli.options.parse_dims`` syntax (``0:7,8``). With
 ``announce`` the source summary goes to stderr (hidden by -q); so does the
@@ -44,8 +40,7 @@ from fasttok.episodes import Episodes
 from fasttok.errors import InputError
 from fasttok.readers import ReadOptions, find_reader, open_source
 from fasttok_cli import console
-from fasttok_cli.common import check_fps
-from fasttok_cli.options import parse_dims
+from fasttok_cli.source_params import SourceOptions
 
 # The one rule for options that do not apply to a source's format: refused (exit 2), never ignored.
 # --dims, --fps and --strict apply to every format; these apply only to the formats listed.
@@ -64,42 +59,14 @@ _DEFAULTS = {"--key": "action", "--topic": None, "--field": None, "--gap-factor"
              "--skip-bad-messages": False, "--joints": None, "--publisher": None}
 
 
-def read_options(
-    *,
-    key: str = "action",
-    dims: str | None = None,
-    topic: str | None = None,
-    field: str | None = None,
-    fps: float | None = None,
-    strict: bool = False,
-    gap_factor: float = 5.0,
-    skip_bad_messages: bool = False,
-    publisher: str | None = None,
-    joints: str | None = None,
-) -> ReadOptions:
-    """:class:`ReadOptions` from the CLI's option strings."""
-    keys = tuple(k.strip() for k in str(key or "action").split(",") if k.strip())
-    if not keys:
-        raise InputError(f"--key '{key}' names no feature", hint="e.g. --key action or --key action,observation.state")
-    check_fps(fps)
-    if not gap_factor > 1.0:  # also refuses NaN
-        raise InputError(f"--gap-factor must be > 1, got {gap_factor}")
-    parsed = parse_dims(dims)
-    joint_list = tuple(j.strip() for j in joints.split(",") if j.strip()) if joints is not None else None
-    if joint_list is not None and (not joint_list or len(set(joint_list)) != len(joint_list)):
-        raise InputError(f"--joints '{joints}' must name distinct joints", hint="e.g. --joints shoulder,elbow,wrist")
-    return ReadOptions(
-        keys=keys,
-        dims=tuple(parsed) if parsed is not None else None,
-        topic=topic,
-        field=field,
-        fps=fps,
-        strict=strict,
-        gap_factor=gap_factor,
-        skip_bad_messages=skip_bad_messages,
-        publisher=publisher,
-        joints=joint_list,
-    )
+def read_options(**values: Any) -> ReadOptions:
+    """:class:`ReadOptions` from the CLI's option strings (``key=``, ``dims=``, … as in :class:`SourceOptions`)."""
+    return _legacy(values).read_options()
+
+
+def _legacy(values: dict[str, Any]) -> SourceOptions:
+    """A :class:`SourceOptions` from values by keyword (None: the default)."""
+    return SourceOptions(**{k: v for k, v in values.items() if v is not None})
 
 
 def given_options(**values: Any) -> list[str]:
@@ -127,18 +94,18 @@ def given_options(**values: Any) -> list[str]:
     return given
 
 
-def check_sources(sources: list[Path] | tuple[Path, ...], **values: Any) -> None:
+def check_sources(sources: list[Path] | tuple[Path, ...], options: SourceOptions | None = None, **values: Any) -> None:
     """Validate every source and the source options before any is read (one line, exit 2).
 
     Each path must exist and be of a supported format, and every
     format-specific option given must apply to each source's format (see
     :data:`APPLIES_TO`); the option values themselves are parsed too.
-    ``values``: the command's ``key``, ``dims``, ``topic``, ``field``, ``fps``, ``gap_factor``,
-    ``skip_bad_messages``, ``publisher``, ``joints``.
+    ``options``: the command's :class:`SourceOptions` (or, as before, its
+    values by keyword: ``key=``, ``dims=``, ``topic=``, …).
     """
-    read_options(**{k: v for k, v in values.items()
-                    if k in ("key", "dims", "topic", "field", "fps", "gap_factor", "joints") and v is not None})
-    given = given_options(**values)
+    opts = options if options is not None else _legacy(values)
+    opts.read_options()
+    given = opts.given_flags()
     for src in sources:
         spec = find_reader(Path(src))
         for flag in given:
@@ -239,26 +206,14 @@ def report_source(episodes: Episodes, announce: bool = True) -> None:
         console.warn(escape(line))
 
 
-def open_cli_source(
-    source: Path,
-    *,
-    key: str = "action",
-    dims: str | None = None,
-    topic: str | None = None,
-    field: str | None = None,
-    fps: float | None = None,
-    strict: bool = False,
-    gap_factor: float = 5.0,
-    skip_bad_messages: bool = False,
-    publisher: str | None = None,
-    joints: str | None = None,
-    announce: bool = True,
-) -> Episodes:
-    """Open ``source`` with the common CLI options and report it on stderr; see the module docstring."""
-    check_sources([source], key=key, dims=dims, topic=topic, field=field, fps=fps, gap_factor=gap_factor,
-                  skip_bad_messages=skip_bad_messages, publisher=publisher, joints=joints)
-    options = read_options(key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict, gap_factor=gap_factor,
-                           skip_bad_messages=skip_bad_messages, publisher=publisher, joints=joints)
-    episodes = open_source(Path(source), options)
+def open_cli_source(source: Path, options: SourceOptions | None = None, *, announce: bool = True,
+                    **values: Any) -> Episodes:
+    """Open ``source`` with the source options and report it on stderr; see the module docstring.
+
+    ``options``: the command's :class:`SourceOptions` (or its values by keyword, as before).
+    """
+    opts = options if options is not None else _legacy(values)
+    check_sources([source], opts)
+    episodes = open_source(Path(source), opts.read_options())
     report_source(episodes, announce=announce)
     return episodes

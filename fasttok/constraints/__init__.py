@@ -5,11 +5,13 @@
 * :mod:`~fasttok.constraints.tables`: :class:`ConstraintTables` (build, save, load, masks).
 * :mod:`~fasttok.constraints.coverage`: share of real chunks whose encoding fits in B tokens.
 * :mod:`~fasttok.constraints.latency`: latency profiles and the choice of B from them.
+* :mod:`~fasttok.constraints.budget`: :class:`BudgetSpec`, the one rule for (m, d, B) and the control period.
 
 JAX versions of the masks live in :mod:`fasttok.policy.constraints_jax`.
 """
 
 from fasttok.constraints.automaton import Utf8RangeAutomaton, allowed_code_points, finish_steps, finish_table
+from fasttok.constraints.budget import BudgetRequest, BudgetSpec, resolve_budget
 from fasttok.constraints.capacity import (
     build_dp_table,
     capacity_from_bytes,
@@ -29,6 +31,8 @@ from fasttok.constraints.tables import (
 )
 
 __all__ = [
+    "BudgetRequest",
+    "BudgetSpec",
     "CONSTRAINTS_FORMAT",
     "CONSTRAINTS_KIND",
     "MODES",
@@ -45,5 +49,6 @@ __all__ = [
     "finish_steps",
     "finish_table",
     "min_tokens_capacity",
+    "resolve_budget",
     "token_bytes",
 ]

@@ -9,7 +9,7 @@ import typer
 
 from fasttok.errors import InputError
 from fasttok_cli import console
-from fasttok_cli.common import JOINTS_OPTION, PUBLISHER_OPTION, SKIP_BAD_OPTION
+from fasttok_cli.source_params import SOURCE, SourceOptions, source_options
 
 HELP = (
     "Convert any source to a LeRobot v3.0 dataset or an .npz, so a slow log is parsed once.\n\n"
@@ -27,15 +27,7 @@ def convert(
     source: Path = typer.Argument(..., help="Dataset directory, log or array file."),
     out: Path = typer.Option(..., "-o", "--out", "--output", help="Output: a directory (LeRobot v3.0) or a .npz file."),
     format: Optional[str] = typer.Option(None, "--format", help="lerobot or npz (default: from OUT's suffix)."),
-    key: str = typer.Option("action", "--key", help="Feature/column(s) to read; a,b concatenates. LeRobot, .npz, .parquet only."),
-    dims: Optional[str] = typer.Option(None, "--dims", help="Dimensions to keep after concatenation, e.g. 0:7,8."),
-    topic: Optional[str] = typer.Option(None, "--topic", help="Message topic (MCAP / ROS bag only)."),
-    field: Optional[str] = typer.Option(None, "--field", help="Field path inside the message, e.g. points[0].velocities (MCAP / ROS bag only)."),
-    fps: Optional[float] = typer.Option(None, "--fps", help="Control rate in Hz (overrides the source's)."),
-    strict: bool = typer.Option(False, "--strict", help="Refuse NaN/inf actions instead of keeping and counting them."),
-    skip_bad_messages: bool = SKIP_BAD_OPTION,
-    publisher: Optional[str] = PUBLISHER_OPTION,
-    joints: Optional[str] = JOINTS_OPTION,
+    opts: SourceOptions = SOURCE,
     task: Optional[str] = typer.Option(None, "--task", help="Task text for every episode (LeRobot; default: the source's)."),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON on stdout (fields: docs/json.md)."),
 ) -> None:
@@ -57,11 +49,9 @@ def convert(
         from fasttok.writers.npz import NPZ_FILE
 
         check_output(out, "-o", file=NPZ_FILE)
-    check_sources([source], key=key, dims=dims, topic=topic, field=field, fps=fps,
-                  skip_bad_messages=skip_bad_messages, publisher=publisher, joints=joints)
+    check_sources([source], opts)
 
-    episodes = open_cli_source(source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
-                               skip_bad_messages=skip_bad_messages, publisher=publisher, joints=joints)
+    episodes = open_cli_source(source, opts)
     total = episodes.n_episodes
     with console.progress() as bar:
         job = bar.add_task("converting", total=total)
@@ -81,4 +71,6 @@ def convert(
 
 def register(app: typer.Typer) -> None:
     """Add ``convert`` to the app."""
-    app.command("convert", help=HELP)(convert)
+    app.command("convert", help=HELP)(
+        source_options(help={"strict": "Refuse NaN/inf actions instead of keeping and counting them."})(convert)
+    )

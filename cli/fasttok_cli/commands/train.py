@@ -13,25 +13,13 @@ from fasttok.tokenizer import TOKENIZER_DIR
 from fasttok.fitting import train_tokenizer
 from fasttok.horizon import parse_horizon
 from fasttok_cli import console
-from fasttok_cli.common import (
-    DIMS_OPTION,
-    FIELD_OPTION,
-    FPS_HELP,
-    GAP_FACTOR_OPTION,
-    HORIZON_HELP,
-    JOINTS_OPTION,
-    KEY_OPTION,
-    PUBLISHER_OPTION,
-    SKIP_BAD_OPTION,
-    STRICT_OPTION,
-    TOPIC_OPTION,
-    resolve_steps,
-    stats_table,
-)
+from fasttok_cli.common import HORIZON_HELP, resolve_steps, stats_table
+from fasttok_cli.source_params import SOURCE, SourceOptions, source_options
 
 
 def register(app: typer.Typer) -> None:
     @app.command("train")
+    @source_options()
     def train_cmd(
         source: Path = typer.Argument(..., help="Episodes: LeRobot dir, MCAP, ROS bag, .npz/.npy/.parquet."),
         horizon: str = typer.Option("1s", "--horizon", "-H", help=HORIZON_HELP),
@@ -54,16 +42,7 @@ def register(app: typer.Typer) -> None:
         ),
         min_frequency: int = typer.Option(2, "--min-frequency", help="BPE merges need at least this many occurrences."),
         max_train_chunks: int = typer.Option(200_000, "--max-train-chunks", help="Subsample (seeded) to at most this many chunks."),
-        fps: Optional[float] = typer.Option(None, "--fps", help=FPS_HELP),
-        key: str = KEY_OPTION,
-        dims: Optional[str] = DIMS_OPTION,
-        topic: Optional[str] = TOPIC_OPTION,
-        field: Optional[str] = FIELD_OPTION,
-        gap_factor: float = GAP_FACTOR_OPTION,
-        strict: bool = STRICT_OPTION,
-        skip_bad_messages: bool = SKIP_BAD_OPTION,
-        publisher: Optional[str] = PUBLISHER_OPTION,
-        joints: Optional[str] = JOINTS_OPTION,
+        opts: SourceOptions = SOURCE,
         export_norm_stats: Optional[str] = typer.Option(
             None, "--export-norm-stats", metavar="FORMAT",
             help="openpi: DIR/norm_stats.json also carries openpi's block {\"norm_stats\": {\"actions\": "
@@ -102,11 +81,8 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--export-norm-stats must be openpi, got '{export_norm_stats}'")
         check_output(out, "-o", directory=TOKENIZER_DIR)  # before any work
         parse_horizon(horizon)  # its syntax; the steps need the source's rate
-        check_sources([source], key=key, dims=dims, topic=topic, field=field, fps=fps, gap_factor=gap_factor,
-                      skip_bad_messages=skip_bad_messages, publisher=publisher, joints=joints)
-        episodes = open_cli_source(source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
-                                       gap_factor=gap_factor, skip_bad_messages=skip_bad_messages,
-                                       publisher=publisher, joints=joints)
+        check_sources([source], opts)
+        episodes = open_cli_source(source, opts)
         steps = resolve_steps(horizon, episodes.fps)
         result = train_tokenizer(
             episodes, steps, vocab_size=vocab_size, scale=scale, norm_mode=norm, val_fraction=val_episodes,
