@@ -20,8 +20,10 @@ HORIZON_HELP = "Chunk length: 400ms, 0.4s, 6steps or a bare integer (steps; over
 FPS_HELP = "Control rate in Hz (overrides what the source records)."
 
 
-# Source options shared by the commands that read episodes (one definition, one help text).
-# An option given for a format it does not apply to is refused (see fasttok_cli.source_options.APPLIES_TO).
+# Source options shared by the commands that read episodes (one definition, one help text). Commands take
+# them all at once with fasttok_cli.source_params.source_options (a SourceOptions); the constants stay for
+# commands that declare one alone. An option given for a format it does not apply to is refused (see
+# fasttok_cli.source_options.APPLIES_TO).
 KEY_OPTION = typer.Option(
     "action", "--key",
     help="Feature(s)/column(s) to read; comma-separated to concatenate. LeRobot, .npz, .parquet only (refused for others).",
