@@ -26,6 +26,8 @@ COMMAND_MODULES = [
     "stats",
     "convert",
     "build_dp",
+    "record",
+    "eval",
 ]
 
 app = typer.Typer(

@@ -1,0 +1,288 @@
+"""``main(EvalConfig) -> EvalReport``: tasks × seeded episodes under one protocol, no argument parsing.
+
+Each task's environment is built once; episode i runs on the layout of seed
+``seed + i`` (the same seeds for every task and protocol, so protocols are
+compared on identical layouts). The planner is ``expert`` (the scripted
+expert, chunks planned in simulator copies) or a trained RUN directory
+(``fasttok.policy.Policy``, loaded lazily). Steps are control steps (1/fps s).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from fasttok.errors import InputError
+from fasttok.sim.env import MAX_STEPS, MT10, resolve_tasks
+from fasttok.sim.metrics import EpisodeRow, aggregate, episode_row
+from fasttok.sim.protocols import DelayModel, ProtocolConfig, run_episode
+
+REPORT_FORMAT = 1
+REPORT_KIND = "fasttok-eval-report"
+DEFAULT_EXPERT_HORIZON = 8
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """What to evaluate. Steps are control steps; times in seconds.
+
+    ``planner``: ``"expert"`` or a RUN directory. ``horizon_steps``: m for the
+    expert (default 8); for a policy it may only restate (or, for sync,
+    shorten) the run's m. ``execute_steps``: s (sync: open-loop steps, default
+    m; restricted: inference period, default the fixed delay).
+    ``delay_steps``: a fixed delay d; else (or with ``measure_delay``) the
+    measured latency through the ceil rule with ``control_period_s`` (default
+    1/fps) and ``external_latency_s`` — the default for a policy; the expert
+    defaults to d = 0 unless a period or external latency is given. ``constraints``: a tables directory, ``"none"`` or None (the
+    run's own).
+    """
+
+    planner: str = "expert"
+    protocol: str = "sync"
+    tasks: tuple[str, ...] = MT10
+    episodes: int = 10
+    seed: int = 1000
+    horizon_steps: int | None = None
+    execute_steps: int | None = None
+    delay_steps: int | None = None
+    measure_delay: bool = False
+    control_period_s: float | None = None
+    external_latency_s: float = 0.0
+    max_steps: int = MAX_STEPS
+    perturb: str | None = None
+    constraints: str | None = None
+    constraint_mode: str = "exact"
+    n_samples: int = 1
+    temperature: float = 0.0
+    video_dir: str | None = None
+    video_size: int = 320
+
+
+@dataclass
+class EvalReport:
+    """Results: ``overall`` and ``per_task`` summaries (see :func:`fasttok.sim.metrics.aggregate`), episode rows."""
+
+    settings: dict[str, Any]
+    overall: dict[str, Any]
+    per_task: dict[str, dict[str, Any]]
+    rows: list[EpisodeRow] = field(default_factory=list)
+    queue_trace: dict[str, Any] | None = None
+    videos: list[str] = field(default_factory=list)
+
+    def to_dict(self, with_rows: bool = False) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "format": REPORT_FORMAT,
+            "kind": REPORT_KIND,
+            **self.settings,
+            "overall": self.overall,
+            "per_task": self.per_task,
+        }
+        if self.videos:
+            out["videos"] = list(self.videos)
+        if with_rows:
+            out["episodes_rows"] = [r.to_dict(with_lists=True) for r in self.rows]
+            out["queue_trace"] = self.queue_trace
+        return out
+
+
+@dataclass
+class _Setup:
+    protocol: ProtocolConfig
+    m: int
+    s: int | None
+    make_planner: Callable[[str], Any]
+    settings: dict[str, Any]
+
+
+def _check_config(c: EvalConfig) -> None:
+    if c.episodes < 1:
+        raise InputError(f"--episodes must be ≥ 1, got {c.episodes}")
+    if c.max_steps < 1:
+        raise InputError(f"--max-steps must be ≥ 1, got {c.max_steps}")
+    for name, v in (("--horizon", c.horizon_steps), ("--execute", c.execute_steps)):
+        if v is not None and v < 1:
+            raise InputError(f"{name} must be ≥ 1 step, got {v}")
+    if c.measure_delay and c.delay_steps is not None:
+        raise InputError("--delay-steps d fixes the delay; it cannot also be measured", hint="pass one of them")
+    if c.constraint_mode not in ("exact", "capacity"):
+        raise InputError(f"unknown --constraint-mode '{c.constraint_mode}'", hint="use exact or capacity")
+
+
+def _run_meta(run: Path) -> dict[str, Any]:
+    """RUN/policy.json (policy contract §5), read without the policy package; one-line errors."""
+    from fasttok.artifacts import load_json_object
+
+    if not run.is_dir():
+        raise InputError(f"'{run}' is neither 'expert' nor a run directory",
+                         hint="pass a RUN written by `fasttok finetune`, or 'expert'")
+    if not (run / "policy.json").is_file():
+        raise InputError(f"{run} is not a policy run (no policy.json)", hint="pass a RUN written by `fasttok finetune`")
+    return load_json_object(run / "policy.json")
+
+
+def _check_horizon(c: EvalConfig, m: int) -> None:
+    if c.horizon_steps is not None and c.horizon_steps > m:
+        raise InputError(f"--horizon {c.horizon_steps} is larger than the policy's horizon m = {m} steps",
+                         hint="a policy decodes its own m; drop --horizon or use a smaller one with sync")
+    if c.horizon_steps is not None and c.horizon_steps < m and c.protocol != "sync":
+        raise InputError(f"--horizon {c.horizon_steps} differs from the policy's m = {m}: "
+                         f"{c.protocol} conditions on the trained m-step prefix", hint="drop --horizon")
+
+
+def _policy_setup(c: EvalConfig, fps: float) -> tuple[Any, dict[str, Any]]:
+    """Load the run's policy with the chosen tables.
+
+    Cheap checks come first, from the run's JSON files and the tables'
+    manifest (the horizon, the tables' tokenizer), so a bad flag costs no
+    model load.
+    """
+    run = Path(c.planner)
+    meta = _run_meta(run)
+    m_meta = meta.get("horizon_steps", meta.get("m"))
+    if isinstance(m_meta, int):
+        _check_horizon(c, m_meta)
+    info: dict[str, Any] = {"run": str(run)}
+    tables = None
+    mode = c.constraint_mode
+    if c.constraints == "none":
+        mode = "none"
+    else:
+        tables_dir = Path(c.constraints) if c.constraints else run / "constraints"
+        if c.constraints or tables_dir.is_dir():
+            from fasttok.constraints import ConstraintTables
+            from fasttok.tokenizer import FastTokenizer
+
+            tok = FastTokenizer.load(str(run / "tokenizer"))
+            tables = ConstraintTables.load(tables_dir, mode, tokenizer=tok)
+            info.update(constraints=str(tables_dir), tokenizer_sha256=tok.sha256, B=int(tables.B))
+        else:
+            mode = "none"
+    info["constraint_mode"] = mode
+    from fasttok.sim.planners import load_policy_planner
+
+    planner = load_policy_planner(str(run), n_samples=c.n_samples, temperature=c.temperature,
+                                  constraint_mode=mode, tables=tables)
+    pol = planner.policy
+    _check_horizon(c, planner.horizon_steps)
+    if getattr(pol, "fps", None) and abs(float(pol.fps) - fps) > 1e-6:
+        raise InputError(f"the policy was trained at {float(pol.fps):g} Hz, Meta-World runs at {fps:g} Hz",
+                         hint="train on demonstrations recorded by `fasttok record`")
+    if getattr(pol, "state_dim", 39) not in (None, 39) or getattr(pol, "action_dim", 4) != 4:
+        raise InputError(f"the policy takes {pol.state_dim}-d states and gives {pol.action_dim}-d actions; "
+                         "Meta-World needs 39 and 4")
+    info.setdefault("tokenizer_sha256", meta.get("tokenizer_sha256"))
+    return planner, info
+
+
+def _setup(c: EvalConfig, fps: float) -> _Setup:
+    from fasttok.sim.experts import Expert
+    from fasttok.sim.planners import ExpertPlanner
+
+    _check_config(c)
+    period = c.control_period_s if c.control_period_s is not None else 1.0 / fps
+    if c.planner == "expert":
+        m = c.horizon_steps or DEFAULT_EXPERT_HORIZON
+        shared = None
+        info: dict[str, Any] = {"planner": "expert"}
+        measured = c.measure_delay or c.control_period_s is not None or c.external_latency_s > 0
+        fixed = c.delay_steps if c.delay_steps is not None else None if measured else 0
+    else:
+        shared, info = _policy_setup(c, fps)
+        info["planner"] = "policy"
+        m = shared.horizon_steps
+        fixed = None if c.measure_delay else c.delay_steps
+    delay = DelayModel(fixed_steps=fixed, period_s=period, external_latency_s=c.external_latency_s)
+    s = c.execute_steps
+    if c.protocol == "sync":
+        s = s or c.horizon_steps or m
+        chunk = s if shared is None else shared.first_steps
+        if s > chunk:
+            raise InputError(f"--execute {s} is larger than the policy's horizon ({chunk} steps per plan)",
+                             hint=f"use --execute ≤ {chunk}")
+    elif c.protocol == "restricted":
+        if s is None:
+            if not fixed:
+                raise InputError("restricted needs its inference period s ≥ 1 step",
+                                 hint="pass --execute s (the delay's upper bound) or --delay-steps d ≥ 1")
+            s = fixed
+    elif s is not None:
+        raise InputError(f"--execute does not apply to {c.protocol} (it re-plans as soon as a chunk lands)")
+    first = 2 * m if c.protocol != "sync" else s
+
+    def make_planner(task: str) -> Any:
+        if shared is not None:
+            return shared
+        return ExpertPlanner(Expert(task), m, first)
+
+    proto = ProtocolConfig(c.protocol, s, delay)
+    settings = {
+        **info,
+        "protocol": c.protocol,
+        "horizon_steps": m,
+        "execute_steps": s,
+        "delay": {"fixed_steps": delay.fixed_steps, "period_s": period, "external_latency_s": c.external_latency_s,
+                  "rule": delay.describe()},
+        "fps": fps,
+        "max_steps": c.max_steps,
+        "seeds": [c.seed, c.seed + c.episodes - 1],
+        "units": "steps are control steps of 1/fps s; *_s simulated seconds; latency_ms planner wall time",
+    }
+    return _Setup(proto, m, s, make_planner, settings)
+
+
+def main(config: EvalConfig, on_episode: Callable[[int, int], None] | None = None) -> EvalReport:
+    """Run the evaluation; ``on_episode(done, total)`` after each episode. Returns the report."""
+    from fasttok.sim.env import SimTask
+
+    tasks = resolve_tasks(list(config.tasks))
+    perturb = None
+    if config.perturb:
+        from fasttok.sim.perturb import PerturbSpec, Perturber
+
+        perturb = PerturbSpec.parse(config.perturb)
+    video = None
+    if config.video_dir:
+        from fasttok.sim import video as video_module
+
+        video = video_module
+        video.require_renderer()
+    sims: dict[str, SimTask] = {}
+    first = SimTask(tasks[0], max_steps=config.max_steps)
+    sims[tasks[0]] = first
+    setup = _setup(config, first.fps)
+    rows: list[EpisodeRow] = []
+    trace_out: dict[str, Any] | None = None
+    videos: list[str] = []
+    total = len(tasks) * config.episodes
+    for task in tasks:
+        sim = sims.get(task) or SimTask(task, max_steps=config.max_steps)
+        planner = setup.make_planner(task)
+        for i in range(config.episodes):
+            seed = config.seed + i
+            sim.reset(seed)
+            after = Perturber(perturb, sim, seed) if perturb is not None else None
+            recorder = None
+            if video is not None and i == 0:
+                recorder = video.EpisodeVideo(sim, Path(config.video_dir) / f"{task}_seed{seed}.mp4",
+                                              size=config.video_size, title=f"{task} · {config.protocol}")
+            try:
+                tr = run_episode(sim, planner, sim.instruction, setup.protocol,
+                                 on_step=None if recorder is None else recorder.on_step, after_step=after)
+            finally:
+                if recorder is not None:
+                    videos.append(str(recorder.close()))
+            rows.append(episode_row(task, seed, tr, config.max_steps, sim.dt))
+            if trace_out is None:
+                trace_out = {"task": task, "seed": seed, "queue_len": tr.queue_len, "arrivals": tr.arrivals,
+                             "perturbed_at": tr.perturbed_at}
+            if on_episode is not None:
+                on_episode(len(rows), total)
+        sim.close()
+    settings = dict(setup.settings)
+    settings["tasks"] = tasks
+    settings["episodes_per_task"] = config.episodes
+    if perturb is not None:
+        settings["perturb"] = perturb.describe()
+    per_task = {t: aggregate([r for r in rows if r.task == t]) for t in tasks}
+    return EvalReport(settings, aggregate(rows), per_task, rows, trace_out, videos)

@@ -1,0 +1,90 @@
+"""A once-per-episode goal perturbation triggered by a task event, not a fixed step.
+
+A fixed-time perturbation is confounded by task progress (a fast protocol is
+further along at step 40 than a slow one), so the trigger is an event of the
+task itself:
+
+``lifted``
+    the object is at least 2 cm above where it started (pick tasks; on tasks
+    without lifting it never fires and the row says ``perturbed_at`` None);
+``progress[:X]``
+    the tracked point (the object; the hand on reach tasks) has covered the
+    share X (default 0.5) of its initial distance to the goal.
+
+When it fires, the goal moves once by ``distance_m`` (default 8 cm) in a
+seeded random horizontal direction, kept inside the task's goal space. The
+direction depends only on the layout seed, so every protocol sees the same
+perturbation on the same layout. Meaningful where success is measured
+against the goal position (reach, push, pick-place and their variants).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fasttok.errors import InputError
+
+EVENTS = ("lifted", "progress")
+LIFT_M = 0.02
+
+
+@dataclass(frozen=True)
+class PerturbSpec:
+    event: str
+    fraction: float = 0.5
+    distance_m: float = 0.08
+
+    @classmethod
+    def parse(cls, text: str) -> "PerturbSpec":
+        """``lifted``, ``progress`` or ``progress:0.3``."""
+        name, _, arg = str(text).strip().lower().partition(":")
+        if name not in EVENTS:
+            raise InputError(f"unknown --perturb event '{text}'", hint="use lifted, progress or progress:0.3")
+        if name == "lifted":
+            if arg:
+                raise InputError(f"--perturb lifted takes no value, got '{text}'")
+            return cls("lifted")
+        try:
+            frac = float(arg) if arg else 0.5
+        except ValueError:
+            raise InputError(f"cannot read the share in --perturb '{text}'", hint="write e.g. progress:0.3") from None
+        if not 0.0 < frac < 1.0:
+            raise InputError(f"--perturb progress share must be in (0, 1), got {frac}")
+        return cls("progress", frac)
+
+    def describe(self) -> str:
+        what = "object lifted 2 cm" if self.event == "lifted" else f"{self.fraction:.0%} of the way to the goal"
+        return f"goal moved {self.distance_m * 100:g} cm once, when {what}"
+
+
+class Perturber:
+    """``after_step`` callback for :func:`fasttok.sim.protocols.run_episode` (call once per episode, after reset)."""
+
+    def __init__(self, spec: PerturbSpec, sim, seed: int) -> None:
+        self.spec = spec
+        self.hand = sim.name.startswith("reach")
+        self.start = self._tracked(sim)
+        self.start_dist = float(np.linalg.norm(self.start - sim.goal_pos()))
+        rng = np.random.default_rng([int(seed), 0x9E27])
+        angle = rng.uniform(0.0, 2.0 * np.pi)
+        self.offset = spec.distance_m * np.array([np.cos(angle), np.sin(angle), 0.0])
+        self.fired = False
+
+    def _tracked(self, sim) -> np.ndarray:
+        return sim.hand_pos() if self.hand else sim.object_pos()
+
+    def __call__(self, t: int, sim) -> bool:
+        if self.fired:
+            return False
+        p = self._tracked(sim)
+        if self.spec.event == "lifted":
+            hit = not self.hand and p[2] >= self.start[2] + LIFT_M
+        else:
+            dist = float(np.linalg.norm(p - sim.goal_pos()))
+            hit = self.start_dist > 0 and dist <= (1.0 - self.spec.fraction) * self.start_dist
+        if hit:
+            sim.move_goal(self.offset)
+            self.fired = True
+        return hit
