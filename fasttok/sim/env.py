@@ -221,10 +221,14 @@ class SimTask:
         return Snapshot(buf, py, self.obs.copy(), self.t, None if self.last_action is None else self.last_action.copy())
 
     def restore(self, snap: Snapshot) -> None:
-        """Put the simulator back into ``snap`` exactly."""
+        """Put the simulator back into ``snap`` exactly (the next step is bit-identical to one without the detour).
+
+        Derived quantities (body positions, contacts) are left as the last
+        step computed them until the next :meth:`step`; no ``mj_forward`` here,
+        because it perturbs the following step at the 1e-15 level.
+        """
         env = self.env
         self._mj.mj_setState(env.model, env.data, snap.physics, self._state_spec)
-        self._mj.mj_forward(env.model, env.data)
         for k, v in snap.py.items():
             setattr(env, k, v.copy() if isinstance(v, np.ndarray) else v)
         self.obs = snap.obs.copy()

@@ -12,10 +12,15 @@ and puts the simulator back exactly. All lengths are in control steps.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from fasttok.errors import InputError, require_extra
 from fasttok.sim.env import SimTask
+
+# metaworld.policies.move() warns on every step that its gains exceed [-1, 1]; the env clips (so do we)
+warnings.filterwarnings("ignore", message=r"Constant\(s\) may be too high", category=UserWarning)
 
 
 class Expert:

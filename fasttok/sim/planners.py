@@ -22,7 +22,6 @@ control steps.
 from __future__ import annotations
 
 import time
-import warnings
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -72,9 +71,7 @@ class ExpertPlanner:
     def plan(self, obs: np.ndarray, task: str, prefix: np.ndarray | None) -> Plan:
         t0 = time.perf_counter()
         n = self.first_steps if prefix is None else self.horizon_steps
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # metaworld's "Constant(s) may be too high"
-            actions = self.expert.plan(self.sim, n, prefix)
+        actions = self.expert.plan(self.sim, n, prefix)
         return Plan(actions, True, (time.perf_counter() - t0) * 1000.0, 0)
 
 

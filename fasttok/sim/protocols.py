@@ -104,7 +104,8 @@ class DelayModel:
 
 @dataclass(frozen=True)
 class ProtocolConfig:
-    """``name`` one of :data:`PROTOCOLS`; ``execute_steps`` s (sync: open-loop steps; restricted: period)."""
+    """``name`` one of :data:`PROTOCOLS`; ``execute_steps`` s (sync: open-loop steps, default m; restricted:
+    the inference period, default the fixed delay, else m)."""
 
     name: str
     execute_steps: int | None = None
@@ -179,8 +180,8 @@ def run_episode(
     """
     name = config.name
     m = int(planner.horizon_steps)
-    s = int(config.execute_steps or m)
     delay = config.delay
+    s = int(config.execute_steps or (delay.fixed_steps if name == "restricted" and delay.fixed_steps else m))
     if name in ("realfast", "restricted") and not planner.supports_prefix:
         raise InputError(f"protocol {name} needs a prefix-conditioned (realfast) policy; this one cannot take a prefix",
                          hint="use --protocol sync or naive-async")

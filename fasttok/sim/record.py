@@ -70,21 +70,17 @@ class _Episode:
 
 def rollout(sim, expert, seed: int, noise: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, bool]:
     """(states (T, 39), clean actions (T, 4), success) of one expert episode on seed's layout."""
-    import warnings
-
     obs = sim.reset(seed)
     states, actions = [], []
     success = False
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        while not sim.done_steps:
-            a = expert.act(obs)
-            states.append(obs)
-            actions.append(a)
-            executed = a if noise <= 0 else np.clip(a + rng.normal(0.0, noise, size=a.shape), -1.0, 1.0)
-            obs, success = sim.step(executed)
-            if success:
-                break
+    while not sim.done_steps:
+        a = expert.act(obs)
+        states.append(obs)
+        actions.append(a)
+        executed = a if noise <= 0 else np.clip(a + rng.normal(0.0, noise, size=a.shape), -1.0, 1.0)
+        obs, success = sim.step(executed)
+        if success:
+            break
     return np.asarray(states), np.asarray(actions), success
 
 
