@@ -19,8 +19,8 @@ import numpy as np
 from fasttok.errors import InputError, require_extra
 from fasttok.sim.env import SimTask
 
-# metaworld.policies.move() warns on every step that its gains exceed [-1, 1]; the env clips (so do we)
-warnings.filterwarnings("ignore", message=r"Constant\(s\) may be too high", category=UserWarning)
+_GAIN_WARNING = r"Constant\(s\) may be too high"
+"""metaworld.policies.move() warns on most steps that its gains exceed [-1, 1]; the env clips (so do we)."""
 
 
 class Expert:
@@ -37,7 +37,10 @@ class Expert:
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """(4,) clipped expert action for the (39,) observation."""
-        return np.clip(np.asarray(self.policy.get_action(obs), dtype=np.float64), -1.0, 1.0)
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=_GAIN_WARNING, category=UserWarning)
+            raw = self.policy.get_action(obs)
+        return np.clip(np.asarray(raw, dtype=np.float64), -1.0, 1.0)
 
     def plan(self, sim: SimTask, n: int, prefix: np.ndarray | None = None) -> np.ndarray:
         """(n, 4) expert actions from the state after ``prefix`` ((k, 4) or None), rolled out in a copy.

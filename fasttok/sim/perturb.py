@@ -11,10 +11,12 @@ task itself:
     the tracked point (the object; the hand on reach tasks) has covered the
     share X (default 0.5) of its initial distance to the goal.
 
-When it fires, the goal moves once by ``distance_m`` (default 8 cm) in a
-seeded random horizontal direction, kept inside the task's goal space. The
-direction depends only on the layout seed, so every protocol sees the same
-perturbation on the same layout. Meaningful where success is measured
+When it fires, the goal moves once by ``distance_m`` (default 8 cm),
+horizontally, away from the tracked point: along the tracked-point → goal
+direction turned by a seeded angle in [−60°, 60°] (so the remaining path
+grows and the plan in flight is wrong), kept inside the task's goal space.
+The angle depends only on the layout seed, so every protocol sees the same
+kind of perturbation on the same layout. Meaningful where success is measured
 against the goal position (reach, push, pick-place and their variants).
 """
 
@@ -67,9 +69,7 @@ class Perturber:
         self.hand = sim.name.startswith("reach")
         self.start = self._tracked(sim)
         self.start_dist = float(np.linalg.norm(self.start - sim.goal_pos()))
-        rng = np.random.default_rng([int(seed), 0x9E27])
-        angle = rng.uniform(0.0, 2.0 * np.pi)
-        self.offset = spec.distance_m * np.array([np.cos(angle), np.sin(angle), 0.0])
+        self.angle = float(np.random.default_rng([int(seed), 0x9E27]).uniform(-np.pi / 3, np.pi / 3))
         self.fired = False
 
     def _tracked(self, sim) -> np.ndarray:
@@ -85,6 +85,9 @@ class Perturber:
             dist = float(np.linalg.norm(p - sim.goal_pos()))
             hit = self.start_dist > 0 and dist <= (1.0 - self.spec.fraction) * self.start_dist
         if hit:
-            sim.move_goal(self.offset)
+            away = sim.goal_pos()[:2] - p[:2]
+            base = float(np.arctan2(away[1], away[0])) if np.linalg.norm(away) > 1e-9 else 0.0
+            a = base + self.angle
+            sim.move_goal(self.spec.distance_m * np.array([np.cos(a), np.sin(a), 0.0]))
             self.fired = True
         return hit

@@ -60,7 +60,10 @@ def _probe(backend: str) -> str | None:
 
 def require_renderer() -> str:
     """Make sure MuJoCo can render offscreen here; returns the backend (raises :class:`RenderError`)."""
-    require_extra("sim", "mujoco")
+    import importlib.util
+
+    if importlib.util.find_spec("mujoco") is None:  # not imported: importing fixes the GL backend
+        require_extra("sim", "mujoco")
     if "cv2" not in sys.modules:
         try:
             import cv2  # noqa: F401

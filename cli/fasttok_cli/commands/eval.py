@@ -6,11 +6,12 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+from rich import box
 from rich.table import Table
 
 from fasttok.errors import InputError
 from fasttok_cli import console
-from fasttok_cli.common import fmt_float, resolve_steps
+from fasttok_cli.common import resolve_steps
 
 HELP = (
     "Evaluate a trained RUN (or the scripted expert) on Meta-World under a real-time execution protocol.\n\n"
@@ -47,21 +48,25 @@ def _delay(text: Optional[str]) -> tuple[Optional[int], bool]:
 
 def _table(report) -> Table:
     s = report.settings
-    table = Table(title=f"{s['planner']} · {s['protocol']} · m={s['horizon_steps']}"
+    table = Table(box=box.SIMPLE_HEAD, pad_edge=False, title=f"{s['planner']} · {s['protocol']} · m={s['horizon_steps']}"
                         + (f" · s={s['execute_steps']}" if s.get("execute_steps") else "")
                         + f" · delay {s['delay']['rule']}")
-    # means per episode for pauses, initial wait and inferences; steps to success over successes only
     cols = ("task", "n", "success [90% CI]", "progress", "steps", "pauses", "wait", "infer", "ms mean/p99", "fail")
+    table.caption = ("per episode means (steps: to success, over successes); wait = initial wait; "
+                     "ms = planner latency; fail = decode failures")
     for c in cols:
-        table.add_column(c, justify="left" if c == "task" else "right")
+        if c == "task":
+            table.add_column(c, no_wrap=True)
+        else:
+            table.add_column(c, justify="right")
 
     def row(name: str, a: dict, style: str | None = None) -> None:
         lat = a["latency_ms"]
-        lat_txt = "–" if lat["mean"] is None else f"{fmt_float(lat['mean'], 2)}/{fmt_float(lat['p99'], 2)}"
+        lat_txt = "–" if lat["mean"] is None else f"{lat['mean']:.1f}/{lat['p99']:.1f}"
         s2s = a["mean_steps_to_success"]
         table.add_row(
             name, str(a["episodes"]),
-            f"{a['success_rate']:.0%} [{a['success_ci90'][0]:.0%}, {a['success_ci90'][1]:.0%}]",
+            f"{a['success_rate']:.0%} [{100 * a['success_ci90'][0]:.0f}-{100 * a['success_ci90'][1]:.0f}]",
             f"{a['progress_rate']:.3f}", "–" if s2s is None else f"{s2s:.1f}", f"{a['pauses']:.1f}",
             f"{a['initial_wait_steps']:.1f}", f"{a['inferences']:.1f}", lat_txt, str(a["decode_failures"]),
             style=style,
@@ -136,7 +141,16 @@ def eval_cmd(
     if json_out:
         console.emit_json(report.to_dict())
         return
-    console.out.print(_table(report))
+    table = _table(report)
+    target = console.out
+    if not target.is_terminal:  # a file or a pipe: as wide as the table needs, not 80 columns
+        from rich.console import Console
+        from rich.measure import Measurement
+
+        wide = target.options.update(width=400, max_width=400)
+        width = max(target.width, Measurement.get(target, wide, table).maximum)
+        target = Console(width=width, no_color=target.no_color, highlight=False, soft_wrap=True)
+    target.print(table)
     for v in report.videos:
         console.info(f"video: {v}")
 

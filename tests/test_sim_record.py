@@ -1,0 +1,82 @@
+"""``fasttok record``: expert demonstrations as LeRobot v3.0, read back through the LeRobot reader."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from conftest import LEROBOT_V3
+from fasttok.readers import ReadOptions, open_source
+from fasttok.sim.env import INSTRUCTIONS, SimTask
+from fasttok.sim.record import RecordConfig, record
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rec") / "ds"
+    rep = record(RecordConfig(str(out), ("reach-v3", "drawer-close-v3"), episodes=2, seed=4, noise=0.0))
+    return out, rep
+
+
+def test_recording_reads_back_with_states_actions_fps_and_tasks(recorded):
+    out, rep = recorded
+    assert rep.n_episodes == 4 and [c.kept for c in rep.per_task] == [2, 2]
+    acts = open_source(out)
+    states = open_source(out, ReadOptions(keys=("observation.state",)))
+    assert acts.fps == 80.0 and acts.n_episodes == 4 and acts.dim_names == ["dx", "dy", "dz", "gripper"]
+    a_list, s_list = list(acts), list(states)
+    assert [a.shape[1] for a in a_list] == [4] * 4 and [s.shape[1] for s in s_list] == [39] * 4
+    assert [a.shape[0] for a in a_list] == [s.shape[0] for s in s_list]
+    assert all(np.abs(a).max() <= 1.0 for a in a_list)  # the clipped expert action is the label
+    want = [INSTRUCTIONS["reach-v3"]] * 2 + [INSTRUCTIONS["drawer-close-v3"]] * 2
+    assert [acts.metadata["tasks"][e] for e in acts.metadata["episode_ids"]] == want
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert info["fps"] == 80 and info["robot_type"] == "sawyer"
+    assert info["fasttok"]["recording"]["tasks"][INSTRUCTIONS["reach-v3"]] == "reach-v3"
+    stats = json.loads((out / "meta" / "stats.json").read_text())
+    assert len(stats["observation.state"]["q99"]) == 39 and len(stats["action"]["q01"]) == 4
+
+
+def test_recording_matches_the_lerobot_fixture_layout(recorded):
+    out, _ = recorded
+    for rel in ("data/chunk-000/file-000.parquet", "meta/episodes/chunk-000/file-000.parquet", "meta/tasks.parquet"):
+        ours, ref = pq.read_schema(out / rel), pq.read_schema(LEROBOT_V3 / rel)
+        assert ours.names == ref.names, rel
+        assert [f.type for f in ours] == [f.type for f in ref], rel
+    ours = json.loads((out / "meta" / "info.json").read_text())
+    ref = json.loads((LEROBOT_V3 / "meta" / "info.json").read_text())
+    assert set(ref) <= set(ours)
+    assert {k: (v["dtype"], v["shape"]) for k, v in ours["features"].items()} == \
+        {k: (v["dtype"], v["shape"]) for k, v in ref["features"].items()}
+    hf = json.loads(pq.read_schema(out / "data/chunk-000/file-000.parquet").metadata[b"huggingface"])
+    ref_hf = json.loads(pq.read_schema(LEROBOT_V3 / "data/chunk-000/file-000.parquet").metadata[b"huggingface"])
+    assert hf["info"]["features"] == ref_hf["info"]["features"]
+
+
+def test_states_are_the_observations_the_labels_were_taken_at(recorded):
+    out, rep = recorded
+    a = next(iter(open_source(out)))
+    s = next(iter(open_source(out, ReadOptions(keys=("observation.state",)))))
+    sim = SimTask("reach-v3")
+    obs = sim.reset(rep.per_task[0].seeds[0])
+    assert np.allclose(s[0], obs.astype(np.float32))
+    for t in range(len(a) - 1):  # replaying the labels (noise 0) retraces the states
+        obs, ok = sim.step(a[t])
+        assert np.allclose(s[t + 1], obs, atol=1e-5)
+    assert sim.step(a[-1])[1]  # and ends in success
+    sim.close()
+
+
+def test_noise_changes_states_not_labels_and_failures_advance_seeds(tmp_path):
+    noisy = record(RecordConfig(str(tmp_path / "n"), ("reach-v3",), episodes=1, seed=4, noise=0.3))
+    clean = record(RecordConfig(str(tmp_path / "c"), ("reach-v3",), episodes=1, seed=4, noise=0.0))
+    sn = next(iter(open_source(tmp_path / "n", ReadOptions(keys=("observation.state",)))))
+    sc = next(iter(open_source(tmp_path / "c", ReadOptions(keys=("observation.state",)))))
+    assert noisy.per_task[0].seeds == clean.per_task[0].seeds == [4]
+    assert not np.allclose(sn[:10], sc[:10])
+    # a limit too short for success: failures are skipped (seeds advance) or kept on request
+    kept = record(RecordConfig(str(tmp_path / "k"), ("reach-v3",), episodes=2, seed=0, keep_failures=True, max_steps=3))
+    assert kept.per_task[0].failed == 2 and kept.n_steps == 6
