@@ -46,7 +46,8 @@ def test_eval_out_dir_has_episode_rows_and_plots(run_cli, tmp_path):
     doc = json.loads((tmp_path / "o" / "results.json").read_text())
     rows = doc["episodes_rows"]
     assert [r["seed"] for r in rows] == [1000, 1001] and all(r["success"] for r in rows)
-    assert all(r["pauses"] == 3 * (r["inferences"] - 1) for r in rows)
+    # every later inference holds the robot 3 steps (the last may be cut short by a success during the hold)
+    assert all(3 * (r["inferences"] - 2) < r["pauses"] <= 3 * (r["inferences"] - 1) for r in rows)
     assert len(doc["queue_trace"]["queue_len"]) == rows[0]["steps"]
     for name in ("success_progress.png", "latency_hist.png", "queue_length.png"):
         assert (tmp_path / "o" / name).read_bytes()[:4] == b"\x89PNG"

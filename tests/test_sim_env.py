@@ -82,6 +82,7 @@ def test_expert_succeeds_through_each_protocol(task, protocol, d):
     assert tr.success, (task, protocol, tr.steps)
     assert tr.initial_wait_steps == d
     if protocol == "sync":
-        assert tr.pauses == d * (tr.inferences - 1)  # every later inference holds the robot d steps
+        # every later inference holds the robot d steps (a success during the last hold cuts it short)
+        assert d * (tr.inferences - 2) < tr.pauses <= d * (tr.inferences - 1)
     else:
         assert tr.pauses == tr.underruns == 0  # d ≤ m keeps the queue fed
