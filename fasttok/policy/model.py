@@ -1,0 +1,247 @@
+"""Decoder-only transformer over an explicit parameter tree, with a KV cache (the ``policy`` extra).
+
+Pure functions, jit-able with the config static (``ModelConfig`` is frozen and
+hashable)::
+
+    params = init_params(cfg, jax.random.key(0))
+    logits = forward(params, cfg, tokens, ar_mask, valid, state)        # training, (B, T, V)
+    last, prefix = prefill(params, cfg, tokens, ar_mask, valid, state)   # once per prompt
+    cache = init_decode_cache(cfg, batch=B, n=N, max_new=B_tokens)
+    logits, cache = decode_step(params, cfg, prefix, cache, tok, step)   # tok (B, N): one token per trajectory
+
+Attention follows openpi's convention: position i attends to j iff
+``valid[j]`` and ``cumsum(ar_mask)[j] <= cumsum(ar_mask)[i]`` (ar_mask 0 on
+the bidirectional prefix, 1 on the causal rest). Positions are
+``cumsum(valid) − 1`` (padding may sit on either side).
+
+Sharing: the prompt's cache (:class:`PrefixCache`, one copy per prompt) is
+read by all N trajectories of :func:`decode_step` through a broadcasting
+einsum; only the decoded tokens' keys and values live per trajectory
+(:class:`DecodeCache`). Nothing of the prefix is copied per trajectory.
+
+Compact state: tokens ``state_slot_base … + n_state_slots − 1`` get the
+learned projection of the normalized state vector added to their embedding
+(``cfg.uses_state_projection``); with ``--state-format bins`` the state is
+written as ordinary tokens and ``state`` is None.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+from fasttok.errors import InputError, MissingExtraError
+from fasttok.policy.config import ModelConfig
+
+try:
+    import jax
+    import jax.numpy as jnp
+except ImportError as exc:  # pragma: no cover - depends on the environment
+    raise MissingExtraError("policy", "jax") from exc
+
+Params = dict[str, Any]
+_LAYER_KEYS = ("ln1", "wqkv", "bqkv", "wo", "bo", "ln2", "w1", "b1", "w2", "b2")
+
+
+class PrefixCache(NamedTuple):
+    """Keys/values of a prompt, shared by every trajectory decoded from it.
+
+    ``k``, ``v``: (n_layers, B, P, H, Dh); ``valid``: (B, P) bool;
+    ``length``: (B,) int32 valid prompt tokens (the first decoded token's position).
+    """
+
+    k: Any
+    v: Any
+    valid: Any
+    length: Any
+
+
+class DecodeCache(NamedTuple):
+    """Keys/values of the decoded tokens, per trajectory: ``k``, ``v`` (n_layers, B, N, max_new, H, Dh)."""
+
+    k: Any
+    v: Any
+
+
+def _compute_dtype(cfg: ModelConfig):
+    return jnp.bfloat16 if cfg.dtype == "bfloat16" else jnp.float32
+
+
+def init_params(cfg: ModelConfig, rng) -> Params:
+    """A fresh parameter tree (float32): normal(0, init_std) weights, output projections scaled by 1/√(2L)."""
+    cfg.require_vocab()
+    D, F, L, V, H = cfg.d_model, cfg.d_ff, cfg.n_layers, cfg.vocab_size, cfg.n_heads
+    keys = iter(jax.random.split(rng, 16))
+    std = cfg.init_std
+    out_std = std / math.sqrt(2 * L)
+
+    def normal(shape, s):
+        return (s * jax.random.normal(next(keys), shape)).astype(jnp.float32)
+
+    zeros = lambda *s: jnp.zeros(s, jnp.float32)  # noqa: E731
+    ones = lambda *s: jnp.ones(s, jnp.float32)  # noqa: E731
+    params: Params = {
+        "embed": normal((V, D), std),
+        "pos": normal((cfg.max_len, D), std),
+        "layers": {
+            "ln1": ones(L, D),
+            "wqkv": normal((L, D, 3 * D), std),
+            "bqkv": zeros(L, 3 * D),
+            "wo": normal((L, D, D), out_std),
+            "bo": zeros(L, D),
+            "ln2": ones(L, D),
+            "w1": normal((L, D, F), std),
+            "b1": zeros(L, F),
+            "w2": normal((L, F, D), out_std),
+            "b2": zeros(L, D),
+        },
+        "ln_f": ones(D),
+    }
+    del H
+    if not cfg.tie_embeddings:
+        params["head"] = normal((D, V), std)
+    if cfg.uses_state_projection:
+        params["state_w"] = normal((cfg.state_dim, cfg.n_state_slots, D), 1.0 / math.sqrt(cfg.state_dim))
+        params["state_b"] = zeros(cfg.n_state_slots, D)
+    return params
+
+
+# ---------------------------------------------------------------------- pieces
+def _rms(x, scale, eps: float = 1e-6):
+    x32 = x.astype(jnp.float32)
+    y = x32 * jax.lax.rsqrt(jnp.mean(x32 * x32, axis=-1, keepdims=True) + eps)
+    return (y * scale.astype(jnp.float32)).astype(x.dtype)
+
+
+def _layer(params: Params, i: int, dt) -> dict[str, Any]:
+    return {k: params["layers"][k][i].astype(dt) for k in _LAYER_KEYS}
+
+
+def _qkv(lp, x, cfg: ModelConfig):
+    """x (..., D) → q, k, v (..., H, Dh)."""
+    h = _rms(x, lp["ln1"]) @ lp["wqkv"] + lp["bqkv"]
+    q, k, v = jnp.split(h, 3, axis=-1)
+    shape = x.shape[:-1] + (cfg.n_heads, cfg.head_dim)
+    return q.reshape(shape), k.reshape(shape), v.reshape(shape)
+
+
+def _mlp_out(lp, x, attn):
+    """Residual attention output projection then the MLP block; attn (..., H, Dh)."""
+    x = x + attn.reshape(attn.shape[:-2] + (-1,)) @ lp["wo"] + lp["bo"]
+    h = _rms(x, lp["ln2"]) @ lp["w1"] + lp["b1"]
+    return x + jax.nn.gelu(h) @ lp["w2"] + lp["b2"]
+
+
+def _logits(params: Params, cfg: ModelConfig, x):
+    """Final norm and the output projection (tied to the embeddings unless configured otherwise) → float32."""
+    dt = x.dtype
+    h = _rms(x, params["ln_f"])
+    w = params["embed"].astype(dt).T if cfg.tie_embeddings else params["head"].astype(dt)
+    return (h @ w).astype(jnp.float32)
+
+
+def _embed(params: Params, cfg: ModelConfig, tokens, positions, state, dt, *, prompt: bool = True):
+    """Token + position embeddings (..., D); in a prompt, state slots get the state projection added."""
+    x = params["embed"][tokens] + params["pos"][jnp.clip(positions, 0, cfg.max_len - 1)]
+    if prompt and cfg.uses_state_projection:
+        if state is None:
+            raise InputError("this model projects the state vector into its prompt: pass state (B, state_dim)")
+        proj = jnp.einsum("bs,snd->bnd", state.astype(jnp.float32), params["state_w"]) + params["state_b"]
+        rel = tokens - cfg.state_slot_base
+        is_slot = (rel >= 0) & (rel < cfg.n_state_slots)
+        slot = jnp.clip(rel, 0, cfg.n_state_slots - 1)
+        extra = jnp.take_along_axis(proj, slot.reshape(slot.shape[0], -1)[..., None], axis=1)
+        x = x + jnp.where(is_slot[..., None], extra.reshape(x.shape), 0.0)
+    return x.astype(dt)
+
+
+def _attention_mask(ar_mask, valid):
+    """(B, T, T) bool: i attends to j iff valid[j] and cumsum(ar)[j] <= cumsum(ar)[i]."""
+    cum = jnp.cumsum(ar_mask.astype(jnp.int32), axis=1)
+    return valid[:, None, :] & (cum[:, None, :] <= cum[:, :, None])
+
+
+def _softmax_masked(scores, mask):
+    scores = jnp.where(mask, scores.astype(jnp.float32), jnp.finfo(jnp.float32).min)
+    return jax.nn.softmax(scores, axis=-1)
+
+
+def _full(params: Params, cfg: ModelConfig, tokens, ar_mask, valid, state):
+    """Full-sequence pass: (hidden (B, T, D), keys (L, B, T, H, Dh), values)."""
+    dt = _compute_dtype(cfg)
+    tokens = tokens.astype(jnp.int32)
+    valid = valid.astype(bool)
+    positions = jnp.cumsum(valid.astype(jnp.int32), axis=1) - 1
+    x = _embed(params, cfg, tokens, positions, state, dt)
+    mask = _attention_mask(ar_mask, valid)[:, None]  # (B, 1, T, T)
+    scale = 1.0 / math.sqrt(cfg.head_dim)
+    ks, vs = [], []
+    for i in range(cfg.n_layers):
+        lp = _layer(params, i, dt)
+        q, k, v = _qkv(lp, x, cfg)
+        w = _softmax_masked(jnp.einsum("bihd,bjhd->bhij", q, k) * scale, mask).astype(dt)
+        x = _mlp_out(lp, x, jnp.einsum("bhij,bjhd->bihd", w, v))
+        ks.append(k)
+        vs.append(v)
+    return x, jnp.stack(ks), jnp.stack(vs)
+
+
+# ---------------------------------------------------------------------- public
+def forward(params: Params, cfg: ModelConfig, tokens, ar_mask, valid, state=None):
+    """logits float32 (B, T, V) for tokens int32 (B, T), ar_mask int32 (B, T), valid bool (B, T), state (B, S) | None."""
+    x, _, _ = _full(params, cfg, tokens, ar_mask, valid, state)
+    return _logits(params, cfg, x)
+
+
+def prefill(params: Params, cfg: ModelConfig, tokens, ar_mask, valid, state=None):
+    """Run the prompt once: (logits of its last valid token float32 (B, V), :class:`PrefixCache`)."""
+    x, k, v = _full(params, cfg, tokens, ar_mask, valid, state)
+    valid = valid.astype(bool)
+    P = tokens.shape[1]
+    last = P - 1 - jnp.argmax(valid[:, ::-1], axis=1)  # (B,) index of the last valid token
+    h_last = jnp.take_along_axis(x, last[:, None, None], axis=1)[:, 0]
+    length = valid.sum(axis=1).astype(jnp.int32)
+    return _logits(params, cfg, h_last), PrefixCache(k, v, valid, length)
+
+
+def init_decode_cache(cfg: ModelConfig, batch: int, n: int, max_new: int) -> DecodeCache:
+    """Zeroed per-trajectory cache for up to ``max_new`` decoded tokens: (L, batch, n, max_new, H, Dh)."""
+    shape = (cfg.n_layers, batch, n, max_new, cfg.n_heads, cfg.head_dim)
+    z = jnp.zeros(shape, _compute_dtype(cfg))
+    return DecodeCache(z, z)
+
+
+def decode_step(params: Params, cfg: ModelConfig, prefix: PrefixCache, cache: DecodeCache, tokens, step):
+    """Feed one token per trajectory: tokens int32 (B, N) at decode index ``step`` (int32 scalar, 0-based).
+
+    The token's position is ``prefix.length + step``; it attends to every
+    valid prompt token (broadcast over N, never copied) and to the decoded
+    tokens 0…step of its own trajectory. Returns (logits float32 (B, N, V),
+    the cache with index ``step`` written).
+    """
+    dt = _compute_dtype(cfg)
+    tokens = tokens.astype(jnp.int32)
+    step = jnp.asarray(step, jnp.int32)
+    positions = prefix.length[:, None] + step  # (B, N) by broadcasting
+    positions = jnp.broadcast_to(positions, tokens.shape)
+    x = _embed(params, cfg, tokens, positions, None, dt, prompt=False)  # decoded tokens are never state slots
+    max_new = cache.k.shape[3]
+    own_ok = (jnp.arange(max_new) <= step)[None, None, None, :]  # (1, 1, 1, max_new)
+    pre_ok = prefix.valid[:, None, None, :]  # (B, 1, 1, P)
+    scale = 1.0 / math.sqrt(cfg.head_dim)
+    ck, cv = cache.k, cache.v
+    for i in range(cfg.n_layers):
+        lp = _layer(params, i, dt)
+        q, k, v = _qkv(lp, x, cfg)  # (B, N, H, Dh)
+        ck = jax.lax.dynamic_update_slice(ck, k[None, :, :, None].astype(ck.dtype), (i, 0, 0, step, 0, 0))
+        cv = jax.lax.dynamic_update_slice(cv, v[None, :, :, None].astype(cv.dtype), (i, 0, 0, step, 0, 0))
+        kp, vp = prefix.k[i].astype(dt), prefix.v[i].astype(dt)  # (B, P, H, Dh): shared by all N
+        s_pre = jnp.einsum("bnhd,bphd->bnhp", q, kp) * scale
+        s_own = jnp.einsum("bnhd,bnjhd->bnhj", q, ck[i]) * scale
+        w = _softmax_masked(jnp.concatenate([s_pre, s_own], axis=-1), jnp.concatenate(
+            [jnp.broadcast_to(pre_ok, s_pre.shape), jnp.broadcast_to(own_ok, s_own.shape)], axis=-1)).astype(dt)
+        P = kp.shape[1]
+        attn = jnp.einsum("bnhp,bphd->bnhd", w[..., :P], vp) + jnp.einsum("bnhj,bnjhd->bnhd", w[..., P:], cv[i])
+        x = _mlp_out(lp, x, attn)
+    return _logits(params, cfg, x), DecodeCache(ck, cv)
+
