@@ -10,7 +10,8 @@ Usage::
     dev = DeviceTables.from_tables(ConstraintTables.load(DIR, tokenizer=tok))  # refuses other tokenizers
     state = initial_state(n)
     mask = allowed_mask(dev, state)            # (n, V) bool, EOS excluded
-    state = advance(dev, state, token_ids)     # token_ids (n,) int32
+    state = advance(dev, state, token_ids)     # token_ids (n,) int32 (active= keeps finished rows)
+    state = reset_rows(state, rows)            # rows (n,) bool start a new chunk
     done = is_complete(dev, state)             # (n,) bool: emit EOS
 """
 
@@ -104,14 +105,26 @@ def allowed_mask(tables: DeviceTables, state: DecodeState):
     return ok & (rem_after >= 0) & live
 
 
-def advance(tables: DeviceTables, state: DecodeState, token_ids) -> DecodeState:
-    """State after each row emits ``token_ids`` (n,) int32 (FAST ids in [0, V))."""
-    ids = token_ids.astype(jnp.int32)
-    return DecodeState(
+def advance(tables: DeviceTables, state: DecodeState, token_ids, active=None) -> DecodeState:
+    """State after each row emits ``token_ids`` (n,) int32 (FAST ids in [0, V)).
+
+    ``active`` (n,) bool, optional: only those rows advance; the others keep
+    their state (their ids are ignored and may be out of range).
+    """
+    ids = jnp.clip(token_ids.astype(jnp.int32), 0, tables.vocab_size - 1)
+    new = DecodeState(
         step=state.step + 1,
         used=state.used + tables.C_v[ids],
         auto=tables.next_t[state.auto, ids],
     )
+    if active is None:
+        return new
+    return DecodeState(*(jnp.where(active, a, b) for a, b in zip(new, state)))
+
+
+def reset_rows(state: DecodeState, rows) -> DecodeState:
+    """Rows where ``rows`` (n,) bool is True start a fresh chunk (all zeros); the others are kept."""
+    return DecodeState(*(jnp.where(rows, 0, a) for a in state))
 
 
 def decodable(tables: DeviceTables, state: DecodeState):

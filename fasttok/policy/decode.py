@@ -1,0 +1,251 @@
+"""Constrained multi-trajectory decoding of action chunks: one prefill, one jitted loop (the ``policy`` extra).
+
+::
+
+    spec = DecodeSpec(n=4, B=tables.B, n_chunks=1, mode="exact", temperature=0.7)
+    out = decode(params, cfg, spec, tables=device_tables(tables, "exact"), support=support_ids(id_map),
+                 terminators=[eos_id], tokens=..., ar_mask=..., valid=..., state=..., key=jax.random.key(0))
+    out.fast_ids[b, out.best[b], 0, : out.chunk_len[b, best, 0]]   # the chosen chunk's FAST ids
+
+What happens, all on the device in one jitted call (compiled once per
+(config, spec, table shapes, prompt length)):
+
+* the prompt runs once (:func:`fasttok.policy.model.prefill`); its KV cache
+  is shared by the N trajectories by broadcasting, never copied;
+* a ``lax.while_loop`` emits one token per trajectory per iteration and
+  exits as soon as every trajectory is done (no Python per token);
+* each token is chosen over the *support*: the action ids of the id map plus
+  the current chunk's terminator (EOS, or ``Next Action:`` between the two
+  chunks of a ``realfast`` decode from ``Action:``). In ``exact``/``capacity``
+  mode the ``build-dp`` mask applies and the terminator is forced exactly
+  when the chunk is complete; ``none`` applies no table. A chunk never
+  exceeds B action tokens (hard stop: the terminator is forced);
+* τ > 0: temperature sampling, N independent samples, best-of-N by summed
+  log-likelihood on the constrained support (the masked, renormalized
+  distribution at τ = 1); τ = 0 and N = 1: greedy; τ = 0 and N > 1: beam
+  search of width N on the same scores.
+
+Times: nothing here measures time; :mod:`fasttok.policy.policy` reports the
+end-to-end latency (ms).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache, partial
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from fasttok.errors import InputError, MissingExtraError
+from fasttok.policy.config import ModelConfig
+from fasttok.policy.masks import check_mode, chunk_valid, support_logits, support_mask, to_model_ids
+
+try:
+    import jax
+    import jax.numpy as jnp
+except ImportError as exc:  # pragma: no cover - depends on the environment
+    raise MissingExtraError("policy", "jax") from exc
+
+from fasttok.policy import constraints_jax as cj
+from fasttok.policy.model import decode_step, init_decode_cache, prefill
+
+
+@dataclass(frozen=True)
+class DecodeSpec:
+    """Static decoding choices (part of the compilation key).
+
+    ``n``: trajectories per prompt; ``B``: most action tokens per chunk;
+    ``n_chunks``: chunks to decode (1 after ``Next Action:``; 2 from
+    ``Action:``); ``mode``: exact | capacity | none; ``temperature`` τ ≥ 0.
+    """
+
+    n: int = 1
+    B: int = 32
+    n_chunks: int = 1
+    mode: str = "exact"
+    temperature: float = 0.0
+
+    def __post_init__(self) -> None:
+        check_mode(self.mode)
+        if self.n < 1 or self.B < 1 or self.n_chunks < 1:
+            raise InputError(f"decode needs n, B and n_chunks ≥ 1, got n={self.n}, B={self.B}, n_chunks={self.n_chunks}")
+        if not (self.temperature >= 0.0):
+            raise InputError(f"the temperature must be ≥ 0, got {self.temperature}")
+
+    @property
+    def beam(self) -> bool:
+        """Beam search (τ = 0 with several trajectories)."""
+        return self.temperature == 0.0 and self.n > 1
+
+    @property
+    def max_new(self) -> int:
+        """Most tokens one trajectory can emit: B action tokens + a terminator per chunk."""
+        return self.n_chunks * (self.B + 1)
+
+
+class DecodeOutput(NamedTuple):
+    """Device arrays; b prompts, N trajectories, K chunks.
+
+    ``fast_ids`` (b, N, K, B) int32 FAST ids, −1 after each chunk's end;
+    ``chunk_len`` (b, N, K) action tokens per chunk; ``valid`` (b, N, K) the
+    chunk ended and, in a constrained mode, its tokens decode to exactly
+    m·d coefficients (``none``: only that it ended within B — detokenize to
+    know more); ``n_tokens`` (b, N) tokens emitted, terminators included;
+    ``loglik`` (b, N) summed log-likelihood on the constrained support;
+    ``best`` (b,) the trajectory to use (highest loglik among the fully
+    valid ones); ``steps`` () loop iterations run.
+    """
+
+    fast_ids: Any
+    chunk_len: Any
+    valid: Any
+    n_tokens: Any
+    loglik: Any
+    best: Any
+    steps: Any
+
+
+def _flat(x):
+    return x.reshape((-1,) + x.shape[2:])
+
+
+def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state, key, min_steps, max_steps, *,
+            cfg: ModelConfig, spec: DecodeSpec) -> DecodeOutput:
+    b, N, K, B = tokens.shape[0], spec.n, spec.n_chunks, spec.B
+    n_fast = support.shape[0]
+    S = n_fast + 1
+    terminators = terminators.astype(jnp.int32)
+    last, prefix = prefill(params, cfg, tokens, ar_mask, valid, state)
+    chunk = jnp.zeros((b, N), jnp.int32)
+    sup0 = support_logits(jnp.broadcast_to(last[:, None, :], (b, N, last.shape[-1])), support, terminators[chunk])
+    cache = init_decode_cache(cfg, batch=b, n=N, max_new=spec.max_new)
+    dec = cj.initial_state(b * N)
+    score = jnp.zeros((b, N), jnp.float32)
+    if spec.beam:  # all beams start equal: only the first may expand at the first step
+        score = jnp.where(jnp.arange(N)[None, :] == 0, 0.0, -jnp.inf) * jnp.ones((b, 1), jnp.float32)
+    k_grid = jnp.arange(K)[None, None, :]
+    j_grid = jnp.arange(B)[None, None, None, :]
+    carry = dict(
+        t=jnp.int32(0), sup=sup0, cache=cache, dec=dec, chunk=chunk, done=jnp.zeros((b, N), bool),
+        valid=jnp.zeros((b, N, K), bool), clen=jnp.zeros((b, N, K), jnp.int32),
+        fast=jnp.full((b, N, K, B), -1, jnp.int32), score=score, ntok=jnp.zeros((b, N), jnp.int32), key=key,
+    )
+
+    def cond(c):
+        return (c["t"] < max_steps) & ((c["t"] < min_steps) | ~jnp.all(c["done"]))
+
+    def body(c):
+        dec, done, chunk = c["dec"], c["done"], c["chunk"]
+        mask = support_mask(tables, dec, n_fast, B).reshape(b, N, S)
+        masked = jnp.where(mask, c["sup"], -jnp.inf)
+        logp = jax.nn.log_softmax(masked, axis=-1)
+        key = c["key"]
+        if spec.beam:
+            stay = jnp.where(jnp.arange(S) == n_fast, 0.0, -jnp.inf)
+            cand = jnp.where(done[..., None], stay, logp)
+            total = (c["score"][..., None] + cand).reshape(b, N * S)
+            score, idx = jax.lax.top_k(total, N)
+            parent, choice = idx // S, (idx % S).astype(jnp.int32)
+            take = lambda x: jnp.take_along_axis(x, parent.reshape(parent.shape + (1,) * (x.ndim - 2)), axis=1)  # noqa: E731
+            dec = cj.DecodeState(*(_flat(take(a.reshape(b, N))) for a in dec))
+            done, chunk = take(done), take(chunk)
+            valid_k, clen, fast, ntok = take(c["valid"]), take(c["clen"]), take(c["fast"]), take(c["ntok"])
+            cache = jax.tree_util.tree_map(lambda a: jnp.take_along_axis(
+                a, parent[None, :, :, None, None, None], axis=2), c["cache"])
+        else:
+            if spec.temperature == 0.0:
+                choice = jnp.argmax(masked, axis=-1).astype(jnp.int32)
+            else:
+                key, sub = jax.random.split(key)
+                choice = jax.random.categorical(sub, masked / spec.temperature, axis=-1).astype(jnp.int32)
+            step_lp = jnp.take_along_axis(logp, choice[..., None], axis=-1)[..., 0]
+            score = c["score"] + jnp.where(done, 0.0, step_lp)
+            valid_k, clen, fast, ntok, cache = c["valid"], c["clen"], c["fast"], c["ntok"], c["cache"]
+        active = ~done
+        is_term = choice == n_fast
+        here = k_grid == chunk[..., None]  # (b, N, K): the current chunk
+        step = dec.step.reshape(b, N)
+        put = (active & ~is_term)[..., None, None] & here[..., None] & (j_grid == step[..., None, None])
+        fast = jnp.where(put, choice[..., None, None], fast)
+        ending = active & is_term
+        ok = chunk_valid(tables, dec).reshape(b, N)
+        valid_k = jnp.where(ending[..., None] & here, ok[..., None], valid_k)
+        clen = jnp.where(ending[..., None] & here, step[..., None], clen)
+        adv = _flat(active & ~is_term)
+        if tables is None:
+            dec = cj.DecodeState(dec.step + adv.astype(jnp.int32), dec.used, dec.auto)
+        else:
+            dec = cj.advance(tables, dec, _flat(choice), adv)
+        tok = to_model_ids(choice, support, terminators[chunk])  # the terminator of the chunk that ends
+        last_chunk = chunk == K - 1
+        done = done | (ending & last_chunk)
+        nxt = ending & ~last_chunk
+        chunk = chunk + nxt.astype(jnp.int32)
+        dec = cj.reset_rows(dec, _flat(nxt))
+        ntok = ntok + active.astype(jnp.int32)
+        t = c["t"]
+
+        def run_step(args):
+            cache_in, _ = args
+            lg, cache_out = decode_step(params, cfg, prefix, cache_in, tok, t)
+            return cache_out, support_logits(lg, support, terminators[chunk])
+
+        skip = jnp.all(done) & (t + 1 >= min_steps)  # nothing left to feed (profiling may ask for more steps)
+        cache, sup = jax.lax.cond(skip, lambda a: a, run_step, (cache, c["sup"]))
+        return dict(t=t + 1, sup=sup, cache=cache, dec=dec, chunk=chunk, done=done, valid=valid_k, clen=clen,
+                    fast=fast, score=score, ntok=ntok, key=key)
+
+    c = jax.lax.while_loop(cond, body, carry)
+    all_valid = jnp.all(c["valid"], axis=-1)
+    best = jnp.argmax(jnp.where(all_valid, c["score"], -jnp.inf), axis=-1)
+    best = jnp.where(all_valid.any(axis=-1), best, jnp.argmax(c["score"], axis=-1)).astype(jnp.int32)
+    return DecodeOutput(c["fast"], c["clen"], c["valid"], c["ntok"], c["score"], best, c["t"])
+
+
+@lru_cache(maxsize=64)
+def compiled_decoder(cfg: ModelConfig, spec: DecodeSpec):
+    """The jitted decoder for (cfg, spec), built once per process (jax also caches per input shapes)."""
+    return jax.jit(partial(_decode, cfg=cfg, spec=spec))
+
+
+@lru_cache(maxsize=16)
+def compiled_prefill(cfg: ModelConfig):
+    """The jitted prefill alone (for timing it)."""
+    return jax.jit(partial(prefill, cfg=cfg))
+
+
+def decode(params, cfg: ModelConfig, spec: DecodeSpec, *, tables, support, terminators, tokens, ar_mask, valid,
+           state=None, key=None, min_steps: int = 0, max_steps: int | None = None) -> DecodeOutput:
+    """Decode ``spec.n_chunks`` chunks per trajectory from a batch of prompts (b, P); see the module docstring.
+
+    ``tables``: a ``DeviceTables`` (``masks.device_tables``) or None for
+    mode ``none``; ``support`` (n_fast,) model ids of the FAST ids;
+    ``terminators`` (n_chunks,) model ids ending each chunk. ``min_steps``
+    runs at least that many loop iterations even when every trajectory is
+    done (latency profiling); ``max_steps`` caps them (default: the most
+    tokens a decode can take).
+    """
+    if (tables is None) != (spec.mode == "none"):
+        raise InputError(f"decode mode '{spec.mode}' " + ("needs tables" if tables is None else "takes no tables"))
+    if tables is not None:
+        if tables.B != spec.B:
+            raise InputError(f"the tables allow B = {tables.B} tokens but the decode spec says B = {spec.B}")
+        if tables.vocab_size != int(np.shape(support)[0]):
+            raise InputError(f"the tables cover {tables.vocab_size} FAST ids, the id map {np.shape(support)[0]}")
+        if tables.exact != (spec.mode == "exact"):
+            raise InputError(f"the device tables are not in '{spec.mode}' mode")
+    terminators = jnp.asarray(terminators, jnp.int32).reshape(-1)
+    if terminators.shape[0] != spec.n_chunks:
+        raise InputError(f"{spec.n_chunks} chunk(s) need as many terminators, got {terminators.shape[0]}")
+    if tokens.shape[1] + spec.max_new > cfg.max_len:
+        raise InputError(
+            f"a prompt of {tokens.shape[1]} tokens plus {spec.max_new} decoded ones exceeds the model's max_len {cfg.max_len}"
+        )
+    key = jax.random.key(0) if key is None else key
+    max_steps = spec.max_new if max_steps is None else min(int(max_steps), spec.max_new)
+    fn = compiled_decoder(cfg, spec)
+    return fn(params, tables, jnp.asarray(support, jnp.int32), terminators, jnp.asarray(tokens, jnp.int32),
+              jnp.asarray(ar_mask, jnp.int32), jnp.asarray(valid, bool),
+              None if state is None else jnp.asarray(state, jnp.float32), key,
+              jnp.int32(min_steps), jnp.int32(max_steps))
