@@ -4,6 +4,11 @@ Metadata (fps, dimension names, source description) is known up front; the
 (T_i, d) float64 action arrays are produced lazily by a factory, so that
 iterating never needs the whole file in memory. Iterating twice re-reads the
 source (exact quantiles take two passes over DROID-sized logs).
+
+Readers that know more than actions (LeRobot ``observation.state`` and
+tasks, npz ``states``/``tasks``) also give :meth:`Episodes.iter_records`:
+one :class:`EpisodeRecord` per episode with the per-step states and the
+instruction, which the policy's training pipeline consumes.
 """
 
 from __future__ import annotations
@@ -14,6 +19,17 @@ from typing import Any, Callable, Iterator, Sequence
 import numpy as np
 
 from fasttok.errors import InputError
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """One episode: ``actions`` (T, d) float64, ``states`` (T, s) float64 or None (same T steps),
+    ``task`` (the instruction) or None, ``episode_id`` (the source's id) or None."""
+
+    actions: np.ndarray
+    states: np.ndarray | None = None
+    task: str | None = None
+    episode_id: int | None = None
 
 
 @dataclass
@@ -28,6 +44,12 @@ class Episodes:
     episodes the factory yields, in order, for splitting. ``metadata``:
     reader-specific facts (topic ranking, splits at gaps, tasks ...).
     ``warnings``: lines the CLI prints on stderr.
+
+    Typed extras (None when the source has none): ``tasks`` (instruction per
+    episode, in iteration order), ``state_dim_names`` (one per state
+    dimension), ``episode_ids`` (source id per episode, in iteration order),
+    ``record_factory`` (a fresh iterator of :class:`EpisodeRecord`, one per
+    episode of ``iter_factory``, same order).
     """
 
     source: str
@@ -42,6 +64,10 @@ class Episodes:
     warnings: list[str] = field(default_factory=list)
     selected: Sequence[int] | None = None
     """when set, only the episodes at these positions (0-based, in iteration order) are yielded."""
+    tasks: tuple[str, ...] | None = None
+    state_dim_names: tuple[str, ...] | None = None
+    episode_ids: tuple[int, ...] | None = None
+    record_factory: Callable[[], Iterator[EpisodeRecord]] | None = None
 
     @property
     def action_dim(self) -> int:
@@ -56,6 +82,32 @@ class Episodes:
             if i in wanted:
                 yield ep
 
+    @property
+    def state_dim(self) -> int | None:
+        """Number of state dimensions (None without states)."""
+        return None if self.state_dim_names is None else len(self.state_dim_names)
+
+    def iter_records(self) -> Iterator[EpisodeRecord]:
+        """One :class:`EpisodeRecord` per episode (respecting ``selected``).
+
+        Sources without a ``record_factory`` give records of the actions with
+        ``states=None`` and the task/id from ``tasks``/``episode_ids``.
+        """
+        if self.record_factory is not None:
+            records: Iterator[EpisodeRecord] = self.record_factory()
+            if self.selected is None:
+                yield from records
+                return
+            wanted = set(int(i) for i in self.selected)
+            for i, rec in enumerate(records):
+                if i in wanted:
+                    yield rec
+            return
+        for i, a in enumerate(self):
+            task = None if self.tasks is None else self.tasks[i]
+            eid = None if self.episode_ids is None else self.episode_ids[i]
+            yield EpisodeRecord(actions=a, states=None, task=task, episode_id=eid)
+
     def with_fps(self, fps: float, source: str = "--fps") -> "Episodes":
         """A copy whose rate is overridden (e.g. by --fps)."""
         if fps <= 0:
@@ -65,11 +117,16 @@ class Episodes:
     def subset(self, positions: Sequence[int], label: str) -> "Episodes":
         """A view yielding only the episodes at ``positions`` (0-based)."""
         positions = [int(p) for p in positions]
+        rel = sorted(positions)
+        tasks = None if self.tasks is None else tuple(self.tasks[p] for p in rel)
+        ids = None if self.episode_ids is None else tuple(self.episode_ids[p] for p in rel)
         if self.selected is not None:
             positions = [int(self.selected[p]) for p in positions]
         return replace(
             self,
             selected=sorted(int(p) for p in positions),
+            tasks=tasks,
+            episode_ids=ids,
             n_episodes=len(positions),
             n_steps=None,
             metadata={**self.metadata, "subset": label},
@@ -107,6 +164,7 @@ class Episodes:
             "dim_names": self.dim_names,
             "n_episodes": self.n_episodes,
             "n_steps": self.n_steps,
+            "state_dim": self.state_dim,
         }
 
 
@@ -118,8 +176,10 @@ def from_arrays(
     fps_source: str = "given",
     dim_names: list[str] | None = None,
     format: str = "arrays",
+    states: Sequence[np.ndarray] | None = None,
+    tasks: Sequence[str] | None = None,
 ) -> Episodes:
-    """Episodes from in-memory (T_i, d) arrays (all of one d)."""
+    """Episodes from in-memory (T_i, d) arrays (all of one d), optionally with (T_i, s) states and one task each."""
     eps = [np.asarray(a, dtype=np.float64) for a in arrays]
     for a in eps:
         if a.ndim != 2:
@@ -129,6 +189,21 @@ def from_arrays(
         raise InputError(f"episodes have varying action dimension {sorted(dims)}")
     d = dims.pop() if dims else 0
     names = dim_names or [f"a{i}" for i in range(d)]
+    sts = None if states is None else [np.asarray(s, dtype=np.float64) for s in states]
+    if sts is not None:
+        if len(sts) != len(eps) or any(s.ndim != 2 or len(s) != len(a) for s, a in zip(sts, eps)):
+            raise InputError("states must be one (T_i, s) array per episode, with the actions' T_i")
+        if len({s.shape[1] for s in sts}) > 1:
+            raise InputError("states have varying dimension")
+    if tasks is not None and len(tasks) != len(eps):
+        raise InputError(f"{len(tasks)} task(s) for {len(eps)} episode(s)")
+    task_t = None if tasks is None else tuple(str(t) for t in tasks)
+
+    def records() -> Iterator[EpisodeRecord]:
+        for i, a in enumerate(eps):
+            yield EpisodeRecord(a, None if sts is None else sts[i], None if task_t is None else task_t[i], i)
+
+    s_dim = sts[0].shape[1] if sts else 0
     return Episodes(
         source=source,
         fps=fps,
@@ -138,4 +213,8 @@ def from_arrays(
         n_episodes=len(eps),
         n_steps=int(sum(len(a) for a in eps)),
         format=format,
+        tasks=task_t,
+        state_dim_names=None if sts is None else tuple(f"s{i}" for i in range(s_dim)),
+        episode_ids=tuple(range(len(eps))),
+        record_factory=records,
     )

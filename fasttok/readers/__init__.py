@@ -27,6 +27,9 @@ class ReadOptions:
     (``points[0].velocities``) for logs. ``fps``: override of the control rate
     (Hz). ``strict``: refuse NaN/inf instead of counting and dropping.
     ``gap_factor``: split episodes at time gaps above this × the median period.
+    ``state_key``: the per-step state feature/array (LeRobot default
+    ``observation.state`` when the dataset has it, npz default ``states``);
+    read by :meth:`Episodes.iter_records`, never part of the actions.
     """
 
     keys: tuple[str, ...] = ("action",)
@@ -36,6 +39,7 @@ class ReadOptions:
     fps: float | None = None
     strict: bool = False
     gap_factor: float = 5.0
+    state_key: str | None = None
 
 
 @dataclass(frozen=True)

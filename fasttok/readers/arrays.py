@@ -17,7 +17,10 @@ Layouts
     are metadata, not episodes: a string ``tasks`` (or ``task``) array with
     one entry per episode (or a single one for all) becomes
     ``metadata["tasks"]`` (episode id -> text); the names of all such arrays
-    are listed in ``metadata["npz_extra_arrays"]``.
+    are listed in ``metadata["npz_extra_arrays"]``. States: with the
+    ``actions`` layouts, ``ReadOptions.state_key`` (default ``states``, when
+    present) names a (ΣT, s) array of per-step states, yielded by
+    :meth:`Episodes.iter_records` with the actions.
 
     The ``actions`` array is decompressed once and cached in the episodes'
     factory when it takes at most :data:`NPZ_CACHE_BYTES` (256 MiB) as
@@ -51,7 +54,7 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
-from fasttok.episodes import Episodes
+from fasttok.episodes import EpisodeRecord, Episodes
 from fasttok.errors import SourceError
 from fasttok.readers import ReaderSpec, ReadOptions, register
 
@@ -261,6 +264,32 @@ def _npz_tasks(path: Path, headers: dict, labels: list) -> tuple[dict | None, li
     return None, []
 
 
+def _npz_states(path: Path, headers: dict, options: ReadOptions, actions_key: str | None, total: int):
+    """(state key, state dim names, cached loader) of the per-step states array, or (None, None, None)."""
+    key = options.state_key
+    if key is not None and key not in headers:
+        raise SourceError(f"{path}: --state-key {key} not found",
+                          hint=f"arrays in the file: {', '.join(sorted(headers, key=natural_key))}")
+    if key is None:
+        key = "states" if "states" in headers and actions_key is not None else None
+    if key is None:
+        return None, None, None
+    if actions_key is None:
+        raise SourceError(f"{path}: states need the actions + episode_ends layout", hint="store actions, states and episode_ends")
+    shape, dtype = headers[key]
+    if len(shape) == 1:
+        shape = (shape[0], 1)
+    if len(shape) != 2 or shape[0] != total or not _is_numeric(dtype):
+        raise SourceError(f"{path}: '{key}' has shape {headers[key][0]}, expected ({total}, s) numbers (one row per action step)",
+                          hint="store one state row per step, aligned with actions")
+    load = _cached_loader(path, key, shape)
+
+    def loader() -> np.ndarray:
+        return load().reshape(shape)
+
+    return key, tuple(f"{key}[{i}]" for i in range(shape[1])), loader
+
+
 def _open_npz(path: Path, options: ReadOptions) -> Episodes:
     headers = _npz_headers(path)
     keys = tuple(options.keys) if options.keys else DEFAULT_KEYS
@@ -347,6 +376,7 @@ def _open_npz(path: Path, options: ReadOptions) -> Episodes:
                     yield a if idx is None else a[:, idx]
 
     _refuse_empty(path, lengths)
+    state_key, state_names, state_loader = _npz_states(path, headers, options, actions_key, int(sum(lengths)))
     fps = _npz_fps(path, headers)
     names = _npz_names(path, headers, d) or [f"a{i}" for i in range(d)]
     idx, names = select_dims(options.dims, d, names, str(path))
@@ -360,6 +390,21 @@ def _open_npz(path: Path, options: ReadOptions) -> Episodes:
     tasks, task_warnings = _npz_tasks(path, headers, list(labels))
     if tasks is not None:
         metadata["tasks"] = tasks
+    task_tuple = None if tasks is None else tuple(tasks[label] for label in labels)
+    bounds = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+
+    def records() -> Iterator[EpisodeRecord]:
+        st = state_loader() if state_loader is not None else None
+        for n, a in enumerate(factory()):
+            yield EpisodeRecord(
+                actions=a,
+                states=None if st is None else st[bounds[n] : bounds[n + 1]],
+                task=None if task_tuple is None else task_tuple[n],
+                episode_id=labels[n] if isinstance(labels[n], int) else n,
+            )
+
+    if state_key is not None:
+        metadata["state_key"] = state_key
     ep = Episodes(
         source=str(path),
         fps=fps,
@@ -370,6 +415,10 @@ def _open_npz(path: Path, options: ReadOptions) -> Episodes:
         n_steps=int(sum(lengths)),
         format="npz",
         metadata=metadata,
+        tasks=task_tuple,
+        state_dim_names=state_names,
+        episode_ids=tuple(labels[n] if isinstance(labels[n], int) else n for n in range(len(labels))),
+        record_factory=records,
     )
     ep.warnings.extend(task_warnings)
     return _finish(ep, counts)

@@ -24,6 +24,15 @@ v2.1 / v2.0
     (v2.1; aggregated here: min, max, count-weighted mean, pooled std, no
     quantiles).
 
+States and tasks
+    ``ReadOptions.state_key`` (default ``observation.state`` when the
+    dataset declares it as a float feature) is the per-step state;
+    :meth:`Episodes.iter_records` yields it with the actions. An episode's
+    task is its ``tasks`` entry in the episodes meta; where the meta lacks
+    it, the ``task_index`` column mapped through ``meta/tasks.parquet``
+    (v3.0) or ``meta/tasks.jsonl`` (v2.x). ``Episodes.tasks``,
+    ``Episodes.state_dim_names`` and ``Episodes.episode_ids`` are set.
+
 Episode boundaries are the contiguous runs of the ``episode_index`` column;
 episodes are yielded in the order of the files (episode order).
 
@@ -49,7 +58,7 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
-from fasttok.episodes import Episodes
+from fasttok.episodes import EpisodeRecord, Episodes
 from fasttok.errors import SourceError
 from fasttok.readers import ReaderSpec, ReadOptions, register
 from fasttok.readers.arrays import _check_finite, _finish, iter_parquet_runs, natural_key, select_dims
@@ -182,6 +191,36 @@ def _v2_layout(root: Path, info: dict[str, Any]) -> tuple[list[Path], dict[int, 
     return files, lengths, tasks
 
 
+def _task_table(root: Path, version: str) -> dict[int, str]:
+    """{task_index: text} from meta/tasks.parquet (v3.0) or meta/tasks.jsonl (v2.x); {} when absent."""
+    out: dict[int, str] = {}
+    pq_path, jl_path = root / "meta" / "tasks.parquet", root / "meta" / "tasks.jsonl"
+    if version.startswith("v3") and pq_path.is_file():
+        import pyarrow.parquet as pq
+
+        table = pq.read_table(pq_path)
+        names = table.schema.names
+        if "task_index" in names and "task" in names:
+            for r in table.select(["task_index", "task"]).to_pylist():
+                out[int(r["task_index"])] = str(r["task"])
+    elif jl_path.is_file():
+        for r in _read_jsonl(jl_path):
+            if "task_index" in r and "task" in r:
+                out[int(r["task_index"])] = str(r["task"])
+    return out
+
+
+def _first_task_indices(files: Sequence[Path]) -> dict[int, list[int]]:
+    """{episode_index: its distinct task_index values, in order} from the data files (two int columns read)."""
+    out: dict[int, list[int]] = {}
+    for label, a in iter_parquet_runs(files, ["task_index"], split_column="episode_index", file_is_episode=False):
+        got = out.setdefault(int(label), [])
+        for t in dict.fromkeys(int(x) for x in a[:, 0]):
+            if t not in got:
+                got.append(t)
+    return out
+
+
 def _aggregate_episode_stats(rows: list[dict[str, Any]], key: str) -> dict[str, Any] | None:
     """min/max/mean/std/count of one feature from v2.1 ``episodes_stats.jsonl`` rows (no quantiles)."""
     per = [r.get("stats", {}).get(key) for r in rows]
@@ -281,9 +320,22 @@ def open_lerobot(path: Path, options: ReadOptions) -> Episodes:
     d_declared = int(sum(widths))
     idx, sel_names = select_dims(options.dims, d_declared, names, f"--key {','.join(keys)}")
 
+    state_key = options.state_key
+    if state_key is not None and state_key not in floats:
+        raise SourceError(
+            f"{root}: --state-key {state_key} is not a float feature of this dataset",
+            hint=f"float features: {', '.join(floats) or '(none)'}",
+        )
+    if state_key is None and "observation.state" in floats and "observation.state" not in keys:
+        state_key = "observation.state"
+    if state_key in keys:
+        raise SourceError(f"{root}: --state-key {state_key} is also an action --key", hint="choose different features")
+    state_w = _feature_dim(features[state_key]) if state_key else 0
+    state_names = tuple(feature_names(state_key, features[state_key], state_w)) if state_key else None
+
     # columns present?
     schema_names = pq.read_schema(files[0]).names
-    absent = [k for k in (*keys, "episode_index") if k not in schema_names]
+    absent = [k for k in (*keys, "episode_index", *((state_key,) if state_key else ())) if k not in schema_names]
     if absent:
         raise SourceError(
             f"{files[0]} lacks column(s) {absent} declared in meta/info.json",
@@ -328,12 +380,38 @@ def open_lerobot(path: Path, options: ReadOptions) -> Episodes:
         for label, a in raw_runs():
             yield a if idx is None else a[:, idx]
 
+    # tasks: the episodes meta first, else task_index -> tasks table
+    table = _task_table(root, version)
+    episode_tasks = {e: tasks[e] for e in episode_ids if tasks.get(e)}
+    if len(episode_tasks) < len(set(episode_ids)) and table and "task_index" in schema_names:
+        for e, t_idx in _first_task_indices(files).items():
+            if e not in episode_tasks and any(t in table for t in t_idx):
+                episode_tasks[e] = "; ".join(table[t] for t in t_idx if t in table)
+    task_tuple = tuple(episode_tasks.get(e, "") for e in episode_ids) if episode_tasks else None
+
+    def records() -> Iterator[EpisodeRecord]:
+        cols = (*keys, state_key) if state_key else keys
+        for n, (label, a) in enumerate(iter_parquet_runs(files, cols, split_column="episode_index", file_is_episode=False)):
+            if a.shape[1] != d_declared + state_w:
+                raise SourceError(
+                    f"{where}: episode {label} has {a.shape[1]} values per row, meta/info.json declares "
+                    f"{d_declared + state_w} for {','.join(cols)}",
+                    hint="the dataset has varying dimension; fix its data or its info.json",
+                )
+            act = a[:, :d_declared]
+            yield EpisodeRecord(
+                actions=act if idx is None else act[:, idx],
+                states=a[:, d_declared:] if state_key else None,
+                task=None if task_tuple is None else task_tuple[n],
+                episode_id=int(label),
+            )
+
     fps = info.get("fps")
     metadata: dict[str, Any] = {
         "codebase_version": version,
         "keys": list(keys),
         "episode_ids": episode_ids,
-        "tasks": {e: tasks.get(e, "") for e in episode_ids},
+        "tasks": {e: episode_tasks.get(e, "") for e in episode_ids},
         "robot_type": info.get("robot_type"),
     }
     if stats is not None:
@@ -350,7 +428,13 @@ def open_lerobot(path: Path, options: ReadOptions) -> Episodes:
         format=f"lerobot-{version}",
         metadata=metadata,
         warnings=warnings,
+        tasks=task_tuple,
+        state_dim_names=state_names,
+        episode_ids=tuple(episode_ids),
+        record_factory=records,
     )
+    if state_key:
+        metadata["state_key"] = state_key
     return _finish(ep, counts)
 
 
