@@ -11,7 +11,7 @@ import pytest
 from fasttok.episodes import from_arrays
 from fasttok.errors import SourceError
 from fasttok.readers import open_source
-from tests.conftest import LEROBOT_V3
+from conftest import LEROBOT_V3
 
 
 def test_lerobot_records_hold_states_and_tasks():

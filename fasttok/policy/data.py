@@ -1,0 +1,300 @@
+"""Episodes → training windows → normalized → tokenized prompts (numpy only).
+
+Every step reuses the library: windows from :func:`fasttok.chunks.normalized_windows`
+(never across episode boundaries or NaN rows), normalization with
+:class:`fasttok.normalize.NormStats` (actions: the tokenizer's stats, else
+exact quantiles of the training actions as for FAST+; states: exact
+quantiles of the training states), tokens from
+:meth:`fasttok.tokenizer.FastTokenizer.encode`, prompts from
+:mod:`fasttok.policy.prompt`.
+
+Windows are H = 2m steps (``realfast``: the tokenizer is applied to the two
+m-step halves) or H steps (``fast``); the state is the observation at the
+window's first step (the step whose action is A[0]).
+
+Prefix perturbation (``realfast``, on by default): at deployment the prefix
+is the policy's own earlier output, so a model trained only on clean
+prefixes compounds its errors. With probability ``prob`` an example's
+prefix chunk A[0:m] gets low-frequency noise before it is tokenized: random
+values on the lowest ``n_freqs`` orthonormal DCT-II coefficients (per
+dimension), scaled so that the noise has a per-step standard deviation of
+``std`` in normalized units ([-1, 1]), transformed back, added, clipped to
+[-1, 1]. The target chunk A[m:2m] stays clean, and the loss on a perturbed
+prefix's action tokens is switched off (the model must not learn to emit
+noise when it decodes the prefix chunk itself at an episode's start); its
+``Action:`` header keeps its loss. Noise is drawn per step from
+``(seed, step)``, so a resumed run sees the same batches.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Sequence
+
+import numpy as np
+
+from fasttok.chunks import normalized_windows
+from fasttok.episodes import Episodes
+from fasttok.errors import InputError, SourceError
+from fasttok.normalize import NormStats, compute_norm_stats
+from fasttok.policy.prompt import PromptSpec, Sequences, training_batch
+from fasttok.policy.vocab import Vocabulary
+
+
+@dataclass(frozen=True)
+class PrefixNoise:
+    """Low-frequency prefix perturbation (see the module docstring); ``mode="none"`` turns it off."""
+
+    mode: Literal["dct", "none"] = "dct"
+    prob: float = 0.5
+    std: float = 0.1
+    n_freqs: int = 2
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("dct", "none"):
+            raise InputError(f"unknown prefix noise mode {self.mode!r}", hint="use dct or none")
+        if not (0.0 <= self.prob <= 1.0) or self.std < 0 or self.n_freqs < 1:
+            raise InputError(f"bad prefix noise: prob={self.prob}, std={self.std}, n_freqs={self.n_freqs}")
+
+    @property
+    def active(self) -> bool:
+        return self.mode != "none" and self.prob > 0 and self.std > 0
+
+
+@dataclass(frozen=True)
+class Batch:
+    """One training batch: the padded prompts plus ``states`` float32 (n, S) (None without states)."""
+
+    seqs: Sequences
+    states: np.ndarray | None
+    n_perturbed: int = 0
+
+
+@dataclass
+class TrainingData:
+    """Tokenized training windows held in memory.
+
+    ``windows`` (N, H, d) normalized actions; ``states`` (N, S) float32
+    normalized (or None); ``window_task`` (N,) indices into ``task_texts``;
+    ``chunk_ids[i]`` the clean FAST ids of window i's chunk(s).
+    """
+
+    vocab: Vocabulary
+    spec: PromptSpec
+    tokenizer: object
+    windows: np.ndarray
+    states: np.ndarray | None
+    window_task: np.ndarray
+    task_texts: tuple[str | None, ...]
+    chunk_ids: list[tuple[list[int], ...]]
+    action_stats: NormStats
+    state_stats: NormStats | None
+    horizon_steps: int
+    noise: PrefixNoise = field(default_factory=PrefixNoise)
+    fps: float | None = None
+    n_episodes: int = 0
+    action_norm_source: str = "tokenizer"
+    report: dict = field(default_factory=dict)
+
+    @property
+    def n_windows(self) -> int:
+        return len(self.windows)
+
+    @property
+    def action_dim(self) -> int:
+        return int(self.windows.shape[2])
+
+    @property
+    def state_dim(self) -> int:
+        return 0 if self.states is None else int(self.states.shape[1])
+
+    def chunk_token_lengths(self) -> np.ndarray:
+        """(N · n_chunks,) token count of every clean chunk."""
+        return np.array([len(c) for ids in self.chunk_ids for c in ids], dtype=np.int64)
+
+    def batch(self, indices: Sequence[int], rng: np.random.Generator | None = None, length: int | None = None) -> Batch:
+        """The prompts of windows ``indices``; ``rng`` draws the prefix perturbation (None: clean)."""
+        idx = np.asarray(indices, dtype=np.int64)
+        chunks = [list(self.chunk_ids[i]) for i in idx]
+        perturbed = np.zeros(len(idx), dtype=bool)
+        if rng is not None and self.noise.active and self.spec.template == "realfast":
+            perturbed = rng.random(len(idx)) < self.noise.prob
+            if perturbed.any():
+                noisy = self._noisy_prefix_ids(idx[perturbed], rng)
+                for j, ids in zip(np.flatnonzero(perturbed), noisy):
+                    if ids is None:  # longer than B: keep the clean prefix
+                        perturbed[j] = False
+                    else:
+                        chunks[j][0] = ids
+        tasks = [self.task_texts[t] for t in self.window_task[idx]]
+        states = None if self.states is None else self.states[idx]
+        seqs = training_batch(self.vocab, self.spec, tasks, states, chunks, length=length)
+        if perturbed.any():
+            in_prefix = _prefix_chunk_positions(seqs, self.vocab)
+            seqs.loss_mask[perturbed] &= ~in_prefix[perturbed]
+        return Batch(seqs, states, int(perturbed.sum()))
+
+    def sample(self, step: int, batch_size: int, seed: int = 0) -> Batch:
+        """The batch of training step ``step``: windows drawn with replacement from ``(seed, step)`` (deterministic)."""
+        rng = np.random.default_rng([int(seed), int(step)])
+        return self.batch(rng.integers(0, self.n_windows, size=batch_size), rng)
+
+    def _noisy_prefix_ids(self, idx: np.ndarray, rng: np.random.Generator) -> list[list[int] | None]:
+        import scipy.fft
+
+        m, d = self.horizon_steps, self.action_dim
+        k = min(self.noise.n_freqs, m)
+        coef = np.zeros((len(idx), m, d))
+        coef[:, :k, :] = rng.normal(0.0, self.noise.std * np.sqrt(m / k), size=(len(idx), k, d))
+        noise = scipy.fft.idct(coef, axis=1, norm="ortho")
+        prefix = np.clip(self.windows[idx, :m, :] + noise, -1.0, 1.0)
+        ids = self.tokenizer.encode(prefix)
+        return [s if len(s) <= self.spec.max_chunk_tokens else None for s in ids]
+
+
+def _prefix_chunk_positions(seqs: Sequences, vocab: Vocabulary) -> np.ndarray:
+    """(n, T) bool: the action tokens strictly between ``Action:`` and ``Next Action:``."""
+    tok = seqs.tokens
+    after_action = np.cumsum(tok == vocab.action_id, axis=1) > 0
+    before_next = np.cumsum(tok == vocab.next_action_id, axis=1) == 0
+    is_act = (tok >= vocab.action_base) & (tok < vocab.action_base + vocab.n_fast)
+    return after_action & before_next & is_act
+
+
+def _runs(finite: np.ndarray) -> list[tuple[int, int]]:
+    """[start, end) runs of True in a (T,) bool array."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], finite.astype(np.int8), [0]])))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
+
+
+def check_source(episodes: Episodes, *, allow_no_state: bool = False, allow_no_task: bool = False) -> None:
+    """Refuse a source without per-step states or task instructions unless explicitly allowed."""
+    if episodes.state_dim_names is None and not allow_no_state:
+        raise SourceError(
+            f"{episodes.source} has no per-step states (LeRobot observation.state, npz 'states')",
+            hint="name the state feature with --state-key, or pass --no-state to train a state-free policy",
+        )
+    if (episodes.tasks is None or not any(episodes.tasks)) and not allow_no_task:
+        raise SourceError(
+            f"{episodes.source} has no task instructions (LeRobot task_index/meta tasks, npz 'tasks')",
+            hint="add one task string per episode, or pass --no-task to train an instruction-free policy",
+        )
+
+
+def build_training_data(
+    episodes: Episodes,
+    tokenizer,
+    template: str,
+    horizon_steps: int,
+    *,
+    state_format: str = "slots",
+    n_state_slots: int = 1,
+    use_states: bool = True,
+    use_tasks: bool = True,
+    vocab: Vocabulary | None = None,
+    action_stats: NormStats | None = None,
+    state_stats: NormStats | None = None,
+    noise: PrefixNoise | None = None,
+    max_task_tokens: int | None = None,
+) -> TrainingData:
+    """Read, window, normalize and tokenize ``episodes`` for ``template`` with m (or H) = ``horizon_steps``.
+
+    ``max_task_tokens``: default the longest training instruction (≤ 16 words).
+    ``vocab``/``action_stats``/``state_stats`` given (fine-tuning with
+    ``--init``): the vocabulary is grown with unseen instruction words and
+    the given statistics are reused; otherwise they are built from the data.
+    """
+    m = int(horizon_steps)
+    if m < 1:
+        raise InputError(f"the horizon must be at least 1 step, got {m}")
+    window = 2 * m if template == "realfast" else m
+    has_states = use_states and episodes.state_dim_names is not None
+    records = list(episodes.iter_records())
+    if not records:
+        raise SourceError(f"{episodes.source} holds no episodes")
+
+    if action_stats is None:
+        action_stats = getattr(tokenizer, "norm_stats", None)
+        norm_source = "tokenizer" if action_stats is not None else "training actions (exact quantiles)"
+        if action_stats is None:
+            action_stats = compute_norm_stats([r.actions for r in records], names=list(episodes.dim_names), source=episodes.source)
+    else:
+        norm_source = "--init run"
+    if action_stats.dim != records[0].actions.shape[1]:
+        raise InputError(f"the action statistics have {action_stats.dim} dimension(s), the source {records[0].actions.shape[1]}",
+                         hint="select matching dimensions with --dims")
+    if has_states and state_stats is None:
+        state_stats = compute_norm_stats([r.states for r in records], names=list(episodes.state_dim_names or ()),
+                                         source=episodes.source)
+    if not has_states:
+        state_stats = None
+
+    task_texts: list[str | None] = []
+    task_index: dict[str | None, int] = {}
+    wins, sts, wtask = [], [], []
+    clipped = dropped_rows = 0
+    for rec in records:
+        text = (rec.task or None) if use_tasks else None
+        t_id = task_index.setdefault(text, len(task_index))
+        if t_id == len(task_texts):
+            task_texts.append(text)
+        a = rec.actions
+        finite = np.isfinite(a).all(axis=1)
+        s_norm = None
+        if has_states:
+            finite &= np.isfinite(rec.states).all(axis=1)
+        dropped_rows += int((~finite).sum())
+        for s0, e0 in _runs(finite):
+            w, c, _ = normalized_windows(a[s0:e0], window, 1, action_stats.normalize)
+            clipped += c
+            if not len(w):
+                continue
+            wins.append(np.asarray(w, dtype=np.float64))
+            wtask.append(np.full(len(w), t_id, dtype=np.int64))
+            if has_states:
+                s_norm, _ = state_stats.normalize(rec.states[s0:e0])
+                sts.append(s_norm[: len(w)].astype(np.float32))
+    if not wins:
+        raise SourceError(f"{episodes.source}: no episode has {window} finite steps (the training window)",
+                          hint="use a shorter --horizon")
+    windows = np.concatenate(wins)
+    states = np.concatenate(sts) if has_states else None
+
+    halves = [windows[:, :m], windows[:, m:]] if template == "realfast" else [windows]
+    encoded = [tokenizer.encode(np.ascontiguousarray(h)) for h in halves]
+    clamped = int(getattr(tokenizer.last_encode_report, "clamped", 0))
+    chunk_ids = [tuple(parts) for parts in zip(*encoded)]
+    max_chunk = max(len(c) for ids in chunk_ids for c in ids)
+
+    tasks_for_vocab = [t for t in task_texts if t]
+    if max_task_tokens is None:  # the longest training instruction, at most 16 words (longer ones are cut)
+        from fasttok.policy.vocab import instruction_words
+
+        max_task_tokens = min(16, max([len(instruction_words(t)) for t in tasks_for_vocab] or [1]))
+    if vocab is None:
+        vocab = Vocabulary.build(tasks_for_vocab, n_fast=tokenizer.vocab_size, n_state_slots=n_state_slots)
+    else:
+        if vocab.n_fast != tokenizer.vocab_size:
+            raise InputError(f"the vocabulary's action block has {vocab.n_fast} ids, the tokenizer {tokenizer.vocab_size}")
+        vocab = vocab.grown(tasks_for_vocab)
+    spec = PromptSpec(
+        template=template,  # type: ignore[arg-type]
+        state_format=state_format,  # type: ignore[arg-type]
+        state_dim=0 if states is None else int(states.shape[1]),
+        max_task_tokens=max_task_tokens,
+        max_chunk_tokens=int(max_chunk),
+    )
+    report = {
+        "n_windows": int(len(windows)),
+        "normalization_clipped": int(clipped),
+        "clamped_coefficients": clamped,
+        "nonfinite_rows_dropped": dropped_rows,
+        "max_chunk_tokens": int(max_chunk),
+    }
+    return TrainingData(
+        vocab=vocab, spec=spec, tokenizer=tokenizer, windows=windows, states=states,
+        window_task=np.concatenate(wtask), task_texts=tuple(task_texts), chunk_ids=chunk_ids,
+        action_stats=action_stats, state_stats=state_stats, horizon_steps=m,
+        noise=noise or PrefixNoise(), fps=episodes.fps, n_episodes=len(records),
+        action_norm_source=norm_source, report=report,
+    )
