@@ -132,3 +132,136 @@ def model_config(name: str, **overrides: Any) -> ModelConfig:
     if bad:
         raise InputError(f"unknown model config field(s) {', '.join(bad)}", hint=f"fields: {', '.join(sorted(known))}")
     return replace(base, **overrides)
+
+
+# ---------------------------------------------------------------------- training (i9-train)
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything ``fasttok finetune`` decides, as plain data (saved in ``policy.json`` and every checkpoint).
+
+    Source: ``data`` (any reader source), ``keys``/``dims``/``state_key``/``fps``
+    (as the other commands' source options); ``allow_no_state``/``allow_no_task``
+    admit a source without states or instructions. Prompt: ``template``
+    (``realfast``/``fast``), ``horizon`` (m for realfast, H for fast, in the
+    horizon grammar: ``8steps``, ``0.1s``), ``state_format`` (``slots`` or
+    ``bins``), ``n_state_slots``. Model: ``model`` (a :data:`MODEL_CONFIGS`
+    name), ``bf16`` (bfloat16 compute, float32 parameters). Optimizer:
+    ``steps`` (None: the preset's), ``batch_size`` (global, split over the
+    devices), ``lr`` (None: ``preset lr``, or ``finetune_lr`` with ``init``),
+    ``weight_decay``, ``warmup_frac`` (linear warmup share of the steps, then
+    cosine), ``clip_norm``, ``ema`` (decay, warmed up as min(ema, (1+t)/(10+t))).
+    Prefix perturbation (realfast): ``noise_mode`` (``dct``/``none``),
+    ``noise_prob``, ``noise_std`` (per step, normalized units), ``noise_freqs``.
+    Run: ``out`` (RUN dir), ``init`` (a RUN to fine-tune from), ``resume``,
+    ``tables`` (build-dp tables to copy; None: built at the end covering
+    ``coverage`` of the training chunks), ``log_every``/``checkpoint_every``
+    (steps), ``seed``, ``name`` (the preset).
+    """
+
+    data: str = ""
+    out: str = ""
+    tokenizer: str = "fast-plus"
+    template: str = "realfast"
+    horizon: str = "8steps"
+    keys: tuple[str, ...] = ("action",)
+    dims: tuple[int, ...] | None = None
+    state_key: str | None = None
+    fps: float | None = None
+    allow_no_state: bool = False
+    allow_no_task: bool = False
+    state_format: str = "slots"
+    n_state_slots: int = 2
+    model: str = "small"
+    bf16: bool = False
+    steps: int | None = None
+    batch_size: int = 64
+    lr: float | None = None
+    base_lr: float = 1e-3
+    finetune_lr: float = 3e-4
+    weight_decay: float = 0.01
+    warmup_frac: float = 0.1
+    clip_norm: float = 1.0
+    ema: float = 0.999
+    default_steps: int = 2000
+    noise_mode: str = "dct"
+    noise_prob: float = 0.5
+    noise_std: float = 0.1
+    noise_freqs: int = 2
+    init: str | None = None
+    resume: bool = False
+    tables: str | None = None
+    coverage: float = 0.99
+    log_every: int = 5
+    checkpoint_every: int = 200
+    seed: int = 0
+    name: str = "custom"
+
+    def __post_init__(self) -> None:
+        if self.template not in ("realfast", "fast"):
+            raise InputError(f"unknown template '{self.template}'", hint="use realfast or fast")
+        if self.state_format not in ("slots", "bins"):
+            raise InputError(f"unknown state format '{self.state_format}'", hint="use slots or bins")
+        if self.model not in MODEL_CONFIGS:
+            raise InputError(f"unknown model config '{self.model}'", hint=f"use one of {', '.join(MODEL_CONFIGS)}")
+        if self.steps is not None and self.steps < 1:
+            raise InputError(f"--steps must be at least 1, got {self.steps}")
+        if self.batch_size < 1 or not 0.0 <= self.warmup_frac < 1.0 or not 0.0 <= self.ema < 1.0:
+            raise InputError("bad optimizer settings: batch_size ≥ 1, warmup_frac and ema in [0, 1)")
+        if not 0.0 < self.coverage <= 1.0:
+            raise InputError(f"coverage must be in (0, 1], got {self.coverage}")
+        if self.log_every < 1 or self.log_every > 5:
+            raise InputError(f"log_every must be 1…5 steps, got {self.log_every}")
+
+    @property
+    def total_steps(self) -> int:
+        return int(self.steps if self.steps is not None else self.default_steps)
+
+    @property
+    def learning_rate(self) -> float:
+        if self.lr is not None:
+            return float(self.lr)
+        return float(self.finetune_lr if self.init else self.base_lr)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["keys"] = list(self.keys)
+        d["dims"] = None if self.dims is None else list(self.dims)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Any, where: str = "train config") -> "TrainConfig":
+        if not isinstance(d, dict):
+            raise ArtifactError(f"{where} must be a JSON object")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ArtifactError(f"{where} has unknown field(s) {', '.join(unknown)}", hint="written by a newer fasttok?")
+        d = dict(d)
+        d["keys"] = tuple(d.get("keys") or ("action",))
+        if d.get("dims") is not None:
+            d["dims"] = tuple(d["dims"])
+        return cls(**d)
+
+
+# Presets: the model, and steps/batch/lr that fit the hardware it is meant for. ``small``'s default steps finish
+# ~150 Meta-World episodes (table build included) within 10 minutes on a 2-core CPU (measured; see the README).
+TRAIN_CONFIGS: dict[str, TrainConfig] = {
+    "tiny": TrainConfig(model="tiny", default_steps=60, batch_size=16, base_lr=3e-3, finetune_lr=1e-3,
+                        checkpoint_every=20, name="tiny"),
+    "small": TrainConfig(model="small", default_steps=2000, batch_size=64, base_lr=1e-3, finetune_lr=3e-4, name="small"),
+    "base": TrainConfig(model="base", default_steps=20000, batch_size=256, base_lr=5e-4, finetune_lr=1e-4,
+                        checkpoint_every=1000, name="base"),
+    "large": TrainConfig(model="large", default_steps=50000, batch_size=512, base_lr=3e-4, finetune_lr=5e-5,
+                         checkpoint_every=2000, name="large"),
+}
+
+
+def train_config(name: str, **overrides: Any) -> TrainConfig:
+    """The preset ``name`` of :data:`TRAIN_CONFIGS` with ``overrides`` (data, out, steps, …) applied."""
+    if name not in TRAIN_CONFIGS:
+        raise InputError(f"unknown config '{name}'", hint=f"use one of {', '.join(TRAIN_CONFIGS)}")
+    known = {f.name for f in fields(TrainConfig)}
+    bad = sorted(set(overrides) - known)
+    if bad:
+        raise InputError(f"unknown train config field(s) {', '.join(bad)}", hint=f"fields: {', '.join(sorted(known))}")
+    return replace(TRAIN_CONFIGS[name], **overrides)

@@ -1,0 +1,331 @@
+"""Training: ``main(TrainConfig) -> TrainResult`` and the jitted ``train_step`` (the ``policy`` extra).
+
+One code path for one CPU and many accelerators: the global batch is split
+over a 1-D ``jax.sharding.Mesh`` of all local devices (axis ``"data"``),
+parameters, optimizer state and EMA are replicated, and XLA inserts the
+gradient all-reduce. The loss is the mean over all target tokens of the
+global batch, so 1 and N devices give the same loss up to float summation
+order. Multi-host: call ``jax.distributed.initialize()`` on every host before
+``main`` (the mesh then spans ``jax.devices()``; each host must feed the
+same ``seed``: batches are a function of (seed, step)). Test on CPU with
+``XLA_FLAGS=--xla_force_host_platform_device_count=2``.
+
+Loss: next-token cross-entropy on the targets of ``loss_mask`` (action
+headers, action tokens, EOS; see :mod:`fasttok.policy.prompt`).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable, NamedTuple
+
+import numpy as np
+
+from fasttok.artifacts import ensure_replaceable, write_bytes_atomic
+from fasttok.errors import ArtifactError, InputError, MissingExtraError
+from fasttok.policy.config import ModelConfig, TrainConfig, model_config
+
+try:
+    import jax
+    import jax.numpy as jnp
+    import optax
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+except ImportError as exc:  # pragma: no cover - depends on the environment
+    raise MissingExtraError("policy", exc.name or "jax") from exc
+
+from fasttok.policy import model as model_lib
+from fasttok.policy.checkpoints import RUN_DIR, CheckpointStore, check_tokenizer, load_bundle
+from fasttok.policy.data import Batch, PrefixNoise, TrainingData, build_training_data, check_source
+from fasttok.policy.optimizer import ema_update, lr_schedule, make_optimizer
+
+
+class TrainState(NamedTuple):
+    """step int32 scalar (updates done), params, opt_state, ema (EMA of params)."""
+
+    step: Any
+    params: Any
+    opt_state: Any
+    ema: Any
+
+
+@dataclass
+class Progress:
+    """What the progress callback gets at each logged step."""
+
+    step: int
+    total: int
+    loss: float
+    tokens_per_s: float
+    eta_s: float
+    stage: str = "train"
+
+
+@dataclass
+class TrainResult:
+    out: Path
+    steps: int
+    final_loss: float
+    metrics: list[dict[str, Any]]
+    seconds: float
+    tokens_per_s: float
+    B: int
+    n_windows: int
+    n_params: int
+    resumed_from: int | None = None
+    facts: dict[str, Any] = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------- the step
+def loss_fn(params: Any, cfg: ModelConfig, batch: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
+    """Mean next-token NLL over ``loss_mask`` targets of the batch; aux: target count and accuracy."""
+    logits = model_lib.forward(params, cfg, batch["tokens"], batch["ar_mask"], batch["valid"], batch.get("state"))
+    logits = logits[:, :-1]
+    targets = batch["tokens"][:, 1:]
+    mask = batch["loss_mask"][:, 1:].astype(jnp.float32)
+    logp = jax.nn.log_softmax(logits, axis=-1)
+    nll = -jnp.take_along_axis(logp, targets[..., None], axis=-1)[..., 0]
+    n = jnp.maximum(mask.sum(), 1.0)
+    loss = (nll * mask).sum() / n
+    acc = ((jnp.argmax(logits, axis=-1) == targets) * mask).sum() / n
+    return loss, {"n_targets": mask.sum(), "accuracy": acc}
+
+
+def make_train_step(cfg: ModelConfig, optimizer: optax.GradientTransformation, ema: float) -> Callable:
+    """A jitted ``train_step(state, batch) -> (state, metrics)`` (state donated)."""
+
+    def train_step(state: TrainState, batch: dict[str, Any]):
+        (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, cfg, batch)
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        new_ema = ema_update(state.ema, params, state.step, ema)
+        metrics = {"loss": loss, "grad_norm": optax.global_norm(grads), **aux}
+        return TrainState(state.step + 1, params, opt_state, new_ema), metrics
+
+    return jax.jit(train_step, donate_argnums=0)
+
+
+def data_mesh() -> Mesh:
+    """The 1-D mesh over all devices (axis ``data``)."""
+    return Mesh(np.asarray(jax.devices()), ("data",))
+
+
+def batch_arrays(b: Batch) -> dict[str, np.ndarray]:
+    out = {"tokens": b.seqs.tokens, "ar_mask": b.seqs.ar_mask, "valid": b.seqs.valid, "loss_mask": b.seqs.loss_mask}
+    if b.states is not None:
+        out["state"] = b.states.astype(np.float32)
+    return out
+
+
+def shard_batch(arrays: dict[str, np.ndarray], mesh: Mesh) -> dict[str, Any]:
+    sharding = NamedSharding(mesh, PartitionSpec("data"))
+    return {k: jax.device_put(v, sharding) for k, v in arrays.items()}
+
+
+# ---------------------------------------------------------------------- setup
+@dataclass
+class Prepared:
+    config: TrainConfig
+    tokenizer: Any
+    episodes: Any
+    data: TrainingData
+    model_config: ModelConfig
+    params: Any
+    horizon_steps: int
+    init_facts: dict[str, Any]
+    tables: Any = None
+
+
+def _init_params_from(bundle, cfg: ModelConfig, vocab, rng) -> Any:
+    """Fresh parameters for ``cfg`` with the --init run's weights copied in (embedding rows remapped on growth)."""
+    fresh = model_lib.init_params(cfg, rng)
+    old = jax.tree_util.tree_map(np.asarray, bundle.params)
+    remap = vocab.remap_from(bundle.vocab)
+    out = jax.tree_util.tree_map(np.asarray, fresh)
+    for key, value in old.items():
+        if key == "embed":
+            rows = np.asarray(out["embed"]).copy()
+            have = remap >= 0
+            rows[have] = value[remap[have]]
+            out["embed"] = rows
+        elif key == "pos":
+            rows = np.asarray(out["pos"]).copy()
+            n = min(len(rows), len(value))
+            rows[:n] = value[:n]
+            out["pos"] = rows
+        elif key in out:
+            if jax.tree_util.tree_structure(value) != jax.tree_util.tree_structure(out[key]) or any(
+                a.shape != b.shape for a, b in zip(jax.tree_util.tree_leaves(value), jax.tree_util.tree_leaves(out[key]))
+            ):
+                raise ArtifactError(f"--init run's parameter '{key}' does not fit this model",
+                                    hint="fine-tune with the --config and state format of the --init run")
+            out[key] = value
+    return jax.tree_util.tree_map(jnp.asarray, out)
+
+
+def prepare(config: TrainConfig) -> Prepared:
+    """Open the tokenizer and source, build the training data, the model config and the initial parameters."""
+    from fasttok.horizon import horizon_steps
+    from fasttok.readers import ReadOptions, open_source
+    from fasttok.tokenizer import FastTokenizer
+
+    tok = FastTokenizer.load(config.tokenizer)
+    episodes = open_source(config.data, ReadOptions(keys=config.keys, dims=config.dims, fps=config.fps,
+                                                    state_key=config.state_key))
+    check_source(episodes, allow_no_state=config.allow_no_state, allow_no_task=config.allow_no_task)
+    m = horizon_steps(config.horizon, episodes.fps)
+    tables = None
+    if config.tables:  # checked before any training: tokenizer, m, d
+        from fasttok.policy.finish import load_given_tables
+
+        tables = load_given_tables(config.tables, tok, m, episodes.action_dim)
+    noise = PrefixNoise(config.noise_mode, config.noise_prob, config.noise_std, config.noise_freqs)  # type: ignore[arg-type]
+    bundle = load_bundle(config.init, tokenizer_sha256=tok.sha256) if config.init else None
+    slots = config.n_state_slots if config.state_format == "slots" else 0
+    data = build_training_data(
+        episodes, tok, config.template, m, state_format=config.state_format, n_state_slots=slots,
+        use_states=episodes.state_dim_names is not None, use_tasks=True,
+        vocab=None if bundle is None else bundle.vocab,
+        action_stats=None if bundle is None else bundle.action_stats,
+        state_stats=None if bundle is None else bundle.state_stats, noise=noise,
+        max_task_tokens=None if bundle is None else bundle.spec.max_task_tokens,
+    )
+    vocab, spec = data.vocab, data.spec
+    need = spec.max_len(vocab)
+    dtype = "bfloat16" if config.bf16 else "float32"
+    slot_state = spec.state_dim if config.state_format == "slots" else 0
+    rng = jax.random.key(config.seed)
+    facts: dict[str, Any] = {}
+    if bundle is None:
+        base = model_config(config.model)
+        cfg = model_config(config.model, vocab_size=vocab.size, state_dim=slot_state, n_state_slots=vocab.n_state_slots if slot_state else 0,
+                           state_slot_base=vocab.state_slot_base, max_len=max(base.max_len, need), dtype=dtype)
+        params = model_lib.init_params(cfg, rng)
+    else:
+        if bundle.state_dim != data.state_dim or bundle.action_dim != data.action_dim:
+            raise InputError(
+                f"the --init run has state dim {bundle.state_dim} and action dim {bundle.action_dim}, "
+                f"this data {data.state_dim} and {data.action_dim}",
+                hint="fine-tune on data of the same robot (or select matching --dims / --state-key)",
+            )
+        old = bundle.model_config
+        cfg = replace(old, vocab_size=vocab.size, state_slot_base=vocab.state_slot_base, max_len=max(old.max_len, need),
+                      dtype=dtype)
+        params = _init_params_from(bundle, cfg, vocab, rng)
+        facts = {"init": str(config.init), "init_template": bundle.template,
+                 "new_words": [w for w in vocab.words if w not in bundle.vocab.index]}
+    return Prepared(config, tok, episodes, data, cfg, params, m, facts, tables)
+
+
+# ---------------------------------------------------------------------- main
+def _check_resume_config(stored: dict[str, Any], config: TrainConfig) -> None:
+    now = config.to_dict()
+    diff = sorted(k for k in now if k != "resume" and stored.get(k) != now[k])
+    if diff:
+        k = diff[0]
+        raise ArtifactError(
+            f"--resume: the run was started with {k} = {stored.get(k)!r}, now {now[k]!r}",
+            hint="resume with the original options, or start a new run in another -o",
+        )
+
+
+def main(config: TrainConfig, on_progress: Callable[[Progress], None] | None = None) -> TrainResult:
+    """Train a policy as ``config`` says and write the run bundle to ``config.out`` (no argument parsing here)."""
+    if not config.data or not config.out:
+        raise InputError("a training config needs data and out")
+    out = ensure_replaceable(config.out, RUN_DIR)  # before any work
+    store_exists = (out / "checkpoints").is_dir()
+    if config.resume and not store_exists:
+        raise ArtifactError(f"--resume: {out} holds no checkpoints", hint="start the run without --resume")
+    if not config.resume and out.exists() and any(out.iterdir()):
+        import shutil
+
+        shutil.rmtree(out)  # ensure_replaceable proved it is a run fasttok wrote
+    t_start = time.perf_counter()
+    prep = prepare(config)
+    data, cfg, tok = prep.data, prep.model_config, prep.tokenizer
+    total = config.total_steps
+    mesh = data_mesh()
+    n_dev = mesh.devices.size
+    if config.batch_size % n_dev:
+        raise InputError(f"--batch-size {config.batch_size} is not divisible by the {n_dev} devices",
+                         hint=f"use a multiple of {n_dev}")
+    optimizer = make_optimizer(config.learning_rate, total, weight_decay=config.weight_decay,
+                               warmup_frac=config.warmup_frac, clip_norm=config.clip_norm)
+    schedule = lr_schedule(config.learning_rate, total, config.warmup_frac)
+    replicated = NamedSharding(mesh, PartitionSpec())
+    params = prep.params
+    state = TrainState(jnp.zeros((), jnp.int32), params, optimizer.init(params), jax.tree_util.tree_map(jnp.array, params))
+    state = jax.device_put(state, replicated)
+    out.mkdir(parents=True, exist_ok=True)
+    store = CheckpointStore(out)
+    meta = {"train": config.to_dict(), "tokenizer_sha256": tok.sha256, "model": cfg.to_dict(),
+            "vocab": data.vocab.to_json()}
+    metrics: list[dict[str, Any]] = []
+    resumed_from = None
+    if config.resume:
+        stored = store.read_meta()
+        check_tokenizer(stored.get("tokenizer_sha256"), tok.sha256, f"{out}/checkpoints")
+        _check_resume_config(stored.get("train", {}), config)
+        if stored.get("vocab") != meta["vocab"] or stored.get("model") != meta["model"]:
+            raise ArtifactError("--resume: the data gives another vocabulary or model than the checkpoint's",
+                                hint="resume on the same data, or start a new run")
+        state, _ = store.restore(state, tok.sha256)
+        state = jax.device_put(state, replicated)
+        resumed_from = int(state.step)
+        metrics = [m for m in _read_metrics(out) if m["step"] <= resumed_from]
+    train_step = make_train_step(cfg, optimizer, config.ema)
+    start = int(state.step)
+    tokens_done, t_loop, last_log_t = 0, time.perf_counter(), time.perf_counter()
+    loss = float("nan")
+    try:
+        for step in range(start, total):
+            arrays = batch_arrays(data.sample(step, config.batch_size, config.seed))
+            state, m = train_step(state, shard_batch(arrays, mesh))
+            tokens_done += int(arrays["valid"].sum())
+            done = step + 1
+            if done % config.log_every == 0 or done == total:
+                loss = float(m["loss"])
+                now = time.perf_counter()
+                rate = tokens_done / max(now - t_loop, 1e-9)
+                eta = (now - t_loop) / max(done - start, 1) * (total - done)
+                metrics.append({"step": done, "loss": loss, "accuracy": float(m["accuracy"]),
+                                "grad_norm": float(m["grad_norm"]), "lr": float(schedule(step)),
+                                "tokens_per_s": round(rate, 1), "elapsed_s": round(now - t_start, 3)})
+                _write_metrics(out, metrics)
+                last_log_t = now
+                if on_progress is not None:
+                    on_progress(Progress(done, total, loss, rate, eta))
+            if done % config.checkpoint_every == 0 or done == total:
+                store.save(done, state, meta)
+    except KeyboardInterrupt:
+        store.save(int(state.step), state, meta)
+        store.close()
+        raise
+    del last_log_t
+    seconds_train = time.perf_counter() - t_loop
+    if on_progress is not None:
+        on_progress(Progress(total, total, loss, tokens_done / max(seconds_train, 1e-9), 0.0, stage="tables"))
+    from fasttok.policy.finish import finish_run
+
+    facts = finish_run(out, prep, state, metrics)
+    store.close()
+    return TrainResult(
+        out=out, steps=total, final_loss=metrics[-1]["loss"] if metrics else loss, metrics=metrics,
+        seconds=time.perf_counter() - t_start, tokens_per_s=tokens_done / max(seconds_train, 1e-9),
+        B=int(facts["tables_B"]), n_windows=data.n_windows, n_params=cfg.n_params(), resumed_from=resumed_from,
+        facts=facts,
+    )
+
+
+def _write_metrics(out: Path, metrics: list[dict[str, Any]]) -> None:
+    write_bytes_atomic(out / "metrics.jsonl", "".join(json.dumps(m) + "\n" for m in metrics).encode())
+
+
+def _read_metrics(out: Path) -> list[dict[str, Any]]:
+    p = out / "metrics.jsonl"
+    if not p.is_file():
+        return []
+    return [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
