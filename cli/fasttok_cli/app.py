@@ -26,6 +26,7 @@ COMMAND_MODULES = [
     "stats",
     "convert",
     "build_dp",
+    "finetune",
 ]
 
 app = typer.Typer(

@@ -246,7 +246,7 @@ class TrainConfig:
 # Presets: the model, and steps/batch/lr that fit the hardware it is meant for. ``small``'s default steps finish
 # ~150 Meta-World episodes (table build included) within 10 minutes on a 2-core CPU (measured; see the README).
 TRAIN_CONFIGS: dict[str, TrainConfig] = {
-    "tiny": TrainConfig(model="tiny", default_steps=60, batch_size=16, base_lr=3e-3, finetune_lr=1e-3,
+    "tiny": TrainConfig(model="tiny", default_steps=60, batch_size=16, base_lr=1e-2, finetune_lr=3e-3,
                         checkpoint_every=20, name="tiny"),
     "small": TrainConfig(model="small", default_steps=2000, batch_size=64, base_lr=1e-3, finetune_lr=3e-4, name="small"),
     "base": TrainConfig(model="base", default_steps=20000, batch_size=256, base_lr=5e-4, finetune_lr=1e-4,

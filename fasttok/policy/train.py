@@ -16,6 +16,7 @@ headers, action tokens, EOS; see :mod:`fasttok.policy.prompt`).
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from dataclasses import dataclass, field, replace
@@ -101,15 +102,28 @@ def make_train_step(cfg: ModelConfig, optimizer: optax.GradientTransformation, e
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         new_ema = ema_update(state.ema, params, state.step, ema)
-        metrics = {"loss": loss, "grad_norm": optax.global_norm(grads), **aux}
+        metrics = {"loss": loss, "grad_norm": optax.tree.norm(grads), **aux}
         return TrainState(state.step + 1, params, opt_state, new_ema), metrics
 
     return jax.jit(train_step, donate_argnums=0)
 
 
+@functools.lru_cache(maxsize=8)
+def _compiled(cfg: ModelConfig, lr: float, total: int, wd: float, warmup: float, clip: float, ema: float):
+    """(optimizer, jitted train_step) for one setting; cached so that runs in one process (resume) compile once."""
+    optimizer = make_optimizer(lr, total, weight_decay=wd, warmup_frac=warmup, clip_norm=clip)
+    return optimizer, make_train_step(cfg, optimizer, ema)
+
+
 def data_mesh() -> Mesh:
     """The 1-D mesh over all devices (axis ``data``)."""
     return Mesh(np.asarray(jax.devices()), ("data",))
+
+
+def init_state(params: Any, optimizer: optax.GradientTransformation, mesh: Mesh) -> TrainState:
+    """Step 0: the parameters, a fresh optimizer state and the EMA (a copy of the parameters), replicated on ``mesh``."""
+    state = TrainState(jnp.zeros((), jnp.int32), params, optimizer.init(params), jax.tree_util.tree_map(jnp.array, params))
+    return jax.device_put(state, NamedSharding(mesh, PartitionSpec()))
 
 
 def batch_arrays(b: Batch) -> dict[str, np.ndarray]:
@@ -252,13 +266,11 @@ def main(config: TrainConfig, on_progress: Callable[[Progress], None] | None = N
     if config.batch_size % n_dev:
         raise InputError(f"--batch-size {config.batch_size} is not divisible by the {n_dev} devices",
                          hint=f"use a multiple of {n_dev}")
-    optimizer = make_optimizer(config.learning_rate, total, weight_decay=config.weight_decay,
-                               warmup_frac=config.warmup_frac, clip_norm=config.clip_norm)
+    optimizer, train_step = _compiled(cfg, config.learning_rate, total, config.weight_decay, config.warmup_frac,
+                                      config.clip_norm, config.ema)
     schedule = lr_schedule(config.learning_rate, total, config.warmup_frac)
     replicated = NamedSharding(mesh, PartitionSpec())
-    params = prep.params
-    state = TrainState(jnp.zeros((), jnp.int32), params, optimizer.init(params), jax.tree_util.tree_map(jnp.array, params))
-    state = jax.device_put(state, replicated)
+    state = init_state(prep.params, optimizer, mesh)
     out.mkdir(parents=True, exist_ok=True)
     store = CheckpointStore(out)
     meta = {"train": config.to_dict(), "tokenizer_sha256": tok.sha256, "model": cfg.to_dict(),
@@ -276,26 +288,29 @@ def main(config: TrainConfig, on_progress: Callable[[Progress], None] | None = N
         state = jax.device_put(state, replicated)
         resumed_from = int(state.step)
         metrics = [m for m in _read_metrics(out) if m["step"] <= resumed_from]
-    train_step = make_train_step(cfg, optimizer, config.ema)
     start = int(state.step)
-    tokens_done, t_loop, last_log_t = 0, time.perf_counter(), time.perf_counter()
+    # rates exclude the first step (compilation): tokens and time are counted from its end
+    tokens_done, t_loop, timed_from = 0, time.perf_counter(), start + 1
     loss = float("nan")
     try:
         for step in range(start, total):
             arrays = batch_arrays(data.sample(step, config.batch_size, config.seed))
             state, m = train_step(state, shard_batch(arrays, mesh))
-            tokens_done += int(arrays["valid"].sum())
             done = step + 1
+            if done == timed_from:
+                jax.block_until_ready(m["loss"])
+                t_loop = time.perf_counter()
+            else:
+                tokens_done += int(arrays["valid"].sum())
             if done % config.log_every == 0 or done == total:
                 loss = float(m["loss"])
                 now = time.perf_counter()
                 rate = tokens_done / max(now - t_loop, 1e-9)
-                eta = (now - t_loop) / max(done - start, 1) * (total - done)
+                eta = (now - t_loop) / max(done - timed_from, 1) * (total - done)
                 metrics.append({"step": done, "loss": loss, "accuracy": float(m["accuracy"]),
                                 "grad_norm": float(m["grad_norm"]), "lr": float(schedule(step)),
                                 "tokens_per_s": round(rate, 1), "elapsed_s": round(now - t_start, 3)})
                 _write_metrics(out, metrics)
-                last_log_t = now
                 if on_progress is not None:
                     on_progress(Progress(done, total, loss, rate, eta))
             if done % config.checkpoint_every == 0 or done == total:
@@ -304,7 +319,6 @@ def main(config: TrainConfig, on_progress: Callable[[Progress], None] | None = N
         store.save(int(state.step), state, meta)
         store.close()
         raise
-    del last_log_t
     seconds_train = time.perf_counter() - t_loop
     if on_progress is not None:
         on_progress(Progress(total, total, loss, tokens_done / max(seconds_train, 1e-9), 0.0, stage="tables"))

@@ -1,0 +1,135 @@
+"""``fasttok finetune``: train (or fine-tune) the bundled JAX policy on demonstrations; thin over fasttok.policy.train."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from fasttok_cli import console
+from fasttok_cli.common import DIMS_OPTION, FPS_HELP, KEY_OPTION, TOKENIZER_HELP
+
+
+def _progress_renderer():
+    """(callback, close): a rich bar with loss, tokens/s and ETA on an interactive stderr, else a line per ~10 %."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    bar = Progress(
+        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+        TextColumn("ETA"), TimeRemainingColumn(), TextColumn("{task.fields[stats]}"),
+        console=console.err, transient=False, disable=console.verbosity() < 0 or not console.err.is_terminal,
+    )
+    task = {"id": None, "next_line": 0.0}
+
+    def on_progress(p) -> None:
+        stats = f"loss {p.loss:.4f}  {p.tokens_per_s:,.0f} tok/s"
+        if p.stage == "tables":
+            bar.stop()
+            console.info("training done; building the constraint tables and writing the bundle")
+            return
+        if not bar.disable:
+            if task["id"] is None:
+                bar.start()
+                task["id"] = bar.add_task("training", total=p.total, stats=stats)
+            bar.update(task["id"], completed=p.step, stats=stats)
+        elif p.step >= task["next_line"] or p.step == p.total:
+            task["next_line"] = p.step + max(1, p.total // 10)
+            console.info(f"step {p.step}/{p.total}  {stats}  ETA {p.eta_s:.0f} s")
+
+    return on_progress, bar.stop
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("finetune")
+    def finetune_cmd(
+        data: Path = typer.Argument(..., help="Demonstrations: LeRobot v3.0/v2.1 dir or .npz (actions, states, episode_ends, tasks)."),
+        out: Path = typer.Option(..., "-o", "--out", "--output", help="RUN directory: the self-contained policy bundle."),
+        tokenizer: str = typer.Option("fast-plus", "--tokenizer", "-t", help=TOKENIZER_HELP),
+        template: str = typer.Option("realfast", "--template", help="realfast (prefix-conditioned, H = 2m) or fast."),
+        horizon: str = typer.Option("8steps", "--horizon", "-H", help="m for realfast (window H = 2m), H for fast: 8steps, 0.1s."),
+        config: str = typer.Option("small", "--config", help="Preset: tiny (tests), small (CPU), base, large (GPUs)."),
+        steps: Optional[int] = typer.Option(None, "--steps", help="Training steps (default: the preset's)."),
+        init: Optional[Path] = typer.Option(None, "--init", help="Fine-tune from this RUN (vocabulary grown for new words)."),
+        tables: Optional[Path] = typer.Option(None, "--tables", help="build-dp tables for m and d (default: built at the end, B covering 99 % of the chunks)."),
+        resume: bool = typer.Option(False, "--resume", help="Continue the interrupted run in -o from its last checkpoint."),
+        batch_size: Optional[int] = typer.Option(None, "--batch-size", help="Global batch (split over the devices)."),
+        lr: Optional[float] = typer.Option(None, "--lr", help="Peak learning rate (default: the preset's; lower with --init)."),
+        seed: int = typer.Option(0, "--seed", help="Seed of initialization, batches and prefix noise."),
+        state_format: str = typer.Option("slots", "--state-format", help="slots (learned projection, short prompts) or bins (π0-FAST's 256-bin tokens)."),
+        state_key: Optional[str] = typer.Option(None, "--state-key", help="State feature/array (default observation.state / states)."),
+        no_state: bool = typer.Option(False, "--no-state", help="Allow a source without states (a state-free policy)."),
+        no_task: bool = typer.Option(False, "--no-task", help="Allow a source without task instructions."),
+        prefix_noise: str = typer.Option("dct", "--prefix-noise", help="Low-frequency noise on training prefixes: dct (default) or none."),
+        noise_std: float = typer.Option(0.1, "--noise-std", help="Prefix noise per step, normalized units."),
+        noise_prob: float = typer.Option(0.5, "--noise-prob", help="Share of examples whose prefix is perturbed."),
+        bf16: bool = typer.Option(False, "--bf16", help="bfloat16 compute (parameters stay float32)."),
+        fps: Optional[float] = typer.Option(None, "--fps", help=FPS_HELP),
+        key: str = KEY_OPTION,
+        dims: Optional[str] = DIMS_OPTION,
+        json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
+    ) -> None:
+        """Train the bundled JAX policy on demonstrations (states, actions, instructions) and write a RUN bundle.
+
+        RUN holds policy.json, vocab.json, tokenizer/, norm_stats.json, params/ (EMA weights),
+        constraints/, metrics.jsonl, loss.png and checkpoints/ (for --resume). Uses every local
+        device (data-parallel); see the README for multi-host."""
+        from fasttok.errors import InputError
+        from fasttok.policy.config import train_config
+        from fasttok_cli.source_options import read_options
+
+        if state_format not in ("slots", "bins"):
+            raise InputError(f"--state-format must be slots or bins, got '{state_format}'")
+        opts = read_options(key=key, dims=dims, fps=fps)
+        overrides = dict(
+            data=str(data), out=str(out), tokenizer=tokenizer, template=template, horizon=horizon, steps=steps,
+            init=str(init) if init else None, tables=str(tables) if tables else None, resume=resume, lr=lr,
+            seed=seed, state_format=state_format, state_key=state_key, allow_no_state=no_state,
+            allow_no_task=no_task, noise_mode=prefix_noise, noise_std=noise_std, noise_prob=noise_prob, bf16=bf16,
+            fps=fps, keys=opts.keys, dims=opts.dims,
+        )
+        if batch_size is not None:
+            overrides["batch_size"] = batch_size
+        cfg = train_config(config, **overrides)
+        from fasttok.policy.data import PrefixNoise
+
+        PrefixNoise(cfg.noise_mode, cfg.noise_prob, cfg.noise_std, cfg.noise_freqs)  # type: ignore[arg-type]  # validate early
+        from fasttok.policy.train import main
+
+        on_progress, close = _progress_renderer()
+        try:
+            result = main(cfg, on_progress=on_progress)
+        except KeyboardInterrupt:
+            close()
+            console.err.print(f"fasttok: interrupted; the last step is checkpointed in {out}/checkpoints: "
+                              "rerun the same command with --resume")
+            raise typer.Exit(130)
+        finally:
+            close()
+        summary = {
+            "out": str(result.out),
+            "steps": result.steps,
+            "resumed_from": result.resumed_from,
+            "final_loss": result.final_loss,
+            "seconds": round(result.seconds, 2),
+            "tokens_per_s": round(result.tokens_per_s, 1),
+            "n_params": result.n_params,
+            "n_windows": result.n_windows,
+            "B": result.B,
+            "tables": result.facts.get("tables_source"),
+            "template": cfg.template,
+            "horizon_steps": result.facts.get("horizon_steps"),
+            "action_dim": result.facts.get("action_dim"),
+            "fps": result.facts.get("fps"),
+        }
+        if json_out:
+            console.emit_json(summary)
+            return
+        console.out.print(
+            f"trained {cfg.name} ({result.n_params:,} parameters) for {result.steps} steps on {result.n_windows} windows "
+            f"in {result.seconds:.1f} s: final loss {result.final_loss:.4f}, {result.tokens_per_s:,.0f} tokens/s"
+        )
+        console.out.print(
+            f"{cfg.template}, m = {summary['horizon_steps']} steps, d = {summary['action_dim']}, B = {result.B} "
+            f"({summary['tables']}); bundle in {result.out} (metrics.jsonl, loss.png)"
+        )
