@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from fasttok.errors import InputError
@@ -115,3 +116,42 @@ def test_success_stops_the_episode_and_bad_configs_are_refused():
         ProtocolConfig("async")
     with pytest.raises(InputError, match="delay-steps"):
         DelayModel(fixed_steps=-1)
+
+
+class _Out:
+    def __init__(self, actions, next_actions, n):
+        self.actions, self.next_actions, self.valid, self.n_tokens, self.loglik, self.latency_ms = (
+            actions, next_actions, True, n, 0.0, 20.0)
+
+
+class ContractPolicy:
+    """Shaped like ``fasttok.policy.Policy`` (policy contract §6): deterministic actions, prefixes recorded."""
+
+    horizon_steps, action_dim, state_dim, fps, template = 3, 4, 3, 80.0, "realfast"
+
+    def __init__(self):
+        self.prefixes = []
+
+    def infer(self, obs, task, prefix=None):
+        k = len(self.prefixes)
+        self.prefixes.append(None if prefix is None else prefix.copy())
+        rows = lambda off: np.array([[k + 1, off + i, 0.5, 1.0] for i in range(3)], dtype=np.float64)  # noqa: E731
+        return _Out(rows(0), rows(3) if prefix is None else None, 7)
+
+
+def test_policy_planner_first_inference_gives_both_chunks_then_the_next_m():
+    from fasttok.sim.planners import PolicyPlanner
+
+    pol = ContractPolicy()
+    planner = PolicyPlanner(pol)
+    assert (planner.horizon_steps, planner.first_steps, planner.supports_prefix) == (3, 6, True)
+    sim = FakeSim(12)
+    tr = run_episode(sim, planner, "task", ProtocolConfig("realfast", None, DelayModel(fixed_steps=None)))
+    # 20 ms at 12.5 ms per step: d = 2; the first plan is A[0:3] + next_actions A[3:6]
+    assert tr.delays[0] == 2 and sim.executed[:5] == [W, W, (0, 0), (0, 1), (0, 2)]
+    assert pol.prefixes[0] is None and pol.prefixes[1].shape == (3, 4)
+    assert tr.tokens[0] == 7
+    fast = ContractPolicy()
+    fast.template = "fast"
+    with pytest.raises(InputError, match="prefix-conditioned"):
+        run_episode(FakeSim(5), PolicyPlanner(fast), "t", ProtocolConfig("realfast"))

@@ -80,3 +80,18 @@ def test_noise_changes_states_not_labels_and_failures_advance_seeds(tmp_path):
     # a limit too short for success: failures are skipped (seeds advance) or kept on request
     kept = record(RecordConfig(str(tmp_path / "k"), ("reach-v3",), episodes=2, seed=0, keep_failures=True, max_steps=3))
     assert kept.per_task[0].failed == 2 and kept.n_steps == 6
+
+
+def test_records_carry_states_and_tasks_through_the_reader_and_convert(recorded, tmp_path):
+    from fasttok.writers.lerobot import write_lerobot
+
+    out, _ = recorded
+    eps = open_source(out)
+    assert eps.tasks == tuple([INSTRUCTIONS["reach-v3"]] * 2 + [INSTRUCTIONS["drawer-close-v3"]] * 2)
+    assert eps.state_dim_names is not None and len(eps.state_dim_names) == 39 and eps.state_dim_names[0] == "hand_x"
+    recs = list(eps.iter_records())
+    assert [(r.actions.shape[1], r.states.shape[1]) for r in recs] == [(4, 39)] * 4
+    # a LeRobot → LeRobot conversion keeps states and tasks
+    write_lerobot(eps, tmp_path / "copy")
+    again = list(open_source(tmp_path / "copy").iter_records())
+    assert all(np.array_equal(a.states, b.states) and a.task == b.task for a, b in zip(recs, again))

@@ -111,11 +111,19 @@ def load_policy_planner(
     tables: Any = None,
 ) -> PolicyPlanner:
     """Load a trained RUN directory as a :class:`PolicyPlanner` (needs the ``policy`` extra)."""
-    try:
-        from fasttok.policy import Policy  # type: ignore[attr-defined]
-    except ImportError as exc:  # the policy package, or JAX, is missing
-        from fasttok.errors import MissingExtraError
+    import importlib
 
-        raise MissingExtraError("policy", getattr(exc, "name", None) or "fasttok.policy.Policy") from None
+    from fasttok.errors import MissingExtraError
+
+    try:
+        package = importlib.import_module("fasttok.policy")
+        Policy = getattr(package, "Policy", None)
+        if Policy is None:
+            Policy = importlib.import_module("fasttok.policy.policy").Policy
+    except ModuleNotFoundError as exc:
+        if exc.name in ("fasttok.policy.policy",):
+            raise InputError("this fasttok has no deployment API yet (fasttok.policy.Policy)",
+                             hint="update fasttok; `fasttok eval expert` works without it") from None
+        raise MissingExtraError("policy", exc.name or "jax") from None
     policy = Policy.load(run, n_samples=n_samples, temperature=temperature, constraint_mode=constraint_mode, tables=tables)
     return PolicyPlanner(policy)
