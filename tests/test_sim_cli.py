@@ -53,6 +53,17 @@ def test_eval_out_dir_has_episode_rows_and_plots(run_cli, tmp_path):
         assert (tmp_path / "o" / name).read_bytes()[:4] == b"\x89PNG"
 
 
+def test_record_json_counts_kept_and_failed(run_cli, tmp_path):
+    code, out, err = run_cli("record", "--tasks", "reach", "--episodes", "2", "--seed", "7", "--json", "-o", tmp_path / "d")
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["n_episodes"] == 2 and doc["fps"] == 80.0
+    [t] = doc["per_task"]
+    assert t["task"] == "reach-v3" and t["kept"] == 2 and t["failed"] == 0 and t["seeds"] == [7, 8]
+    code, out, err = run_cli("stats", tmp_path / "d", "--horizon", "8steps", "--json")
+    assert code == 0, err
+
+
 def test_perturbation_fires_on_the_task_event_and_the_expert_recovers():
     base = dict(tasks=("reach-v3",), episodes=2, protocol="realfast", horizon_steps=4, delay_steps=2, max_steps=300)
     plain = evaluate(EvalConfig(**base))
@@ -92,6 +103,9 @@ def test_bad_inputs_are_one_line_errors_with_exit_2(run_cli, fake_run, tmp_path)
         (("eval", tmp_path / "missing", "--tasks", "reach"), "neither 'expert' nor a run directory"),
         (("eval", "expert", "--tasks", "reach", "--protocol", "sync", "--delay-steps", "1", "--external-latency", "5"),
          "--external-latency '5'"),
+        (("eval", "expert", "--tasks", "reach", "--samples", "4"), "apply to a policy run"),
+        (("record", "--tasks", "reach", "--episodes", "1", "--max-steps", "3", "-o", tmp_path / "r"),
+         "reach-v3: the expert failed"),
     ]
     for args, needle in cases:
         code, _, err = run_cli(*args)

@@ -105,6 +105,10 @@ def _check_config(c: EvalConfig) -> None:
             raise InputError(f"{name} must be ≥ 1 step, got {v}")
     if c.measure_delay and c.delay_steps is not None:
         raise InputError("--delay-steps d fixes the delay; it cannot also be measured", hint="pass one of them")
+    if c.planner == "expert" and (c.constraints is not None or c.n_samples != 1 or c.temperature != 0.0):
+        raise InputError("--constraints, --samples and --temperature apply to a policy run, not to 'expert'")
+    if c.n_samples < 1 or c.temperature < 0:
+        raise InputError(f"--samples must be ≥ 1 and --temperature ≥ 0, got {c.n_samples} and {c.temperature}")
     if c.constraint_mode not in ("exact", "capacity"):
         raise InputError(f"unknown --constraint-mode '{c.constraint_mode}'", hint="use exact or capacity")
 

@@ -134,6 +134,7 @@ def aggregate(rows: Sequence[EpisodeRow]) -> dict[str, Any]:
         "decode_failures": failures,
         "decode_failure_rate": failures / inferences if inferences else 0.0,
         "restarts_total": sum(r.restarts for r in rows),
+        "late_chunks_total": sum(r.late_chunks for r in rows),
         "tokens_per_inference": _mean(tokens),
         "delay_steps": {"mean": _mean(delays), "max": max(delays) if delays else None},
         "latency_ms": {
