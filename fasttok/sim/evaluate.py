@@ -251,38 +251,42 @@ def main(config: EvalConfig, on_episode: Callable[[int, int], None] | None = Non
 
         video = video_module
         video.require_renderer()
-    sims: dict[str, SimTask] = {}
     first = SimTask(tasks[0], max_steps=config.max_steps)
-    sims[tasks[0]] = first
-    setup = _setup(config, first.fps)
+    try:
+        setup = _setup(config, first.fps)
+    except BaseException:
+        first.close()
+        raise
     rows: list[EpisodeRow] = []
     trace_out: dict[str, Any] | None = None
     videos: list[str] = []
     total = len(tasks) * config.episodes
     for task in tasks:
-        sim = sims.get(task) or SimTask(task, max_steps=config.max_steps)
-        planner = setup.make_planner(task)
-        for i in range(config.episodes):
-            seed = config.seed + i
-            sim.reset(seed)
-            after = Perturber(perturb, sim, seed) if perturb is not None else None
-            recorder = None
-            if video is not None and i == 0:
-                recorder = video.EpisodeVideo(sim, Path(config.video_dir) / f"{task}_seed{seed}.mp4",
-                                              size=config.video_size, title=f"{task} · {config.protocol}")
-            try:
-                tr = run_episode(sim, planner, sim.instruction, setup.protocol,
-                                 on_step=None if recorder is None else recorder.on_step, after_step=after)
-            finally:
-                if recorder is not None:
-                    videos.append(str(recorder.close()))
-            rows.append(episode_row(task, seed, tr, config.max_steps, sim.dt))
-            if trace_out is None:
-                trace_out = {"task": task, "seed": seed, "queue_len": tr.queue_len, "arrivals": tr.arrivals,
-                             "perturbed_at": tr.perturbed_at}
-            if on_episode is not None:
-                on_episode(len(rows), total)
-        sim.close()
+        sim = first if task == tasks[0] else SimTask(task, max_steps=config.max_steps)
+        try:
+            planner = setup.make_planner(task)
+            for i in range(config.episodes):
+                seed = config.seed + i
+                sim.reset(seed)
+                after = Perturber(perturb, sim, seed) if perturb is not None else None
+                recorder = None
+                if video is not None and i == 0:
+                    recorder = video.EpisodeVideo(sim, Path(config.video_dir) / f"{task}_seed{seed}.mp4",
+                                                  size=config.video_size, title=f"{task} | {config.protocol}")
+                try:
+                    tr = run_episode(sim, planner, sim.instruction, setup.protocol,
+                                     on_step=None if recorder is None else recorder.on_step, after_step=after)
+                finally:
+                    if recorder is not None:
+                        videos.append(str(recorder.close()))
+                rows.append(episode_row(task, seed, tr, config.max_steps, sim.dt))
+                if trace_out is None:
+                    trace_out = {"task": task, "seed": seed, "queue_len": tr.queue_len, "arrivals": tr.arrivals,
+                                 "perturbed_at": tr.perturbed_at}
+                if on_episode is not None:
+                    on_episode(len(rows), total)
+        finally:
+            sim.close()
     settings = dict(setup.settings)
     settings["tasks"] = tasks
     settings["episodes_per_task"] = config.episodes

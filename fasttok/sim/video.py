@@ -58,9 +58,18 @@ def _probe(backend: str) -> str | None:
     return lines[-1] if lines else f"exit code {res.returncode}"
 
 
+_VERIFIED: list[str] = []
+
+
 def require_renderer() -> str:
-    """Make sure MuJoCo can render offscreen here; returns the backend (raises :class:`RenderError`)."""
+    """Make sure MuJoCo can render offscreen here; returns the backend (raises :class:`RenderError`).
+
+    Checked once per process.
+    """
     import importlib.util
+
+    if _VERIFIED:
+        return _VERIFIED[0]
 
     if importlib.util.find_spec("mujoco") is None:  # not imported: importing fixes the GL backend
         require_extra("sim", "mujoco")
@@ -77,13 +86,15 @@ def require_renderer() -> str:
             raise RenderError(f"MuJoCo cannot render offscreen here (MUJOCO_GL={chosen or 'unset'}: "
                               f"{type(exc).__name__}: {str(exc).strip().splitlines()[-1] if str(exc).strip() else ''})",
                               hint=_FIX) from None
-        return chosen or "default"
+        _VERIFIED.append(chosen or "default")
+        return _VERIFIED[0]
     tried = [chosen] if chosen else list(BACKENDS)
     errors = []
     for backend in tried:
         why = _probe(backend)
         if why is None:
             os.environ.update({k: v for k, v in _backend_env(backend).items() if k in ("MUJOCO_GL", "PYOPENGL_PLATFORM")})
+            _VERIFIED.append(backend)
             return backend
         errors.append(f"{backend}: {why}")
     raise RenderError(f"no MuJoCo offscreen renderer works here ({'; '.join(errors)})", hint=_FIX)
@@ -102,7 +113,7 @@ def _render_once() -> None:
 
 
 class EpisodeVideo:
-    """Collects frames of one episode through :meth:`on_step` (a ``run_episode`` callback); :meth:`close` writes it."""
+    """Streams the frames of one episode (a ``run_episode`` ``on_step`` callback) into an MP4; :meth:`close` finishes it."""
 
     def __init__(self, sim: Any, path: str | Path, size: int = 320, title: str = "") -> None:
         import mujoco
@@ -114,9 +125,18 @@ class EpisodeVideo:
         self.renderer = mujoco.Renderer(sim.env.model, self.size, self.size)
         names = [sim.env.model.camera(i).name for i in range(sim.env.model.ncam)]
         self.camera = CAMERA if CAMERA in names else -1
-        self.frames: list[np.ndarray] = []
         self.pauses = 0
         self.max_queue = 1
+        self.n_frames = 0
+        import cv2
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._tmp = self.path.with_name(f".{self.path.stem}.tmp.mp4")
+        self.writer = cv2.VideoWriter(str(self._tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(sim.fps),
+                                      (self.size, self.size))
+        if not self.writer.isOpened():
+            self.renderer.close()
+            raise RenderError(f"OpenCV cannot write {self.path}", hint="check the --video directory")
 
     def on_step(self, info: Any) -> None:
         import cv2
@@ -143,22 +163,12 @@ class EpisodeVideo:
             cv2.putText(bgr, text, (8, int(18 + k * 40 * scale)), font, scale, (255, 255, 255), 1, cv2.LINE_AA)
         bar = int((self.size - 16) * qlen / max(self.max_queue, 1))
         cv2.rectangle(bgr, (8, self.size - 14), (8 + bar, self.size - 6), (255, 200, 0), -1)
-        self.frames.append(bgr)
+        self.writer.write(bgr)
+        self.n_frames += 1
 
     def close(self) -> Path:
-        """Write the MP4 (atomically: a temporary file renamed into place) and free the renderer."""
-        import cv2
-
+        """Finish the MP4 (written to a temporary file, renamed into place) and free the renderer."""
         self.renderer.close()
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_name(f".{self.path.stem}.tmp.mp4")
-        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(self.sim.fps), (self.size, self.size))
-        if not writer.isOpened():
-            raise RenderError(f"OpenCV cannot write {self.path}", hint="check the --video directory")
-        try:
-            for f in self.frames:
-                writer.write(f)
-        finally:
-            writer.release()
-        os.replace(tmp, self.path)
+        self.writer.release()
+        os.replace(self._tmp, self.path)
         return self.path

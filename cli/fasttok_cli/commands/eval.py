@@ -103,6 +103,9 @@ def eval_cmd(
     from fasttok.constraints.latency import parse_duration
     from fasttok.sim.evaluate import EvalConfig, main
 
+    for flag, path in (("-o", out), ("--video", video)):
+        if path is not None and path.exists() and not path.is_dir():
+            raise InputError(f"{flag} {path} exists and is not a directory", hint=f"give {flag} a directory")
     if video is not None:  # before MuJoCo is imported: the renderer check may pick the GL backend
         from fasttok.sim.video import require_renderer
 
