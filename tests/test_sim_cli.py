@@ -143,3 +143,12 @@ def test_video_renders_an_mp4_or_says_in_one_line_why_not(tmp_path):
     ok, frame = cap.read()
     cap.release()
     assert ok and n == 20 and frame.shape[:2] == (320, 320) and frame.std() > 5
+
+
+def test_cli_and_sim_bookkeeping_import_no_simulator_or_jax():
+    code = ("import sys, fasttok_cli.app, fasttok.sim.evaluate, fasttok.sim.protocols, fasttok.sim.metrics, "
+            "fasttok.writers.lerobot; print(sorted(m for m in ('mujoco', 'metaworld', 'jax', 'cv2') if m in sys.modules))")
+    env = dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{ROOT / 'cli'}")
+    res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "[]"
