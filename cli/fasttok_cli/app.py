@@ -27,6 +27,7 @@ COMMAND_MODULES = [
     "convert",
     "build_dp",
     "finetune",
+    "policy_bench",
 ]
 
 app = typer.Typer(

@@ -6,4 +6,24 @@ heavy at import time; each submodule imports JAX itself and raises
 
 * :mod:`fasttok.policy.constraints_jax`: jit-able decoding masks over the
   tables of :mod:`fasttok.constraints`.
+* :mod:`fasttok.policy.config` (no JAX), :mod:`fasttok.policy.model`: the
+  transformer and its KV cache.
+* :mod:`fasttok.policy.masks`, :mod:`fasttok.policy.decode`: constrained
+  multi-trajectory decoding.
+* :mod:`fasttok.policy.policy`: ``Policy`` (also ``from fasttok.policy import
+  Policy``, imported on first use), the one deployment entry.
 """
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["Policy", "PolicyOutput"]
+
+
+def __getattr__(name: str) -> Any:
+    if name in __all__:
+        from fasttok.policy import policy as _policy
+
+        return getattr(_policy, name)
+    raise AttributeError(f"module 'fasttok.policy' has no attribute {name!r}")
