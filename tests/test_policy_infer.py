@@ -1,0 +1,127 @@
+"""Policy.load/infer on a tiny trained run, and the policy-bench command (profile read back by build-dp)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import jax  # noqa: F401  the policy extra: a missing one must fail, not skip
+
+from fasttok.constraints import build_tables
+from fasttok.constraints.latency import LatencyProfile
+from fasttok.errors import InputError
+from fasttok.policy import Policy
+from test_policy_train import tiny, write_demo_npz
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """A tiny realfast run (m = 4, d = 2, 3-D states) overfit on 6 windows of 2 episodes."""
+    from fasttok.policy.train import main
+
+    root = tmp_path_factory.mktemp("policy")
+    data = write_demo_npz(root / "few.npz", n_episodes=2, T=10)
+    main(tiny(data, root / "run", steps=150, checkpoint_every=150, noise_mode="none"))
+    return root / "run", np.load(data)
+
+
+def _windows(data):
+    """(task, state, A[0:4], A[4:8]) of each training window (H = 8, stride 1)."""
+    ends = [0, *data["episode_ends"].tolist()]
+    out = []
+    for e in range(len(ends) - 1):
+        a, s = data["actions"][ends[e] : ends[e + 1]], data["states"][ends[e] : ends[e + 1]]
+        for t in range(len(a) - 8 + 1):
+            out.append((str(data["tasks"][e]), s[t], a[t : t + 4], a[t + 4 : t + 8]))
+    return out
+
+
+def test_an_overfit_run_decodes_its_training_chunks_back_exactly(run):
+    path, data = run
+    policy = Policy.load(path)
+    tok, stats = policy.tokenizer, policy.bundle.action_stats
+    enc = lambda a: tuple(tok.encode(stats.normalize(a)[0][None])[0])  # noqa: E731
+    wins = _windows(data)
+    assert len(wins) == 6
+    hits = 0
+    for task, state, first, second in wins:
+        out = policy.infer(state, task, prefix=first)
+        assert out.valid and out.actions.shape == (4, 2) and out.next_actions is None
+        hits += out.fast_ids == (enc(second),)
+        start = policy.infer({"state": state}, task)  # episode start: both chunks
+        assert start.valid and start.next_actions.shape == (4, 2)
+        hits += start.fast_ids == (enc(first), enc(second))
+    assert hits == 12
+    # and the decoded chunk is the training chunk in robot units, up to the tokenizer's quantization
+    task, state, first, second = wins[0]
+    out = policy.infer(state, task, prefix=first)
+    assert np.abs(out.actions - second).max() < 0.1
+
+
+def test_infer_contract_best_of_n_and_beam(run):
+    path, data = run
+    task, state, first, _ = _windows(data)[2]
+    p4 = Policy.load(path, n_samples=4, temperature=1.0, seed=3)
+    assert (p4.template, p4.horizon_steps, p4.action_dim, p4.state_dim, p4.fps) == ("realfast", 4, 2, 3, 20.0)
+    out = p4.infer(state, task, prefix=first)
+    assert out.latency_ms > 0 and out.n_valid == 4 and out.logliks.shape == (4,)
+    assert out.loglik == pytest.approx(out.logliks.max())
+    assert out.n_tokens == len(out.fast_ids[0]) + 1
+    beam = Policy.load(path, n_samples=3, temperature=0.0)
+    b = beam.infer(state, task, prefix=first)
+    greedy = Policy.load(path).infer(state, task, prefix=first)
+    assert b.valid and b.loglik == pytest.approx(b.logliks.max()) and b.loglik >= greedy.loglik - 1e-4
+    free = Policy.load(path, constraint_mode="none").infer(state, task, prefix=first)
+    assert free.actions.shape == (4, 2)
+
+
+def test_bad_inputs_are_refused(run, tmp_path):
+    path, data = run
+    task, state, first, _ = _windows(data)[0]
+    policy = Policy.load(path)
+    with pytest.raises(InputError, match="3"):
+        policy.infer(state[:2], task)
+    with pytest.raises(InputError, match="state"):
+        policy.infer({"pos": state}, task)
+    with pytest.raises(InputError, match="prefix"):
+        policy.infer(state, task, prefix=first[:3])
+    with pytest.raises(InputError, match="mode"):
+        Policy.load(path, constraint_mode="greedy")
+    other = build_tables(policy.tokenizer, B=6, horizon_steps=3, action_dim=2)
+    with pytest.raises(InputError):
+        Policy.load(path, tables=other)
+
+
+def test_policy_bench_json_profile_and_build_dp_reads_it(run, run_cli, tmp_path):
+    path, _ = run
+    prof = tmp_path / "profile.json"
+    code, out, err = run_cli("policy-bench", path, "--json", "-o", prof, "--repeats", "2", "--no-beam", "--no-unconstrained")
+    assert code == 0, err
+    d = json.loads(out)
+    for k in ("prefill_ms", "chunk_ms"):
+        assert set(d[k]) == {"1", "2", "4"} and all(v > 0 for v in d[k].values())
+    profile = LatencyProfile.load(prof)
+    B = d["B"]
+    assert sorted(profile.latency_ms) == list(range(1, B + 1)) and profile.n_trajectories == 1
+    raw = json.loads(prof.read_text())
+    for L, v in raw["measured_max_ms"].items():  # the stated margin: 20 %, at least 1 ms
+        assert profile.latency_ms[int(L)] == pytest.approx(v + max(0.2 * v, 1.0))
+    # closing the loop: build-dp chooses B from the measured profile
+    code, out, err = run_cli("build-dp", "-o", tmp_path / "t", "--latency-profile", prof, "--tokenizer", path / "tokenizer",
+                             "--steps", "4", "--action-dim", "2", "--control-period", "10s", "--json")
+    assert code == 0, err
+    assert json.loads(out)["B"] == B
+
+
+def test_policy_bench_bad_inputs_exit_2(run, run_cli, tmp_path):
+    path, _ = run
+    policy = Policy.load(path)
+    build_tables(policy.tokenizer, B=6, horizon_steps=3, action_dim=2).save(tmp_path / "m3")
+    code, out, err = run_cli("policy-bench", path, "--tables", tmp_path / "m3")
+    assert code == 2 and err.startswith("fasttok: error:") and "m = 3" in err and len(err.strip().splitlines()) == 1
+    code, _, err = run_cli("policy-bench", tmp_path / "nothing")
+    assert code == 2 and "not a policy run" in err
+    code, _, err = run_cli("policy-bench", path, "--n", "0,4")
+    assert code == 2 and "--n" in err
