@@ -125,12 +125,20 @@ def _run_meta(run: Path) -> dict[str, Any]:
     return load_json_object(run / "policy.json")
 
 
-def _check_horizon(c: EvalConfig, m: int) -> None:
-    if c.horizon_steps is not None and c.horizon_steps > m:
-        raise InputError(f"--horizon {c.horizon_steps} is larger than the policy's horizon m = {m} steps",
-                         hint="a policy decodes its own m; drop --horizon or use a smaller one with sync")
-    if c.horizon_steps is not None and c.horizon_steps < m and c.protocol != "sync":
-        raise InputError(f"--horizon {c.horizon_steps} differs from the policy's m = {m}: "
+def _check_horizon(c: EvalConfig, m: int, plan_steps: int) -> None:
+    """--horizon against a policy: the prefix protocols need exactly its m; sync's s may use a whole plan."""
+    h = c.horizon_steps
+    if h is None:
+        return
+    if c.protocol == "sync":
+        if h > plan_steps:
+            raise InputError(f"--horizon {h} is larger than the policy's horizon: a plan holds {plan_steps} steps "
+                             f"(m = {m})", hint=f"use --horizon ≤ {plan_steps}steps with sync")
+    elif h > m:
+        raise InputError(f"--horizon {h} is larger than the policy's horizon m = {m} steps",
+                         hint="a policy decodes its own m; drop --horizon")
+    elif h < m:
+        raise InputError(f"--horizon {h} differs from the policy's m = {m}: "
                          f"{c.protocol} conditions on the trained m-step prefix", hint="drop --horizon")
 
 
@@ -145,7 +153,7 @@ def _policy_setup(c: EvalConfig, fps: float) -> tuple[Any, dict[str, Any]]:
     meta = _run_meta(run)
     m_meta = meta.get("horizon_steps", meta.get("m"))
     if isinstance(m_meta, int):
-        _check_horizon(c, m_meta)
+        _check_horizon(c, m_meta, m_meta if meta.get("template") == "fast" else 2 * m_meta)
     info: dict[str, Any] = {"run": str(run)}
     tables = None
     mode = c.constraint_mode
@@ -168,7 +176,9 @@ def _policy_setup(c: EvalConfig, fps: float) -> tuple[Any, dict[str, Any]]:
     planner = load_policy_planner(str(run), n_samples=c.n_samples, temperature=c.temperature,
                                   constraint_mode=mode, tables=tables)
     pol = planner.policy
-    _check_horizon(c, planner.horizon_steps)
+    _check_horizon(c, planner.horizon_steps, planner.first_steps)
+    if hasattr(pol, "warmup"):  # compile every decode path now, so no measured latency holds a compilation
+        pol.warmup()
     if getattr(pol, "fps", None) and abs(float(pol.fps) - fps) > 1e-6:
         raise InputError(f"the policy was trained at {float(pol.fps):g} Hz, Meta-World runs at {fps:g} Hz",
                          hint="train on demonstrations recorded by `fasttok record`")

@@ -1,0 +1,44 @@
+"""A real policy end to end: ``fasttok record`` → a tiny trained run → ``fasttok eval RUN`` (Policy through the planner)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+import jax  # noqa: F401  the policy extra: a missing one must fail, not skip
+
+from fasttok.sim.record import RecordConfig, record
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """A tiny realfast run (m = 4) trained for a few steps on recorded reach-v3 demonstrations."""
+    from fasttok.policy.config import train_config
+    from fasttok.policy.train import main
+
+    root = tmp_path_factory.mktemp("simpolicy")
+    record(RecordConfig(str(root / "demos"), ("reach-v3",), episodes=2, seed=0, noise=0.1))
+    main(train_config("tiny", data=str(root / "demos"), out=str(root / "run"), horizon="4steps", steps=20,
+                      batch_size=8, checkpoint_every=20))
+    return root / "run"
+
+
+def test_eval_runs_a_trained_policy_under_realfast_and_sync(run, run_cli):
+    code, out, err = run_cli("eval", run, "--tasks", "reach", "--episodes", "1", "--max-steps", "24",
+                             "--protocol", "realfast", "--delay-steps", "2", "--json")
+    assert code == 0, err
+    doc = json.loads(out)
+    o = doc["overall"]
+    assert doc["planner"] == "policy" and doc["horizon_steps"] == 4 and doc["constraint_mode"] == "exact"
+    assert o["initial_wait_steps"] == 2.0 and o["pauses"] == 0.0  # d = 2 ≤ m = 4 keeps the queue fed
+    assert o["inferences"] == 12 and o["tokens_per_inference"] > 0 and o["latency_ms"]["max"] > 0
+    # sync executes s ≤ the 2m steps of a no-prefix plan; a larger --horizon is refused in one line
+    code, out, err = run_cli("eval", run, "--tasks", "reach", "--episodes", "1", "--max-steps", "12",
+                             "--protocol", "sync", "--horizon", "6steps", "--delay-steps", "1", "--json")
+    assert code == 0, err
+    assert json.loads(out)["execute_steps"] == 6
+    code, _, err = run_cli("eval", run, "--tasks", "reach", "--protocol", "realfast", "--horizon", "5steps")
+    assert code == 2 and "larger than the policy's horizon m = 4" in err
+    code, _, err = run_cli("eval", run, "--tasks", "reach", "--protocol", "sync", "--horizon", "9steps")
+    assert code == 2 and "a plan holds 8 steps" in err
