@@ -57,6 +57,8 @@ class EvalConfig:
     temperature: float = 0.0
     video_dir: str | None = None
     video_size: int = 320
+    task_text: str = "instruction"
+    """what the planner is told: the task's ``instruction`` (what ``fasttok record`` writes) or its ``name``."""
 
 
 @dataclass
@@ -109,6 +111,8 @@ def _check_config(c: EvalConfig) -> None:
         raise InputError("--constraints, --samples and --temperature apply to a policy run, not to 'expert'")
     if c.n_samples < 1 or c.temperature < 0:
         raise InputError(f"--samples must be ≥ 1 and --temperature ≥ 0, got {c.n_samples} and {c.temperature}")
+    if c.task_text not in ("instruction", "name"):
+        raise InputError(f"unknown --task-text '{c.task_text}'", hint="use instruction or name (e.g. pick-place-v3)")
     if c.constraint_mode not in ("exact", "capacity"):
         raise InputError(f"unknown --constraint-mode '{c.constraint_mode}'", hint="use exact or capacity")
 
@@ -240,6 +244,7 @@ def _setup(c: EvalConfig, fps: float) -> _Setup:
         "fps": fps,
         "max_steps": c.max_steps,
         "seeds": [c.seed, c.seed + c.episodes - 1],
+        "task_text": c.task_text,
         "units": "steps are control steps of 1/fps s; *_s simulated seconds; latency_ms planner wall time",
     }
     return _Setup(proto, m, s, make_planner, settings)
@@ -284,7 +289,8 @@ def main(config: EvalConfig, on_episode: Callable[[int, int], None] | None = Non
                     recorder = video.EpisodeVideo(sim, Path(config.video_dir) / f"{task}_seed{seed}.mp4",
                                                   size=config.video_size, title=f"{task} | {config.protocol}")
                 try:
-                    tr = run_episode(sim, planner, sim.instruction, setup.protocol,
+                    text = sim.instruction if config.task_text == "instruction" else sim.name
+                    tr = run_episode(sim, planner, text, setup.protocol,
                                      on_step=None if recorder is None else recorder.on_step, after_step=after)
                 finally:
                     if recorder is not None:

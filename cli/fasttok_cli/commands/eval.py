@@ -96,6 +96,8 @@ def eval_cmd(
     constraint_mode: str = typer.Option("exact", "--constraint-mode", help="exact or capacity."),
     samples: int = typer.Option(1, "--samples", help="N trajectories decoded per inference (policy)."),
     temperature: float = typer.Option(0.0, "--temperature", help="τ for sampling (0: greedy)."),
+    task_text: str = typer.Option("instruction", "--task-text",
+                                  help="What the policy is told: the instruction (as recorded) or the name."),
     video: Optional[Path] = typer.Option(None, "--video", help="Write one MP4 per task (first episode) here."),
     out: Optional[Path] = typer.Option(None, "-o", "--out", "--output", help="Write results.json and PNG plots here."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object (overall, per_task) on stdout."),
@@ -130,6 +132,7 @@ def eval_cmd(
         n_samples=samples,
         temperature=temperature,
         video_dir=None if video is None else str(video),
+        task_text=task_text,
     )
     with console.progress() as bar:
         job = bar.add_task("episodes", total=None)
