@@ -37,6 +37,7 @@ def test_progress_rate_and_steps_to_success_count_successes_only():
 
 def test_perturb_spec_parsing():
     assert PerturbSpec.parse("progress:0.3").fraction == 0.3 and PerturbSpec.parse("lifted").event == "lifted"
+    assert PerturbSpec.parse("path").fraction == 0.5 and PerturbSpec.parse("path:0.25").event == "path"
     for bad in ("progress:1.5", "lifted:2", "bump", "progress:x"):
         with pytest.raises(InputError):
             PerturbSpec.parse(bad)
@@ -62,3 +63,23 @@ def test_lifted_fires_once_on_pick_place_and_moves_the_goal_away():
     sim.close()
     assert len(fired) == 1 and fired[0] > 5
     assert not np.allclose(sim.goal_pos(), goal0) and np.allclose(sim.obs[-3:], sim.goal_pos())
+
+
+def test_path_event_fires_at_the_share_of_the_experts_path_whatever_the_pace():
+    from fasttok.sim.env import SimTask, noop_action
+    from fasttok.sim.experts import Expert
+
+    sim, expert = SimTask("push-v3"), Expert("push-v3")
+    fired = {}
+    for pace in (1, 2):  # the second run holds the no-op every other step: slower, same spatial event
+        sim.reset(3)
+        perturb = Perturber(PerturbSpec.parse("path:0.5"), sim, seed=3)
+        for t in range(400):
+            a = expert.act(sim.obs) if t % pace == 0 else noop_action(sim.last_action)
+            sim.step(a)
+            if perturb(t, sim):
+                fired[pace] = (t, sim.object_pos())
+                break
+    sim.close()
+    assert set(fired) == {1, 2} and fired[2][0] > fired[1][0]
+    assert np.linalg.norm(fired[1][1] - fired[2][1]) < 0.02  # about the same place on the way

@@ -91,7 +91,7 @@ def eval_cmd(
     control_period: Optional[str] = typer.Option(None, "--control-period", help="Δt for a measured delay (default 12.5ms)."),
     external_latency: Optional[str] = typer.Option(None, "--external-latency", help="ε added to each measured latency, e.g. 5ms."),
     max_steps: int = typer.Option(500, "--max-steps", help="Episode limit in control steps."),
-    perturb: Optional[str] = typer.Option(None, "--perturb", help="Move the goal once on an event: lifted, progress[:X]."),
+    perturb: Optional[str] = typer.Option(None, "--perturb", help="Move the goal once on an event: lifted, progress[:X], path[:X] (share of the expert's path)."),
     constraints: Optional[str] = typer.Option(None, "--constraints", help="Tables DIR or 'none' (default: the run's)."),
     constraint_mode: str = typer.Option("exact", "--constraint-mode", help="exact or capacity."),
     samples: int = typer.Option(1, "--samples", help="N trajectories decoded per inference (policy)."),
