@@ -89,9 +89,13 @@ def eval_cmd(
     execute: Optional[str] = typer.Option(None, "--execute", help="s: sync's open-loop steps / restricted's period."),
     delay_steps: Optional[str] = typer.Option(None, "--delay-steps", help="Fixed delay d in steps, or 'measured'."),
     control_period: Optional[str] = typer.Option(None, "--control-period", help="Δt for a measured delay (default 12.5ms)."),
-    external_latency: Optional[str] = typer.Option(None, "--external-latency", help="ε added to each measured latency, e.g. 5ms."),
+    external_latency: Optional[str] = typer.Option(
+        None, "--external-latency", help="ε added to each measured latency, e.g. 5ms."
+    ),
     max_steps: int = typer.Option(500, "--max-steps", help="Episode limit in control steps."),
-    perturb: Optional[str] = typer.Option(None, "--perturb", help="Move the goal once on an event: lifted, progress[:X], path[:X] (share of the expert's path)."),
+    perturb: Optional[str] = typer.Option(
+        None, "--perturb", help="Move the goal once on an event: lifted, progress[:X], path[:X] (of the expert's path)."
+    ),
     constraints: Optional[str] = typer.Option(None, "--constraints", help="Tables DIR or 'none' (default: the run's)."),
     constraint_mode: str = typer.Option("exact", "--constraint-mode", help="exact or capacity."),
     samples: int = typer.Option(1, "--samples", help="N trajectories decoded per inference (policy)."),
