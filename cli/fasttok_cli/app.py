@@ -29,6 +29,10 @@ COMMAND_MODULES = [
     "stats",
     "convert",
     "build_dp",
+    "finetune",
+    "policy_bench",
+    "record",
+    "eval",
 ]
 
 app = typer.Typer(

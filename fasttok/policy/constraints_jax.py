@@ -11,6 +11,7 @@ Usage::
     state = initial_state(n)
     mask = allowed_mask(dev, state)            # (n, V) bool, EOS excluded
     state = advance(dev, state, token_ids, active=~done)  # token_ids (n,) int32; finished rows ignored
+    state = reset_rows(state, rows)            # rows (n,) bool start a new chunk
     done = is_complete(dev, state)             # (n,) bool: emit EOS
     assert not state.invalid.any()             # an active row's id was outside [0, V)
 
@@ -134,6 +135,11 @@ def advance(tables: DeviceTables, state: DecodeState, token_ids, active=None) ->
         auto=jnp.where(go, tables.next_t[state.auto, safe], state.auto),
         invalid=invalid,
     )
+
+
+def reset_rows(state: DecodeState, rows) -> DecodeState:
+    """Rows where ``rows`` (n,) bool is True start a fresh chunk (zeros, ``invalid`` cleared); the others are kept."""
+    return DecodeState(*(jnp.where(rows, jnp.zeros_like(a), a) for a in state))
 
 
 def decodable(tables: DeviceTables, state: DecodeState):

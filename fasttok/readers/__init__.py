@@ -34,6 +34,9 @@ class ReadOptions:
     ``publisher``: ROS1 bags: read only this publisher's messages (``callerid``).
     ``joints``: logs whose messages name their values (JointState): read these
     joints in this order (the others are left out) instead of the first message's.
+    ``state_key``: the per-step state feature/array (LeRobot default
+    ``observation.state`` when the dataset has it, npz default ``states``);
+    read by :meth:`Episodes.iter_records`, never part of the actions.
     """
 
     keys: tuple[str, ...] = ("action",)
@@ -46,6 +49,7 @@ class ReadOptions:
     skip_bad_messages: bool = False
     publisher: str | None = None
     joints: tuple[str, ...] | None = None
+    state_key: str | None = None
 
 
 @dataclass(frozen=True)

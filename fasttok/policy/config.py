@@ -1,0 +1,267 @@
+"""Frozen configurations of the policy: the model architecture and a named registry.
+
+``ModelConfig`` describes the decoder-only transformer of
+:mod:`fasttok.policy.model`. Architecture sizes come from the registry
+(``tiny`` for tests, ``small`` the CPU default, ``base``/``large`` for GPUs);
+the data-dependent fields (``vocab_size``, ``state_dim``, ``n_state_slots``,
+``state_slot_base``) are filled in from the run's vocabulary with
+:func:`model_config`::
+
+    cfg = model_config("small", vocab_size=vocab.size, state_dim=39,
+                       n_state_slots=vocab.n_state_slots, state_slot_base=vocab.state_slot_base)
+
+This module imports no JAX (configs are plain data, saved in ``policy.json``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+from fasttok.errors import ArtifactError, InputError
+
+DTYPES: tuple[str, ...] = ("float32", "bfloat16")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """A decoder-only transformer over one vocabulary (sizes in tokens and features).
+
+    ``vocab_size``: model vocabulary (specials, words, state tokens, action
+    block). ``d_model``/``n_layers``/``n_heads``/``d_ff``: the usual sizes;
+    ``max_len``: longest sequence (prompt + decoded tokens), the size of the
+    learned position table. ``state_dim``: length of the normalized state
+    vector fed to the compact state projection (0: no projection);
+    ``n_state_slots`` embeddings it produces, replacing the embeddings of the
+    tokens ``state_slot_base … state_slot_base + n_state_slots − 1``.
+    ``dtype``: compute dtype (parameters stay float32; logits are float32).
+    """
+
+    vocab_size: int = 0
+    d_model: int = 128
+    n_layers: int = 4
+    n_heads: int = 4
+    d_ff: int = 512
+    max_len: int = 256
+    state_dim: int = 0
+    n_state_slots: int = 0
+    state_slot_base: int = 0
+    dtype: str = "float32"
+    tie_embeddings: bool = True
+    init_std: float = 0.02
+    name: str = "custom"
+
+    def __post_init__(self) -> None:
+        for f in ("d_model", "n_layers", "n_heads", "d_ff", "max_len"):
+            if int(getattr(self, f)) <= 0:
+                raise InputError(f"model config: {f} must be positive, got {getattr(self, f)}")
+        for f in ("vocab_size", "state_dim", "n_state_slots", "state_slot_base"):
+            if int(getattr(self, f)) < 0:
+                raise InputError(f"model config: {f} must be ≥ 0, got {getattr(self, f)}")
+        if self.d_model % self.n_heads:
+            raise InputError(f"model config: d_model {self.d_model} is not divisible by n_heads {self.n_heads}")
+        if self.dtype not in DTYPES:
+            raise InputError(f"model config: unknown dtype '{self.dtype}'", hint=f"use one of {', '.join(DTYPES)}")
+        if self.n_state_slots and self.vocab_size and self.state_slot_base + self.n_state_slots > self.vocab_size:
+            raise InputError(
+                f"model config: state slots {self.state_slot_base}…{self.state_slot_base + self.n_state_slots - 1} "
+                f"lie outside the vocabulary of {self.vocab_size}"
+            )
+
+    @property
+    def head_dim(self) -> int:
+        return self.d_model // self.n_heads
+
+    @property
+    def uses_state_projection(self) -> bool:
+        """True when the state vector is projected into ``n_state_slots`` embeddings."""
+        return self.state_dim > 0 and self.n_state_slots > 0
+
+    def require_vocab(self) -> "ModelConfig":
+        """Self, or an InputError when the data-dependent vocabulary size is unset."""
+        if self.vocab_size <= 0:
+            raise InputError(
+                f"model config '{self.name}' has no vocabulary size",
+                hint="build it with model_config(name, vocab_size=vocab.size, ...)",
+            )
+        return self
+
+    def n_params(self) -> int:
+        """Number of parameters of :func:`fasttok.policy.model.init_params` for this config."""
+        D, F, L, V = self.d_model, self.d_ff, self.n_layers, self.vocab_size
+        per_layer = 2 * D + D * 3 * D + 3 * D + D * D + D + D * F + F + F * D + D
+        n = V * D + self.max_len * D + L * per_layer + D
+        if not self.tie_embeddings:
+            n += D * V
+        if self.uses_state_projection:
+            n += self.state_dim * self.n_state_slots * D + self.n_state_slots * D
+        return n
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: Any, where: str = "model config") -> "ModelConfig":
+        if not isinstance(d, dict):
+            raise ArtifactError(f"{where} must be a JSON object")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ArtifactError(f"{where} has unknown field(s) {', '.join(unknown)}", hint="written by a newer fasttok?")
+        return cls(**d)
+
+
+MODEL_CONFIGS: dict[str, ModelConfig] = {
+    # tests: compiles and trains in seconds
+    "tiny": ModelConfig(d_model=32, n_layers=2, n_heads=2, d_ff=64, max_len=128, name="tiny"),
+    # CPU default: ~0.8M parameters in the layers (+ V·d_model for the embeddings)
+    "small": ModelConfig(d_model=128, n_layers=4, n_heads=4, d_ff=512, max_len=256, name="small"),
+    # GPUs
+    "base": ModelConfig(d_model=384, n_layers=8, n_heads=6, d_ff=1536, max_len=512, name="base"),
+    "large": ModelConfig(d_model=768, n_layers=12, n_heads=12, d_ff=3072, max_len=1024, name="large"),
+}
+
+
+def model_config(name: str, **overrides: Any) -> ModelConfig:
+    """The registry's config ``name`` with ``overrides`` (e.g. ``vocab_size=…``) applied."""
+    if name not in MODEL_CONFIGS:
+        raise InputError(f"unknown model config '{name}'", hint=f"use one of {', '.join(MODEL_CONFIGS)}")
+    base = MODEL_CONFIGS[name]
+    known = {f.name for f in fields(ModelConfig)}
+    bad = sorted(set(overrides) - known)
+    if bad:
+        raise InputError(f"unknown model config field(s) {', '.join(bad)}", hint=f"fields: {', '.join(sorted(known))}")
+    return replace(base, **overrides)
+
+
+# ---------------------------------------------------------------------- training (i9-train)
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything ``fasttok finetune`` decides, as plain data (saved in ``policy.json`` and every checkpoint).
+
+    Source: ``data`` (any reader source), ``keys``/``dims``/``state_key``/``fps``
+    (as the other commands' source options); ``allow_no_state``/``allow_no_task``
+    admit a source without states or instructions. Prompt: ``template``
+    (``realfast``/``fast``), ``horizon`` (m for realfast, H for fast, in the
+    horizon grammar: ``8steps``, ``0.1s``), ``state_format`` (``slots`` or
+    ``bins``), ``n_state_slots``. Model: ``model`` (a :data:`MODEL_CONFIGS`
+    name), ``bf16`` (bfloat16 compute, float32 parameters). Optimizer:
+    ``steps`` (None: the preset's), ``batch_size`` (global, split over the
+    devices), ``lr`` (None: ``preset lr``, or ``finetune_lr`` with ``init``),
+    ``weight_decay``, ``warmup_frac`` (linear warmup share of the steps, then
+    cosine), ``clip_norm``, ``ema`` (decay, warmed up as min(ema, (1+t)/(10+t))).
+    Prefix perturbation (realfast): ``noise_mode`` (``dct``/``none``),
+    ``noise_prob``, ``noise_std`` (per step, normalized units), ``noise_freqs``.
+    Run: ``out`` (RUN dir), ``init`` (a RUN to fine-tune from), ``resume``,
+    ``tables`` (build-dp tables to copy; None: built at the end covering
+    ``coverage`` of the training chunks), ``log_every``/``checkpoint_every``
+    (steps), ``seed``, ``name`` (the preset).
+    """
+
+    data: str = ""
+    out: str = ""
+    tokenizer: str = "fast-plus"
+    template: str = "realfast"
+    horizon: str = "8steps"
+    keys: tuple[str, ...] = ("action",)
+    dims: tuple[int, ...] | None = None
+    state_key: str | None = None
+    fps: float | None = None
+    allow_no_state: bool = False
+    allow_no_task: bool = False
+    state_format: str = "slots"
+    n_state_slots: int = 2
+    model: str = "small"
+    bf16: bool = False
+    steps: int | None = None
+    batch_size: int = 64
+    lr: float | None = None
+    base_lr: float = 1e-3
+    finetune_lr: float = 3e-4
+    weight_decay: float = 0.01
+    warmup_frac: float = 0.1
+    clip_norm: float = 1.0
+    ema: float = 0.999
+    default_steps: int = 2000
+    noise_mode: str = "dct"
+    noise_prob: float = 0.5
+    noise_std: float = 0.1
+    noise_freqs: int = 2
+    init: str | None = None
+    resume: bool = False
+    tables: str | None = None
+    coverage: float = 0.99
+    log_every: int = 5
+    checkpoint_every: int = 200
+    seed: int = 0
+    name: str = "custom"
+
+    def __post_init__(self) -> None:
+        if self.template not in ("realfast", "fast"):
+            raise InputError(f"unknown template '{self.template}'", hint="use realfast or fast")
+        if self.state_format not in ("slots", "bins"):
+            raise InputError(f"unknown state format '{self.state_format}'", hint="use slots or bins")
+        if self.model not in MODEL_CONFIGS:
+            raise InputError(f"unknown model config '{self.model}'", hint=f"use one of {', '.join(MODEL_CONFIGS)}")
+        if self.steps is not None and self.steps < 1:
+            raise InputError(f"--steps must be at least 1, got {self.steps}")
+        if self.batch_size < 1 or not 0.0 <= self.warmup_frac < 1.0 or not 0.0 <= self.ema < 1.0:
+            raise InputError("bad optimizer settings: batch_size ≥ 1, warmup_frac and ema in [0, 1)")
+        if not 0.0 < self.coverage <= 1.0:
+            raise InputError(f"coverage must be in (0, 1], got {self.coverage}")
+        if self.log_every < 1 or self.log_every > 5:
+            raise InputError(f"log_every must be 1…5 steps, got {self.log_every}")
+
+    @property
+    def total_steps(self) -> int:
+        return int(self.steps if self.steps is not None else self.default_steps)
+
+    @property
+    def learning_rate(self) -> float:
+        if self.lr is not None:
+            return float(self.lr)
+        return float(self.finetune_lr if self.init else self.base_lr)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["keys"] = list(self.keys)
+        d["dims"] = None if self.dims is None else list(self.dims)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Any, where: str = "train config") -> "TrainConfig":
+        if not isinstance(d, dict):
+            raise ArtifactError(f"{where} must be a JSON object")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ArtifactError(f"{where} has unknown field(s) {', '.join(unknown)}", hint="written by a newer fasttok?")
+        d = dict(d)
+        d["keys"] = tuple(d.get("keys") or ("action",))
+        if d.get("dims") is not None:
+            d["dims"] = tuple(d["dims"])
+        return cls(**d)
+
+
+# Presets: the model, and steps/batch/lr that fit the hardware it is meant for. ``small``'s default steps finish
+# ~150 Meta-World episodes (table build included) within 10 minutes on a 2-core CPU (measured; see the README).
+TRAIN_CONFIGS: dict[str, TrainConfig] = {
+    "tiny": TrainConfig(model="tiny", default_steps=60, batch_size=16, base_lr=1e-2, finetune_lr=3e-3,
+                        checkpoint_every=20, name="tiny"),
+    "small": TrainConfig(model="small", default_steps=2000, batch_size=64, base_lr=1e-3, finetune_lr=3e-4, name="small"),
+    "base": TrainConfig(model="base", default_steps=20000, batch_size=256, base_lr=5e-4, finetune_lr=1e-4,
+                        checkpoint_every=1000, name="base"),
+    "large": TrainConfig(model="large", default_steps=50000, batch_size=512, base_lr=3e-4, finetune_lr=5e-5,
+                         checkpoint_every=2000, name="large"),
+}
+
+
+def train_config(name: str, **overrides: Any) -> TrainConfig:
+    """The preset ``name`` of :data:`TRAIN_CONFIGS` with ``overrides`` (data, out, steps, …) applied."""
+    if name not in TRAIN_CONFIGS:
+        raise InputError(f"unknown config '{name}'", hint=f"use one of {', '.join(TRAIN_CONFIGS)}")
+    known = {f.name for f in fields(TrainConfig)}
+    bad = sorted(set(overrides) - known)
+    if bad:
+        raise InputError(f"unknown train config field(s) {', '.join(bad)}", hint=f"fields: {', '.join(sorted(known))}")
+    return replace(TRAIN_CONFIGS[name], **overrides)
