@@ -46,6 +46,30 @@ def test_an_unrecognized_second_source_fails_at_once(episodes_npz, run_cli, tmp_
 
 
 @pytest.mark.parametrize(
+    "name, content",
+    [("empty.npy", b""), ("notes.npy", b"hello"), ("cut.npz", b"PK"), ("fake.mcap", b"not an mcap"),
+     ("fake.parquet", b"xyz"), ("fake.bag", b"")],
+)
+def test_an_empty_or_foreign_third_file_fails_before_the_first_is_read(episodes_npz, run_cli, tmp_path: Path,
+                                                                        name: str, content: bytes):
+    path, _ = episodes_npz
+    bad = tmp_path / name
+    bad.write_bytes(content)
+    code, out, err = run_cli("stats", path, LEROBOT_V3, bad)
+    assert code == 2 and out == ""
+    assert str(bad) in _error(err)
+    assert "source:" not in err and "normalization" not in err  # nothing was read
+
+
+def test_magic_check_accepts_real_files(tmp_path: Path):
+    from fasttok_cli.source_options import check_sources
+
+    np.save(tmp_path / "a.npy", np.zeros((3, 2)))
+    np.savez(tmp_path / "b.npz")  # no members: an empty zip
+    check_sources([tmp_path / "a.npy", tmp_path / "b.npz", LEROBOT_V3])
+
+
+@pytest.mark.parametrize(
     "extra, flag",
     [(["--key", "data"], "--key"), (["--key", "action"], "--key")],
     ids=["key-data", "key-action-default-value-typed"],

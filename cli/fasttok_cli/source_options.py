@@ -41,7 +41,7 @@ from typing import Any
 from rich.markup import escape
 
 from fasttok.episodes import Episodes
-from fasttok.errors import InputError
+from fasttok.errors import InputError, SourceError
 from fasttok.readers import ReadOptions, find_reader, open_source
 from fasttok_cli import console
 from fasttok_cli.common import check_fps
@@ -60,6 +60,15 @@ APPLIES_TO = {
 }
 _PARAM_NAMES = {"--key": "key", "--topic": "topic", "--field": "field", "--gap-factor": "gap_factor",
                 "--skip-bad-messages": "skip_bad_messages", "--joints": "joints", "--publisher": "publisher"}
+# What a single-file source starts with (its magic bytes), checked before any source is read, so an
+# empty, cut or foreign third file fails at once instead of after the first two were processed.
+_MAGIC = {
+    ".npy": (b"\x93NUMPY",),
+    ".npz": (b"PK\x03\x04", b"PK\x05\x06"),  # a zip; PK\x05\x06 is an empty one
+    ".mcap": (b"\x89MCAP",),
+    ".parquet": (b"PAR1",),
+    ".bag": (b"#ROSBAG",),
+}
 _DEFAULTS = {"--key": "action", "--topic": None, "--field": None, "--gap-factor": 5.0,
              "--skip-bad-messages": False, "--joints": None, "--publisher": None}
 
@@ -141,6 +150,7 @@ def check_sources(sources: list[Path] | tuple[Path, ...], **values: Any) -> None
     given = given_options(**values)
     for src in sources:
         spec = find_reader(Path(src))
+        _check_magic(Path(src))
         for flag in given:
             if spec.name not in APPLIES_TO[flag]:
                 raise InputError(
@@ -148,6 +158,18 @@ def check_sources(sources: list[Path] | tuple[Path, ...], **values: Any) -> None
                     f"{', '.join(APPLIES_TO[flag])} sources only",
                     hint=f"drop {flag}" + (", or run the sources one at a time" if len(sources) > 1 else ""),
                 )
+
+
+def _check_magic(path: Path) -> None:
+    """Refuse (SourceError naming the file) a single-file source that is empty or lacks its format's magic bytes."""
+    magics = _MAGIC.get(path.suffix.lower())
+    if magics is None or not path.is_file():
+        return
+    with open(path, "rb") as f:
+        head = f.read(max(len(m) for m in magics))
+    if not any(head.startswith(m) for m in magics):
+        what = "is empty (0 bytes)" if not head else f"does not start like a {path.suffix} file"
+        raise SourceError(f"{path} {what}", hint="the file is cut or not what its name says; copy or write it again")
 
 
 def describe(episodes: Episodes) -> str:
