@@ -90,9 +90,10 @@ def test_restricted_equals_realfast_at_delay_s():
     assert (a[1].inferences, a[1].initial_wait_steps, a[1].pauses) == (b[1].inferences, b[1].initial_wait_steps, 0)
 
 
-def test_measured_latency_goes_through_the_ceil_rule():
-    # 30 ms at 12.5 ms per step: ceil(2.4) = 3; with 7.5 ms external latency exactly 3; with 8 ms: 4
-    for ext, d in ((0.0, 3), (0.0075, 3), (0.008, 4)):
+def test_measured_latency_goes_through_the_delay_rule():
+    # 30 ms at 12.5 ms per step: floor(2.4) + 1 = 3; with 7.5 ms external latency exactly 3 periods, which is
+    # late for that tick: 4; with 8 ms: 4 (build-dp's strict boundary)
+    for ext, d in ((0.0, 3), (0.0075, 4), (0.008, 4)):
         _, tr, _, _ = run("sync", 2, None, 12, first=2, latencies=(30.0,),
                           delay=DelayModel(fixed_steps=None, period_s=0.0125, external_latency_s=ext))
         assert set(tr.delays) == {d} and tr.initial_wait_steps == d

@@ -261,8 +261,11 @@ def build_training_data(
     states = np.concatenate(sts) if has_states else None
 
     halves = [windows[:, :m], windows[:, m:]] if template == "realfast" else [windows]
-    encoded = [tokenizer.encode(np.ascontiguousarray(h)) for h in halves]
-    clamped = int(getattr(tokenizer.last_encode_report, "clamped", 0))
+    encoded, clamped = [], 0
+    for h in halves:
+        ids, report = tokenizer.encode_with_report(np.ascontiguousarray(h))
+        encoded.append(ids)
+        clamped += report.clamped
     chunk_ids = [tuple(parts) for parts in zip(*encoded)]
     max_chunk = max(len(c) for ids in chunk_ids for c in ids)
 

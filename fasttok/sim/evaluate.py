@@ -32,7 +32,7 @@ class EvalConfig:
     shorten) the run's m. ``execute_steps``: s (sync: open-loop steps, default
     m; restricted: inference period, default the fixed delay).
     ``delay_steps``: a fixed delay d; else (or with ``measure_delay``) the
-    measured latency through the ceil rule with ``control_period_s`` (default
+    measured latency through build-dp's delay rule (⌊(δ + ε)/Δt⌋ + 1) with ``control_period_s`` (default
     1/fps) and ``external_latency_s`` — the default for a policy; the expert
     defaults to d = 0 unless a period or external latency is given. ``constraints``: a tables directory, ``"none"`` or None (the
     run's own).

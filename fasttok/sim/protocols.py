@@ -15,7 +15,7 @@ Time is counted in control steps (ticks) t = 0, 1, ... Each tick, in order:
 The queue ``Q`` holds the actions for ticks t, t+1, ...; its head is the
 action about to execute, so a prefix Q[0:m] taken at tick t covers ticks
 t … t+m−1 and a chunk landing by tick t+m (d ≤ m) arrives in time
-(the ceil rule of :mod:`fasttok.constraints.latency`).
+(the delay rule of :mod:`fasttok.constraints.latency`: d = ⌊(latency + ε)/Δt⌋ + 1).
 
 Protocols (m = ``planner.horizon_steps``, s = ``execute_steps``):
 
@@ -72,7 +72,7 @@ class SimLike(_Protocol):
 
 @dataclass(frozen=True)
 class DelayModel:
-    """Inference delay in control steps: ``fixed_steps`` d, or measured latency by the ceil rule.
+    """Inference delay in control steps: ``fixed_steps`` d, or measured latency by build-dp's delay rule (⌊(δ + ε)/Δt⌋ + 1).
 
     Measured: d = ⌈(latency + ``external_latency_s``) / ``period_s``⌉ with the
     planner's own latency (ms) per inference.
@@ -98,8 +98,8 @@ class DelayModel:
     def describe(self) -> str:
         if self.fixed_steps is not None:
             return f"fixed {self.fixed_steps} step(s)"
-        return (f"measured: ceil((latency + {self.external_latency_s * 1000:g} ms) / "
-                f"{self.period_s * 1000:g} ms)")
+        return (f"measured: floor((latency + {self.external_latency_s * 1000:g} ms) / "
+                f"{self.period_s * 1000:g} ms) + 1")
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ HELP = (
     "method's server/client: prefix A_Q[0:m], queue truncated to it, A[m:2m] appended; never empty while d ≤ m), "
     "naive-async (a new chunk replaces the queue, its first d actions dropped), restricted (inference every s "
     "steps conditioned on the m-step prefix; equals realfast at delay s). The delay is fixed (--delay-steps d, "
-    "simulated time) or measured: ceil((latency + --external-latency) / --control-period). 'expert' plans chunks "
+    "simulated time) or measured: floor((latency + --external-latency) / --control-period) + 1, build-dp's rule (a chunk arriving exactly on a tick is late for it). 'expert' plans chunks "
     "by rolling the scripted expert forward in a copy of the simulator (after the prefix). Episode i of every "
     "task uses layout seed --seed + i. Steps are control steps (12.5 ms)."
 )
@@ -149,7 +149,9 @@ def eval_cmd(
         write_plots(report, out)
         console.info(f"wrote {Path(out) / 'results.json'} and plots")
     if json_out:
-        console.emit_json(report.to_dict())
+        doc = report.to_dict()
+        doc.pop("format")  # emit_json writes the --json version key itself
+        console.emit_json(doc)
         return
     table = _table(report)
     target = console.out

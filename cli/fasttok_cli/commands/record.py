@@ -36,7 +36,7 @@ def record_cmd(
         job = bar.add_task("recording", total=None)
         report = record(cfg, on_episode=lambda done, total: bar.update(job, completed=done, total=total))
     if json_out:
-        console.emit_json({"format": 1, "kind": "fasttok-record-report", **report.to_dict()})
+        console.emit_json({"kind": "fasttok-record-report", **report.to_dict()})
         return
     table = Table(title=f"{report.path}: {report.n_episodes} episode(s), {report.n_steps} steps at {report.fps:g} Hz")
     for col in ("task", "kept", "failed (skipped)" if not keep_failures else "failed (kept)", "mean steps", "seeds"):
