@@ -3,6 +3,9 @@
 Verified with transformers 5.27.0 (pinned in pyproject's dev extra). In 5.x
 ``PreTrainedTokenizerFast`` is an alias of its tokenizers backend and ignores
 ``clean_up_tokenization_spaces`` for BPE; decoding here never cleans up.
+
+Every encode parity test runs on both BPE engines (HF ``tokenizers`` and
+``tiktoken``, see fasttok.tokenizer.engines); each asserts the engine it ran.
 """
 
 from __future__ import annotations
@@ -15,6 +18,8 @@ from conftest import smooth_chunks
 from fasttok.tokenizer import FastTokenizer
 
 from transformers import PreTrainedTokenizerFast
+
+ENGINES = pytest.mark.parametrize("engine", ["hf", "tiktoken"])
 
 
 def reference_encode(ref: PreTrainedTokenizerFast, chunks: np.ndarray, scale, min_token: int) -> list[list[int]]:
@@ -37,10 +42,18 @@ def ref_fast_plus(fast_plus):
     return PreTrainedTokenizerFast(tokenizer_file=str(fast_plus.path / "tokenizer.json"))
 
 
+@pytest.fixture(scope="module")
+def fast_plus_engines():
+    return {e: FastTokenizer.load("fast-plus", engine=e) for e in ("hf", "tiktoken")}
+
+
+@ENGINES
 @pytest.mark.parametrize("h,d", [(4, 4), (6, 8), (10, 7), (32, 4), (50, 14)])
 @pytest.mark.parametrize("kind", ["random", "smooth"])
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
-def test_fast_plus_encode_matches_reference(fast_plus, ref_fast_plus, h, d, kind, dtype):
+def test_fast_plus_encode_matches_reference(fast_plus_engines, ref_fast_plus, h, d, kind, dtype, engine):
+    fast_plus = fast_plus_engines[engine]
+    assert fast_plus.engine == engine
     rng = np.random.default_rng(h * 100 + d)
     x = rng.uniform(-1, 1, (300, h, d)) if kind == "random" else smooth_chunks(rng, 300, h, d)
     x = x.astype(dtype)
@@ -60,6 +73,24 @@ def test_fast_plus_decode_matches_reference(fast_plus, ref_fast_plus):
     np.testing.assert_array_equal(ours.actions, ref)
 
 
+def test_fast_plus_loads_on_tiktoken_by_default(fast_plus):
+    """FAST+ meets every condition, so ``auto`` (the default) encodes with tiktoken."""
+    assert fast_plus.engine == "tiktoken" and fast_plus.engine_reason is None
+    assert fast_plus.describe()["engine"] == "tiktoken"
+
+
+@ENGINES
+def test_fast_plus_dedup_and_single_word_paths_match_reference(fast_plus_engines, ref_fast_plus, engine):
+    """Repeated chunks (the per-call dedup) and rows of letters only (no regex split) give the reference ids."""
+    tok = fast_plus_engines[engine]
+    rng = np.random.default_rng(5)
+    base = smooth_chunks(rng, 150, 6, 7)
+    x = np.concatenate([base, base[::-1], np.zeros((20, 6, 7)), np.full((5, 6, 7), 0.999)])
+    ref = reference_encode(ref_fast_plus, x, tok.scale, tok.min_token)
+    assert tok.encode(x) == ref
+    assert tok.encode(x, cache=False) == ref
+
+
 def test_float32_and_float64_follow_their_own_dtype(fast_plus, ref_fast_plus):
     """The reference computes in the input dtype; so must we (they differ on rare chunks)."""
     rng = np.random.default_rng(7)
@@ -73,19 +104,26 @@ def test_float32_and_float64_follow_their_own_dtype(fast_plus, ref_fast_plus):
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory):
+def trained_path(tmp_path_factory):
     rng = np.random.default_rng(11)
     chunks = np.concatenate([smooth_chunks(rng, 1500, 8, 4), rng.uniform(-1, 1, (300, 8, 4))])
     tok = FastTokenizer.fit(chunks, vocab_size=600, scale=10)
-    path = tok.save(tmp_path_factory.mktemp("tok") / "t")
-    return FastTokenizer.load(path), chunks
+    return tok.save(tmp_path_factory.mktemp("tok") / "t"), chunks
+
+
+@pytest.fixture(scope="module", params=["hf", "tiktoken"])
+def trained(trained_path, request):
+    path, chunks = trained_path
+    tok = FastTokenizer.load(path, engine=request.param)
+    assert tok.engine == request.param
+    return tok, chunks
 
 
 def test_trained_tokenizer_matches_reference(trained):
     tok, chunks = trained
     ref = PreTrainedTokenizerFast(tokenizer_file=str(tok.path / "tokenizer.json"))
     rng = np.random.default_rng(12)
-    fresh = smooth_chunks(rng, 400, 8, 4)
+    fresh = np.concatenate([smooth_chunks(rng, 400, 8, 4), rng.uniform(-1, 1, (200, 8, 4))])
     assert tok.encode(fresh) == reference_encode(ref, fresh, tok.scale, tok.min_token)
     ids = tok.encode(chunks[:300])
     np.testing.assert_array_equal(
@@ -108,8 +146,9 @@ def test_trained_tokenizer_layout_matches_fast_plus(trained, fast_plus):
     assert fast_plus.vocab_size == 2048 and fast_plus.dead_ids().size == 0
 
 
+@ENGINES
 @pytest.mark.parametrize("code_start", ["letters", "data"])
-def test_scale_100_tokenizers_match_reference(code_start):
+def test_scale_100_tokenizers_match_reference(code_start, engine):
     """Scale 100 spreads coefficients over hundreds of codes: CJK (3-byte) characters with letters, mixed with data."""
     rng = np.random.default_rng(13)
     chunks = smooth_chunks(rng, 1500, 6, 3)
@@ -118,4 +157,18 @@ def test_scale_100_tokenizers_match_reference(code_start):
     if code_start == "letters":
         assert tok.min_coefficient - tok.min_token == 0x4E00
     fresh = smooth_chunks(rng, 400, 6, 3)
-    assert tok.encode(fresh) == reference_encode(ref, fresh, tok.scale, tok.min_token)
+    assert tok.encode(fresh, engine=engine) == reference_encode(ref, fresh, tok.scale, tok.min_token)
+
+
+@ENGINES
+@pytest.mark.parametrize("code_start", ["letters", "data"])
+@pytest.mark.parametrize("alphabet", ["bytelevel", "reference"])
+def test_trained_code_starts_and_alphabets_match_reference(code_start, alphabet, engine):
+    """Scale 10 tokenizers of both code starts (data: digits, spaces, punctuation split chunks) and alphabets."""
+    rng = np.random.default_rng(17)
+    chunks = np.concatenate([smooth_chunks(rng, 1200, 10, 7), rng.uniform(-1, 1, (300, 10, 7))])
+    tok = FastTokenizer.fit(chunks, vocab_size=800, scale=10, code_start=code_start, alphabet=alphabet)
+    assert FastTokenizer(tok.tokenizer_json, tok.settings, engine=engine).engine == engine
+    ref = PreTrainedTokenizerFast(tokenizer_file=None, tokenizer_object=tok.bpe)
+    fresh = np.concatenate([smooth_chunks(rng, 300, 10, 7), rng.uniform(-1, 1, (200, 10, 7))])
+    assert tok.encode(fresh, engine=engine) == reference_encode(ref, fresh, tok.scale, tok.min_token)

@@ -5,6 +5,10 @@ distinct string is encoded once (``cache``), and strings made only of letters
 skip the byte-level pre-tokenizer's GPT-2 regex (it keeps such a string whole
 anyway). A byte the BPE drops (its byte-level symbol is missing from the
 vocab) is found by comparing each string's UTF-8 length with its ids' bytes.
+
+The ids come from one of two engines (:mod:`~fasttok.tokenizer.engines`):
+HF ``tokenizers``, the reference, or ``tiktoken`` where it gives the same
+ids; ``engine="auto"`` (the default) picks tiktoken when it is exact.
 """
 
 from __future__ import annotations
@@ -15,14 +19,20 @@ from typing import Any, Literal, Sequence
 import numpy as np
 
 from fasttok.errors import InputError, TokenizerError
+from fasttok.tokenizer.engines import TiktokenEngine, choose_engine
 from fasttok.tokenizer.results import EncodeReport
 from fasttok.tokenizer.vocab import missing_byte_symbols, row_byte_totals, utf8_row_lengths
 
 
 class BpePipeline:
-    """A ``tokenizers.Tokenizer`` parsed from ``tokenizer.json`` text (``where`` names it in errors)."""
+    """A ``tokenizers.Tokenizer`` parsed from ``tokenizer.json`` text (``where`` names it in errors).
 
-    def __init__(self, tokenizer_json: str, where: Any = "tokenizer.json") -> None:
+    ``engine``: "auto" (tiktoken where it is exact, else HF), "hf" or
+    "tiktoken" (TokenizerError where it is not exact); ``engine_choice``
+    says which one runs and, for HF, why not tiktoken.
+    """
+
+    def __init__(self, tokenizer_json: str, where: Any = "tokenizer.json", engine: str = "auto") -> None:
         from tokenizers import Tokenizer
 
         try:
@@ -32,21 +42,37 @@ class BpePipeline:
         self.tokenizer_json = tokenizer_json
         self.vocab_size = int(self.bpe.get_vocab_size())
         self._whole = None
+        self._requested = engine
+        self.engine_choice, self._tiktoken = choose_engine(engine, tokenizer_json, self.bpe)
+
+    @property
+    def engine(self) -> str:
+        """The engine encoding runs on: "hf" or "tiktoken"."""
+        return self.engine_choice.name
+
+    def _engine_for(self, engine: str | None) -> TiktokenEngine | None:
+        """The tiktoken engine for one call (None: HF); ``engine`` None keeps the pipeline's choice."""
+        if engine is None or engine == self._requested:
+            return self._tiktoken
+        return choose_engine(engine, self.tokenizer_json, self.bpe)[1]  # cached per tokenizer.json
 
     def vocab(self) -> dict[str, int]:
         """Entry → id, added tokens included."""
         return self.bpe.get_vocab(with_added_tokens=True)
 
     def encode_strings(
-        self, strings: list[str], *, cache: bool = True, single_word: np.ndarray | None = None
+        self, strings: list[str], *, cache: bool = True, single_word: np.ndarray | None = None,
+        engine: str | None = None,
     ) -> list[list[int]]:
-        """Coefficient strings → token ids through the BPE (batched Rust calls).
+        """Coefficient strings → token ids through the BPE (Rust calls).
 
         ``single_word`` (N,) marks strings made only of letters (\\p{L}): the
         byte-level pre-tokenizer's GPT-2 regex keeps such a string whole, so
-        they take a pipeline without the regex split (same ids, less work).
-        With ``cache`` each distinct string is encoded once.
+        they skip the regex split (same ids, less work). With ``cache`` each
+        distinct string is encoded once. ``engine`` ("auto", "hf",
+        "tiktoken") overrides the pipeline's engine for this call.
         """
+        tt = self._engine_for(engine)
         if cache:
             index: dict[str, int] = {}
             inverse = [index.setdefault(s, len(index)) for s in strings]
@@ -56,11 +82,13 @@ class BpePipeline:
                 if single_word is not None:
                     flags = np.zeros(len(unique), dtype=bool)
                     flags[np.asarray(inverse)] = single_word
-                ids = self._run(unique, flags)
+                ids = self._run(unique, flags, tt)
                 return [list(ids[i]) for i in inverse]
-        return self._run(strings, single_word)
+        return self._run(strings, single_word, tt)
 
-    def _run(self, strings: list[str], single_word: np.ndarray | None) -> list[list[int]]:
+    def _run(self, strings: list[str], single_word: np.ndarray | None, tt: TiktokenEngine | None) -> list[list[int]]:
+        if tt is not None:
+            return tt.encode(strings, single_word)
         if single_word is None or not single_word.any():
             return [e.ids for e in self.bpe.encode_batch_fast(strings, add_special_tokens=False)]
         whole = self._whole_word()

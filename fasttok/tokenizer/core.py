@@ -15,6 +15,10 @@ to refuse them instead. The reference silently clips values below
 ``min_token`` and lets values above the trained range through. A byte the BPE
 drops (its byte-level symbol is missing from the vocab) is detected per chunk
 and refused, or counted with ``on_lost_bytes="count"``.
+
+The BPE runs on HF ``tokenizers`` or, where it gives the same ids, on
+``tiktoken`` (``engine="auto"``, the default; see
+:mod:`~fasttok.tokenizer.engines`); :attr:`FastTokenizer.engine` says which.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from fasttok.errors import InputError
 from fasttok.tokenizer import codec, storage
 from fasttok.tokenizer.bpe import BpePipeline
 from fasttok.tokenizer.config import TokenizerConfig
+from fasttok.tokenizer.engines import Engine
 from fasttok.tokenizer.results import DecodeResult, EncodeReport
 from fasttok.tokenizer.training import FitOptions, fit_bpe
 from fasttok.tokenizer.vocab import VocabBytes
@@ -46,6 +51,7 @@ class EncodeOptions(TypedDict, total=False):
     out_of_range: OutOfRange
     on_lost_bytes: OnLostBytes
     cache: bool
+    engine: Engine | None
 
 
 class FastTokenizer:
@@ -57,7 +63,10 @@ class FastTokenizer:
     for FAST+), ``min_coefficient``, ``time_horizon`` (steps) and ``action_dim``
     (defaults for decoding; None when unset); ``config`` (the processor_config
     as a read-only mapping); ``vocab_size`` (the BPE's); ``norm_stats`` (a
-    :class:`fasttok.normalize.NormStats` or None); ``sha256`` of tokenizer.json.
+    :class:`fasttok.normalize.NormStats` or None); ``sha256`` of tokenizer.json;
+    ``engine`` ("hf" or "tiktoken", what ``engine=`` resolved to: "auto"
+    picks tiktoken where it gives HF's ids, and ``engine_reason`` says why
+    not otherwise).
     """
 
     def __init__(
@@ -70,9 +79,12 @@ class FastTokenizer:
         norm_stats: Any = None,
         extra_files: dict[str, Any] | None = None,
         notice: str | None = None,
+        engine: Engine = "auto",
     ) -> None:
         self.settings = config if isinstance(config, TokenizerConfig) else TokenizerConfig.from_dict(config)
-        self._pipeline = BpePipeline(tokenizer_json, path / "tokenizer.json" if path is not None else "tokenizer.json")
+        self._pipeline = BpePipeline(tokenizer_json, path / "tokenizer.json" if path is not None else "tokenizer.json",
+                                     engine=engine)
+        self._engine_request = engine
         self.path = path
         self.vocab_size = self._pipeline.vocab_size
         self.sha256 = sha256 or hashlib.sha256(tokenizer_json.encode("utf-8")).hexdigest()
@@ -103,8 +115,18 @@ class FastTokenizer:
 
     @property
     def bpe(self):
-        """The underlying ``tokenizers.Tokenizer``."""
+        """The underlying ``tokenizers.Tokenizer`` (the reference engine, whichever engine encodes)."""
         return self._pipeline.bpe
+
+    @property
+    def engine(self) -> str:
+        """The BPE engine encoding runs on: "hf" or "tiktoken"."""
+        return self._pipeline.engine
+
+    @property
+    def engine_reason(self) -> str | None:
+        """Why encoding runs on HF rather than tiktoken (None when it runs on tiktoken)."""
+        return self._pipeline.engine_choice.reason
 
     @property
     def last_encode_report(self) -> EncodeReport:
@@ -122,15 +144,17 @@ class FastTokenizer:
 
     # ------------------------------------------------------------------ loading
     @classmethod
-    def load(cls, path_or_name: str | os.PathLike = "fast-plus") -> "FastTokenizer":
+    def load(cls, path_or_name: str | os.PathLike = "fast-plus", *, engine: Engine = "auto") -> "FastTokenizer":
         """Load a tokenizer directory (HF layout) or the bundled ``"fast-plus"``.
 
         A path that exists takes precedence over the name. Code files in the
         directory (``processing_action_tokenizer.py``) are never executed.
+        ``engine``: "auto" (tiktoken where it gives HF's ids, checked here),
+        "hf", or "tiktoken" (TokenizerError where it would not be exact).
         """
         files = storage.read_directory(path_or_name)
         return cls(files.tokenizer_json, files.config, path=files.path, sha256=files.sha256,
-                   norm_stats=files.norm_stats, notice=files.notice)
+                   norm_stats=files.norm_stats, notice=files.notice, engine=engine)
 
     def save(self, directory: str | os.PathLike, **fasttok_meta: Any) -> Path:
         """Write the HF-layout directory atomically; returns its path.
@@ -150,7 +174,7 @@ class FastTokenizer:
         """A copy with processor_config keys changed (e.g. time_horizon, action_dim)."""
         return FastTokenizer(
             self.tokenizer_json, self.settings.replace(**changes), path=None, sha256=self.sha256,
-            norm_stats=self.norm_stats, notice=self.notice,
+            norm_stats=self.norm_stats, notice=self.notice, engine=self._engine_request,
         )
 
     # ------------------------------------------------------------------ ranges
@@ -191,6 +215,7 @@ class FastTokenizer:
         out_of_range: OutOfRange = "clamp",
         on_lost_bytes: OnLostBytes = "error",
         cache: bool = True,
+        engine: Engine | None = None,
     ) -> tuple[list[list[int]], EncodeReport]:
         """Quantized coefficients (N, H, d) int → (one list of token ids per chunk, the :class:`EncodeReport`).
 
@@ -200,7 +225,8 @@ class FastTokenizer:
         must carry all the bytes of its H·d characters (a vocab without some
         byte-level symbol drops that byte silently): by default a loss raises
         :class:`InputError` naming the byte(s). ``cache`` encodes each
-        distinct chunk once per call (identical results).
+        distinct chunk once per call (identical results). ``engine`` ("auto",
+        "hf", "tiktoken") overrides the tokenizer's BPE engine for this call.
         """
         if on_lost_bytes not in ("error", "count"):
             raise InputError(f"unknown on_lost_bytes '{on_lost_bytes}'", hint="use error or count")
@@ -212,7 +238,8 @@ class FastTokenizer:
         lo, hi = self.coef_range(h)
         codes = codec.coefficient_codes(q, lo, hi, self.min_token, report, out_of_range)
         strings = codec.codes_to_strings(codes)
-        ids = self._pipeline.encode_strings(strings, cache=cache, single_word=codec.single_word_rows(codes))
+        ids = self._pipeline.encode_strings(strings, cache=cache, single_word=codec.single_word_rows(codes),
+                                            engine=engine)
         self._pipeline.check_lost_bytes(codes, strings, ids, self._bytes().lengths, report, on_lost_bytes)
         return ids, report
 
@@ -228,10 +255,11 @@ class FastTokenizer:
         return self.encode_quantized_with_report(q, **options)[0]
 
     def encode_strings(
-        self, strings: list[str], *, cache: bool = True, single_word: np.ndarray | None = None
+        self, strings: list[str], *, cache: bool = True, single_word: np.ndarray | None = None,
+        engine: Engine | None = None,
     ) -> list[list[int]]:
         """Coefficient strings → token ids through the BPE (see :meth:`BpePipeline.encode_strings`)."""
-        return self._pipeline.encode_strings(strings, cache=cache, single_word=single_word)
+        return self._pipeline.encode_strings(strings, cache=cache, single_word=single_word, engine=engine)
 
     # ------------------------------------------------------------------ decode
     def decode(
@@ -353,4 +381,6 @@ class FastTokenizer:
             "action_dim": self.action_dim,
             "n_dead_ids": int(self.dead_ids().size),
             "has_norm_stats": self.norm_stats is not None,
+            "engine": self.engine,
+            "engine_reason": self.engine_reason,
         }
