@@ -163,3 +163,17 @@ def test_tiktoken_tokenizer_pickles(fast_plus):
     x = smooth_chunks(np.random.default_rng(4), 200, 10, 7)
     copy = pickle.loads(pickle.dumps(fast_plus))
     assert copy.engine == "tiktoken" and copy.encode(x) == fast_plus.encode(x, engine="hf")
+
+
+def test_info_shows_the_engine(run_cli, tmp_path):
+    code, out, _ = run_cli("info", "fast-plus", "--json")
+    info = json.loads(out)
+    assert code == 0 and info["engine"] == "tiktoken" and info["engine_reason"] is None
+    code, out, _ = run_cli("info", "fast-plus")
+    assert code == 0 and "BPE engine" in out and "tiktoken" in out
+    _write(tmp_path, _aaa_spec(["a", "aa"]))
+    code, out, _ = run_cli("info", tmp_path / "tok", "--json")
+    info = json.loads(out)
+    assert info["engine"] == "hf" and "on the entry 'aaa'" in info["engine_reason"]
+    code, out, _ = run_cli("info", tmp_path / "tok")
+    assert "BPE engine" in out and "hf" in out and "'aaa'" in out

@@ -46,11 +46,12 @@ def register(app: typer.Typer) -> None:
         ),
         json_out: bool = typer.Option(False, "--json", help="One JSON object on stdout (fields: docs/json.md)."),
     ) -> None:
-        """Show what a tokenizer is: hash, scale, range, vocab, dead ids, C_v.
+        """Show what a tokenizer is: hash, scale, range, vocab, dead ids, C_v, BPE engine.
 
         Shows a tokenizer's sha256, scale, min_token, coefficient range, vocab size,
-        dead ids and the histogram of C_v (coefficients each id contributes: its bytes
-        that are not UTF-8 continuation bytes)."""
+        dead ids, the histogram of C_v (coefficients each id contributes: its bytes
+        that are not UTF-8 continuation bytes) and the BPE engine it encodes with
+        (tiktoken where it gives the same ids as HF tokenizers, else HF, with why)."""
         require_positive("--horizon-steps", horizon_steps, hint="the horizon H in control steps, e.g. --horizon-steps 10")
         tok = load_tokenizer(tokenizer)
         info = tokenizer_info(tok, horizon_steps)
@@ -67,5 +68,6 @@ def register(app: typer.Typer) -> None:
             t.add_row("", escape(", ".join(f"H={k}: {v}" for k, v in info["coef_range_examples"].items())))
         t.add_row("dead ids", f"{len(info['dead_ids'])}" + (f": {info['dead_ids'][:20]}" if info["dead_ids"] else ""))
         t.add_row("norm stats", "yes" if info["has_norm_stats"] else "no")
+        t.add_row("BPE engine", info["engine"] + (escape(f"  ({info['engine_reason']})") if info["engine_reason"] else ""))
         t.add_row("C_v histogram", ", ".join(f"{k}: {v}" for k, v in info["C_v_histogram"].items()))
         console.print_table(t)
