@@ -3,6 +3,7 @@
 * :mod:`~fasttok.tokenizer.config`: :class:`TokenizerConfig`, processor_config.json parsed and checked.
 * :mod:`~fasttok.tokenizer.codec`: DCT-II, quantization, coefficient ↔ character, the coefficient range.
 * :mod:`~fasttok.tokenizer.bpe`: coefficient strings → ids through the BPE, with its fast paths.
+* :mod:`~fasttok.tokenizer.engines`: the BPE engines (HF ``tokenizers``, ``tiktoken`` where it is exact).
 * :mod:`~fasttok.tokenizer.vocab`: each id's bytes, dead ids, C_v, UTF-8 byte roles.
 * :mod:`~fasttok.tokenizer.training`: fitting the BPE on normalized chunks.
 * :mod:`~fasttok.tokenizer.storage`: loading and saving directories (HF layout), the bundled FAST+.
@@ -27,6 +28,7 @@ from fasttok.tokenizer.codec import (
 )
 from fasttok.tokenizer.config import TOKENIZER_FORMAT, TokenizerConfig, check_config, read_tokenizer_json
 from fasttok.tokenizer.core import FastTokenizer
+from fasttok.tokenizer.engines import ENGINES, Engine, tiktoken_blockers
 from fasttok.tokenizer.results import DecodeResult, EncodeReport
 from fasttok.tokenizer.storage import BUNDLED_NAMES, TOKENIZER_DIR, bundled_path
 from fasttok.tokenizer.vocab import (
@@ -39,6 +41,8 @@ from fasttok.tokenizer.vocab import (
 
 __all__ = [
     "BUNDLED_NAMES",
+    "ENGINES",
+    "Engine",
     "COEF_BOUND_MARGIN",
     "LETTER_BLOCKS",
     "REPLACEMENT_CHAR",
@@ -62,6 +66,7 @@ __all__ = [
     "entry_bytes",
     "letter_block_start",
     "lost_bytes_error",
+    "tiktoken_blockers",
     "read_tokenizer_json",
     "row_byte_totals",
     "utf8_row_lengths",
