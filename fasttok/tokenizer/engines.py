@@ -14,6 +14,15 @@ when the piece is a vocab entry. :func:`tiktoken_blockers` lists the
 conditions under which that gives HF's ids; any one failing makes ``auto``
 use HF (and ``tiktoken`` refuse). The parity tests against
 ``PreTrainedTokenizerFast`` check the result on FAST+ and trained tokenizers.
+
+What the conditions do not prove: two entries ``c``, ``d`` that no merge
+joins but whose concatenation is an entry (FAST+ has thousands of such
+splits) make tiktoken merge where HF stops, if an HF encoding ever holds
+them side by side. The check on each entry's own text rules out the direct
+case (HF stopping at ``[c, d]`` on that entry); beyond it, agreement is
+measured, not proven: 0 differences in 285k chunks (6 shapes from 4×14 to
+80×7, random and smooth) on FAST+ and four trained tokenizers, and the
+hypothesis tests in ``tests/test_bpe_engines.py``.
 """
 
 from __future__ import annotations
