@@ -177,3 +177,15 @@ def test_info_shows_the_engine(run_cli, tmp_path):
     assert info["engine"] == "hf" and "on the entry 'aaa'" in info["engine_reason"]
     code, out, _ = run_cli("info", tmp_path / "tok")
     assert "BPE engine" in out and "hf" in out and "'aaa'" in out
+
+
+@pytest.mark.parametrize("engine", ["hf", "tiktoken"])
+def test_single_word_rows_mixed_with_others_give_the_plain_ids(data_tok, engine):
+    """Rows flagged letters-only skip the regex split; mixed batches keep each row's own ids."""
+    strings = ["abc", "a1 b", "ĀĀĀ", "x y", "zz", "a1 b"]
+    flags = np.array([True, False, True, False, True, False])
+    plain = data_tok.encode_strings(strings, cache=False, engine="hf")
+    for cache in (True, False):
+        assert data_tok.encode_strings(strings, cache=cache, single_word=flags, engine=engine) == plain
+        assert data_tok.encode_strings(strings[:1] * 3, cache=cache, single_word=flags[:1].repeat(3),
+                                       engine=engine) == plain[:1] * 3
