@@ -31,8 +31,11 @@ sysdeps:
 demo: venv
 	bash scripts/demo.sh $(FASTTOK)
 
+# Lint and type check first (configured in pyproject.toml), then the suite.
 test: dev
+	$(BIN)/python -m ruff check fasttok cli/fasttok_cli
+	$(BIN)/python -m mypy
 	$(BIN)/python -m pytest -q
 
 clean:
-	rm -rf $(VENV) out
+	rm -rf $(VENV) out .mypy_cache .ruff_cache

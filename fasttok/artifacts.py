@@ -14,8 +14,8 @@ import os
 import shutil
 import sys
 import tempfile
-from pathlib import Path
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable, Iterator
 
 from fasttok.errors import ArtifactError

@@ -35,7 +35,7 @@ def normalized_windows(
     normalizing so that they neither count as clipped nor leak into a kept window.
     """
     a = np.asarray(actions, dtype=np.float64)
-    finite = np.isfinite(a).all(axis=1)
+    finite = np.asarray(np.isfinite(a).all(axis=1))  # (T,) bool
     y, clipped = normalize(a if finite.all() else np.where(finite[:, None], a, 0.0))
     w = episode_windows(y, horizon_steps, stride)
     dropped = 0

@@ -132,7 +132,7 @@ def train_tokenizer(
         show_progress=show_progress,
         norm_stats=norm,
     )
-    common = dict(
+    common: dict[str, Any] = dict(
         horizon=horizon_text or f"{horizon_steps}steps",
         fps=episodes.fps,
         fps_source=episodes.fps_source,

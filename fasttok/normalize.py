@@ -63,6 +63,7 @@ class RunningMoments:
             else:
                 if a.shape[1] != self.mean.shape[0]:
                     raise InputError(f"episodes have varying action dimension ({self.mean.shape[0]} and {a.shape[1]})")
+                assert self.m2 is not None and self.lo is not None and self.hi is not None  # set with mean
                 total = self.count + n_b
                 delta = mean_b - self.mean
                 self.mean = self.mean + delta * n_b / total
@@ -78,6 +79,8 @@ class RunningMoments:
     @property
     def std(self) -> np.ndarray:
         """(d,) population standard deviation (ddof 0), action units."""
+        if self.m2 is None:
+            raise InputError("no finite actions to compute a standard deviation from")
         with np.errstate(over="ignore", invalid="ignore"):
             return np.sqrt(self.m2 / self.count)
 
@@ -86,6 +89,8 @@ class RunningMoments:
         """Exact (d,) quantiles per q: in memory if the values were kept, else :func:`streamed_quantiles` over ``factory``."""
         if self.kept is not None:
             return tuple(np.quantile(np.concatenate(self.kept), list(qs), axis=0))
+        if self.lo is None or self.hi is None:
+            raise InputError("no finite actions to compute quantiles from")
         return streamed_quantiles(factory, self.count, self.lo, self.hi, tuple(qs), gather_limit=gather_limit)
 
 
@@ -169,7 +174,7 @@ class _Node:
     count: int
     L: float = 0.0
     w: float = 1.0
-    hist: np.ndarray | None = None
+    hist: Any = None  # (bins,) int64 counts while the node is refined, else None
     seen: int = 0
     mn: float = np.inf
     mx: float = -np.inf
@@ -318,9 +323,9 @@ def streamed_quantiles(
         stats.update(passes=passes, max_gathered=max_gathered)
     out = []
     for k0, k1, t in plan:
-        a = np.array([value[(j, k0)] for j in range(d)])
-        b = np.array([value[(j, k1)] for j in range(d)])
-        out.append(_numpy_lerp(a, b, t))
+        q0 = np.array([value[(j, k0)] for j in range(d)])
+        q1 = np.array([value[(j, k1)] for j in range(d)])
+        out.append(_numpy_lerp(q0, q1, t))
     return tuple(out)
 
 

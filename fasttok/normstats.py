@@ -208,7 +208,7 @@ class NormStats:
         missing = [k for k in ("q01", "q99", "mean", "std") if k not in d]
         if missing:
             raise ArtifactError(f"{where} lacks '{missing[0]}'")
-        arrays = {k: _stat_array(d.get(k), k, where) for k in STAT_KEYS}
+        arrays: dict[str, Any] = {k: _stat_array(d.get(k), k, where) for k in STAT_KEYS}
         mode = d.get("mode", "quantile")
         if mode not in ("quantile", "zscore"):
             raise ArtifactError(f"{where}: unknown mode '{mode}'")
@@ -237,7 +237,7 @@ class NormStats:
         missing = [k for k in STAT_KEYS if k not in stats]
         if missing:
             raise InputError(f"{where} lacks {missing} for this feature (v2.1 has no quantiles)")
-        arrays = {k: _stat_array(stats[k], k, where, flatten=True) for k in STAT_KEYS}
+        arrays: dict[str, Any] = {k: _stat_array(stats[k], k, where, flatten=True) for k in STAT_KEYS}
         count = int(np.asarray(stats.get("count", [0])).reshape(-1)[0])
         return cls(mode="quantile", count=count, names=names or [], source="meta/stats.json", origin=where,
                    **arrays).validate()
@@ -325,8 +325,8 @@ def _openpi_name(table: dict[str, Any], key: str, where: str) -> str:
 
 
 def _concat(entries: list[dict[str, Any]], stat_keys: tuple[str, ...], dims: tuple[int, ...] | None,
-            where: str) -> dict[str, np.ndarray]:
-    """Per stat: the entries' values concatenated (in key order), then ``dims`` selected."""
+            where: str) -> dict[str, Any]:
+    """Per stat (name → (d,) float64 array): the entries' values concatenated (in key order), then ``dims`` selected."""
     out = {}
     for k in stat_keys:
         vec = np.concatenate([_stat_array(e[k], k, where, flatten=True) for e in entries])

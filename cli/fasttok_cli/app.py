@@ -12,7 +12,7 @@ import sys
 import traceback
 import types
 import typing
-from typing import Optional
+from typing import Any, Optional
 
 import typer
 import typer.main
@@ -141,7 +141,7 @@ def set_metavars(command) -> None:
     """
     for sub in getattr(command, "commands", {}).values():
         set_metavars(sub)
-    names = types.SimpleNamespace(help_option_names=app.info.context_settings["help_option_names"])
+    names = types.SimpleNamespace(help_option_names=(app.info.context_settings or {})["help_option_names"])
     help_option = command.get_help_option(names)  # created once, cached by the command
     for param in [*command.params, *([help_option] if help_option is not None else [])]:
         if param.metavar is not None:
@@ -181,13 +181,13 @@ def _global_flags_first(args: list[str]) -> list[str]:
 def _click_module():
     """The click that typer runs on (typer ≥ 0.26 bundles its own copy as ``typer._click``)."""
     try:
-        from typer._click import exceptions as click  # type: ignore[import-not-found]
+        from typer._click import exceptions as click
     except ImportError:  # pragma: no cover - older typer uses the click package
-        import click
+        import click  # type: ignore[no-redef]
     return click
 
 
-def _click_classes(name: str) -> tuple[type, ...]:
+def _click_classes(name: str) -> tuple[Any, ...]:  # click exception classes
     """``name`` (ClickException, UsageError) from typer's bundled click and the click package, if any."""
     classes = [getattr(_click_module(), name)]
     try:
@@ -199,11 +199,11 @@ def _click_classes(name: str) -> tuple[type, ...]:
     return tuple(classes)
 
 
-def _click_errors() -> tuple[type, ...]:
+def _click_errors() -> tuple[Any, ...]:  # click exception classes
     return _click_classes("ClickException")
 
 
-def _usage_errors() -> tuple[type, ...]:
+def _usage_errors() -> tuple[Any, ...]:  # click exception classes
     return _click_classes("UsageError")
 
 if __name__ == "__main__":  # pragma: no cover

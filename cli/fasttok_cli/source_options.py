@@ -86,9 +86,9 @@ def given_options(**values: Any) -> list[str]:
     keyed by parameter name (``key=``, ``gap_factor=``).
     """
     try:
-        from typer._click.globals import get_current_context  # type: ignore[import-not-found]
+        from typer._click.globals import get_current_context
     except ImportError:  # pragma: no cover - older typer uses the click package
-        from click import get_current_context
+        from click import get_current_context  # type: ignore[no-redef]
     ctx = get_current_context(silent=True)
     given = []
     for flag, name in _PARAM_NAMES.items():

@@ -174,9 +174,9 @@ def source_options(into: str = "opts", help: dict[str, str] | None = None) -> Ca
 def _typed_flags() -> list[str]:
     """The source flags typed on the current command line (even when equal to the default)."""
     try:
-        from typer._click.globals import get_current_context  # type: ignore[import-not-found]
+        from typer._click.globals import get_current_context
     except ImportError:  # pragma: no cover - older typer uses the click package
-        from click import get_current_context
+        from click import get_current_context  # type: ignore[no-redef]
     ctx = get_current_context(silent=True)
     if ctx is None:
         return []

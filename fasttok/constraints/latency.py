@@ -151,7 +151,7 @@ class LatencyChoice:
         nxt = next((x for x in self.rows if x.tokens > self.B), None)
         ok_total, ok_deadline = ms_pair(r.total_ms, self.deadline_ms)
         lines = [
-            f"rule: delta_B + eps < m*dt, strictly (a chunk arriving at tick t+m is late: "
+            "rule: delta_B + eps < m*dt, strictly (a chunk arriving at tick t+m is late: "
             "the queue's head is executing when the prefix is taken)",
             f"dt = {self.period_s * 1000:.6g} ms, eps = {self.external_latency_s * 1000:.6g} ms, m = {self.horizon_steps} "
             f"-> deadline m*dt = {self.deadline_ms:.6g} ms",
@@ -235,10 +235,10 @@ def choose_B(profile: LatencyProfile, period_s: float, external_latency_s: float
     ok = [r.tokens for r in rows if r.in_time]
     if not ok:
         first = rows[0]
-        total, deadline = ms_pair(first.total_ms, m * period_s * 1000.0)
+        total_text, deadline_text = ms_pair(first.total_ms, m * period_s * 1000.0)
         raise InputError(
-            f"no token budget is in time: even {first.tokens} token(s) take {total} ms with the external latency, "
-            f"not < the deadline m*dt = {deadline} ms (m = {m} periods of {period_s * 1000:.6g} ms)"
+            f"no token budget is in time: even {first.tokens} token(s) take {total_text} ms with the external latency, "
+            f"not < the deadline m*dt = {deadline_text} ms (m = {m} periods of {period_s * 1000:.6g} ms)"
             f"{_tolerance_note(first.total_ms, m * period_s * 1000.0)}",
             hint="use a longer horizon, a faster device or a smaller model",
         )

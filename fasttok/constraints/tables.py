@@ -26,7 +26,7 @@ import time
 import zipfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal, Sequence
+from typing import Any, Literal, Sequence, cast
 
 import numpy as np
 
@@ -219,7 +219,7 @@ class ConstraintTables:
                 need = np.where(fits & (need >= 0) & (need <= self.B), need, never)
                 out[s] = need
             self._need_e = out
-        return self._need_e
+        return cast(np.ndarray, self._need_e)
 
     def _need_capacity(self) -> np.ndarray:
         """(C+2, V) int16: fewest tokens still needed after emitting v with c used, read off T_DP (B+1: impossible)."""
@@ -230,7 +230,7 @@ class ConstraintTables:
             rem = self.C - used - self.C_v[None, :].astype(np.int64)
             need = np.where(rem >= 0, first[np.maximum(rem, 0)], never)
             self._need_c = need.astype(np.int16)
-        return self._need_c
+        return cast(np.ndarray, self._need_c)
 
     def allowed_tokens(self, state: DecodeState, token_ids: np.ndarray) -> np.ndarray:
         """(n,) bool: whether each row's given token is allowed (the mask at one column per row)."""

@@ -29,7 +29,7 @@ noise when it decodes the prefix chunk itself at an episode's start); its
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal, Sequence
+from typing import TYPE_CHECKING, Literal, Sequence
 
 import numpy as np
 
@@ -39,6 +39,9 @@ from fasttok.errors import InputError, SourceError
 from fasttok.normalize import NormStats, compute_norm_stats
 from fasttok.policy.prompt import PromptSpec, Sequences, training_batch
 from fasttok.policy.vocab import Vocabulary
+
+if TYPE_CHECKING:
+    from fasttok.tokenizer import FastTokenizer
 
 
 @dataclass(frozen=True)
@@ -81,7 +84,7 @@ class TrainingData:
 
     vocab: Vocabulary
     spec: PromptSpec
-    tokenizer: object
+    tokenizer: FastTokenizer
     windows: np.ndarray
     states: np.ndarray | None
     window_task: np.ndarray
@@ -112,7 +115,7 @@ class TrainingData:
         """(N · n_chunks,) token count of every clean chunk."""
         return np.array([len(c) for ids in self.chunk_ids for c in ids], dtype=np.int64)
 
-    def batch(self, indices: Sequence[int], rng: np.random.Generator | None = None, length: int | None = None) -> Batch:
+    def batch(self, indices: Sequence[int] | np.ndarray, rng: np.random.Generator | None = None, length: int | None = None) -> Batch:
         """The prompts of windows ``indices``; ``rng`` draws the prefix perturbation (None: clean)."""
         idx = np.asarray(indices, dtype=np.int64)
         chunks = [list(self.chunk_ids[i]) for i in idx]
@@ -224,7 +227,7 @@ def build_training_data(
         raise InputError(f"the action statistics have {action_stats.dim} dimension(s), the source {records[0].actions.shape[1]}",
                          hint="select matching dimensions with --dims")
     if has_states and state_stats is None:
-        state_stats = compute_norm_stats([r.states for r in records], names=list(episodes.state_dim_names or ()),
+        state_stats = compute_norm_stats([r.states for r in records if r.states is not None], names=list(episodes.state_dim_names or ()),
                                          source=episodes.source)
     if not has_states:
         state_stats = None
@@ -242,6 +245,7 @@ def build_training_data(
         finite = np.isfinite(a).all(axis=1)
         s_norm = None
         if has_states:
+            assert rec.states is not None and state_stats is not None  # a state_dim_names source records states
             finite &= np.isfinite(rec.states).all(axis=1)
         dropped_rows += int((~finite).sum())
         for s0, e0 in _runs(finite):
@@ -252,6 +256,7 @@ def build_training_data(
             wins.append(np.asarray(w, dtype=np.float64))
             wtask.append(np.full(len(w), t_id, dtype=np.int64))
             if has_states:
+                assert rec.states is not None and state_stats is not None
                 s_norm, _ = state_stats.normalize(rec.states[s0:e0])
                 sts.append(s_norm[: len(w)].astype(np.float32))
     if not wins:

@@ -44,7 +44,12 @@ def build_run_tables(tok: Any, episodes: Any, horizon_steps: int, action_dim: in
     tables = build_tables(tok, B=B, horizon_steps=horizon_steps, action_dim=action_dim, allow_infeasible=True,
                           manifest_extra=extra)
     if not tables.feasible():
-        B = int(tables.min_B())
+        smallest = tables.min_B()
+        if smallest is None:  # no B at all (was a TypeError from int(None))
+            from fasttok.constraints.tables import InfeasibleBError
+
+            raise InfeasibleBError(B, tables.C, tables.mode, None)
+        B = smallest
         tables = build_tables(tok, B=B, horizon_steps=horizon_steps, action_dim=action_dim, manifest_extra=extra)
     return tables, report
 

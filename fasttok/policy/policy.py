@@ -189,7 +189,7 @@ class Policy:
     def finish(self, out, spec: DecodeSpec, prefix_arr: np.ndarray | None, t0: float) -> PolicyOutput:
         """Detokenize and denormalize the best trajectory of a decode; ``t0`` the call's start (perf_counter)."""
         m, d = self.horizon_steps, self.action_dim
-        ok_dev = np.asarray(out.valid[0]).all(-1)
+        ok_dev = np.asarray(np.asarray(out.valid[0]).all(-1))  # (n,) bool per trajectory
         j = int(out.best[0])
         ids = tuple(tuple(int(v) for v in out.fast_ids[0, j, k, : out.chunk_len[0, j, k]]) for k in range(spec.n_chunks))
         res = self.tokenizer.decode([list(c) for c in ids], horizon=m, action_dim=d)

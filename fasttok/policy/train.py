@@ -170,7 +170,7 @@ def _init_params_from(bundle, cfg: ModelConfig, vocab, rng) -> Any:
             rows[:n] = value[:n]
             out["pos"] = rows
         elif key in out:
-            if jax.tree_util.tree_structure(value) != jax.tree_util.tree_structure(out[key]) or any(
+            if jax.tree_util.tree_structure(value) != jax.tree_util.tree_structure(out[key]) or any(  # type: ignore[operator]  # PyTreeDef compares at run time
                 a.shape != b.shape for a, b in zip(jax.tree_util.tree_leaves(value), jax.tree_util.tree_leaves(out[key]))
             ):
                 raise ArtifactError(f"--init run's parameter '{key}' does not fit this model",

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Protocol, Sequence, runtime_checkable
+from typing import Any, Iterable, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -131,7 +131,7 @@ class Vocabulary:
     n_fast: int
     n_state_slots: int = 1
     n_state_bins: int = N_STATE_BINS
-    index: dict[str, int] = field(default=None, init=False, repr=False, compare=False)  # type: ignore[assignment]
+    index: dict[str, int] = field(default=None, init=False, repr=False, compare=False)  # type: ignore[arg-type]  # set in __post_init__
 
     def __post_init__(self) -> None:
         if len(set(self.words)) != len(self.words):

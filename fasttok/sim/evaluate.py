@@ -257,7 +257,7 @@ def main(config: EvalConfig, on_episode: Callable[[int, int], None] | None = Non
     tasks = resolve_tasks(list(config.tasks))
     perturb = None
     if config.perturb:
-        from fasttok.sim.perturb import PerturbSpec, Perturber
+        from fasttok.sim.perturb import Perturber, PerturbSpec
 
         perturb = PerturbSpec.parse(config.perturb)
     video = None
@@ -285,7 +285,7 @@ def main(config: EvalConfig, on_episode: Callable[[int, int], None] | None = Non
                 sim.reset(seed)
                 after = Perturber(perturb, sim, seed) if perturb is not None else None
                 recorder = None
-                if video is not None and i == 0:
+                if video is not None and config.video_dir and i == 0:
                     recorder = video.EpisodeVideo(sim, Path(config.video_dir) / f"{task}_seed{seed}.mp4",
                                                   size=config.video_size, title=f"{task} | {config.protocol}")
                 try:

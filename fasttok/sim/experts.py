@@ -33,7 +33,7 @@ class Expert:
         if task not in ENV_POLICY_MAP:
             raise InputError(f"Meta-World has no scripted expert for '{task}'")
         self.task = task
-        self.policy = ENV_POLICY_MAP[task]()
+        self.policy = ENV_POLICY_MAP[task]()  # type: ignore[abstract]  # the map is typed by its abstract base
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """(4,) clipped expert action for the (39,) observation."""

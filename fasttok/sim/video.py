@@ -132,7 +132,8 @@ class EpisodeVideo:
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = self.path.with_name(f".{self.path.stem}.tmp.mp4")
-        self.writer = cv2.VideoWriter(str(self._tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(sim.fps),
+        fourcc: int = cv2.VideoWriter_fourcc(*"mp4v")  # type: ignore[attr-defined]  # missing from cv2's stubs
+        self.writer = cv2.VideoWriter(str(self._tmp), fourcc, float(sim.fps),
                                       (self.size, self.size))
         if not self.writer.isOpened():
             self.renderer.close()

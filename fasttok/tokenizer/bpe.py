@@ -31,7 +31,7 @@ class BpePipeline:
             raise TokenizerError(f"{where} cannot be parsed: {exc}") from None
         self.tokenizer_json = tokenizer_json
         self.vocab_size = int(self.bpe.get_vocab_size())
-        self._whole = None
+        self._whole: Any = None  # tokenizers.Tokenizer, built on first use
 
     def vocab(self) -> dict[str, int]:
         """Entry → id, added tokens included."""

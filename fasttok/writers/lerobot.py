@@ -181,7 +181,8 @@ class _GlobalStats:
         qs = self.acc.quantiles(
             as64, tuple(QUANTILES.values()), gather_limit=max(DEFAULT_GATHER_LIMIT, self.limit // 8)
         )
-        out = {
+        assert self.acc.lo is not None and self.acc.hi is not None and self.acc.mean is not None  # count > 0
+        out: dict[str, list] = {
             "min": self.acc.lo.tolist(),
             "max": self.acc.hi.tolist(),
             "mean": self.acc.mean.tolist(),
@@ -201,7 +202,7 @@ def _episode_stats(a32: np.ndarray, quantiles: bool) -> dict[str, list]:
     a = a[np.isfinite(a).all(axis=1)]
     if a.shape[0] == 0:
         nan = [float("nan")] * d
-        out = {"min": nan, "max": nan, "mean": nan, "std": nan, "count": [0]}
+        out: dict[str, list] = {"min": nan, "max": nan, "mean": nan, "std": nan, "count": [0]}
         if quantiles:
             out.update({k: nan for k in QUANTILES})
         return out
@@ -353,7 +354,7 @@ def write_lerobot(
     if state_names is not None and hasattr(episodes, "iter_records"):
 
         def factory() -> Iterator[FrameRecord]:
-            for rec in episodes.iter_records():  # type: ignore[attr-defined]
+            for rec in episodes.iter_records():
                 yield FrameRecord(rec.actions, rec.states, task if task is not None else rec.task)
 
     else:

@@ -11,12 +11,12 @@ archive bytes, because ``.npz`` members are written whole.
 from __future__ import annotations
 
 import io
-from pathlib import Path
-
-import numpy as np
-
 import json
 import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from fasttok.artifacts import provenance, write_bytes_atomic
 from fasttok.episodes import Episodes
@@ -60,7 +60,7 @@ def write_npz(episodes: Episodes, out: str | Path, *, on_episode: ProgressCallba
             on_episode(i + 1)
     if not parts:
         raise InputError(f"{episodes.source}: no non-empty episodes to write")
-    arrays: dict[str, np.ndarray] = {
+    arrays: dict[str, Any] = {
         "actions": np.concatenate(parts),
         "episode_ends": np.asarray(ends, dtype=np.int64),
         "dim_names": np.asarray(list(episodes.dim_names), dtype=np.str_),

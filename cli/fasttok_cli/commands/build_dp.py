@@ -8,8 +8,8 @@ from typing import Optional
 import typer
 from rich.markup import escape
 
-from fasttok.outputs import check_output
 from fasttok.constraints.tables import CONSTRAINTS_DIR
+from fasttok.outputs import check_output
 from fasttok_cli import console
 from fasttok_cli.common import check_fps
 from fasttok_cli.source_params import SOURCE, SourceOptions, source_options
@@ -101,6 +101,7 @@ def register(app: typer.Typer) -> None:
 
         def measure(m: int, d: int):
             console.info(f"encoding {m}-step chunks of the source for coverage …")
+            assert episodes is not None  # the resolver measures only with --coverage
             rep = token_lengths(tok, episodes, m, action_dim=d, stride=stride, keep_sequences=True)
             if rep.n_chunks == 0:
                 raise InputError(f"the source has no episode of at least {m} steps", hint="use a shorter horizon")

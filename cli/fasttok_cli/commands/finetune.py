@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional
 
 import typer
 
@@ -13,14 +13,21 @@ from fasttok_cli.common import DIMS_OPTION, FPS_HELP, KEY_OPTION, TOKENIZER_HELP
 
 def _progress_renderer():
     """(callback, close): a rich bar with loss, tokens/s and ETA on an interactive stderr, else a line per ~10 %."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     bar = Progress(
         TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
         TextColumn("ETA"), TimeRemainingColumn(), TextColumn("{task.fields[stats]}"),
         console=console.err, transient=False, disable=console.verbosity() < 0 or not console.err.is_terminal,
     )
-    task = {"id": None, "next_line": 0.0}
+    task: dict[str, Any] = {"id": None, "next_line": 0.0}
 
     def on_progress(p) -> None:
         stats = f"loss {p.loss:.4f}  {p.tokens_per_s:,.0f} tok/s"
@@ -103,7 +110,7 @@ def register(app: typer.Typer) -> None:
             close()
             console.err.print(f"fasttok: interrupted; the last step is checkpointed in {out}/checkpoints: "
                               "rerun the same command with --resume")
-            raise typer.Exit(130)
+            raise typer.Exit(130) from None
         finally:
             close()
         summary = {

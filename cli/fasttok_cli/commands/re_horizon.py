@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 import typer
 
@@ -82,16 +82,22 @@ def register(app: typer.Typer) -> None:
         rate = episodes.fps if episodes is not None else opts.fps
         new_steps = resolve_steps(horizon, rate)
         with console.progress() as bar:
+
+            def progress(total: int) -> Callable[[int], None]:
+                job = bar.add_task("measuring", total=total)  # one bar task per measured horizon
+                return lambda _n: bar.advance(job)
+
             done = rehorizon_on(
                 tok, new_steps, episodes, horizon_text=horizon, action_dim=action_dim, retrain=retrain,
-                vocab_size=vocab_size, val_fraction=val_episodes, seed=seed, stride=stride, code_start=code_start,
+                vocab_size=vocab_size, val_fraction=val_episodes, seed=seed, stride=stride,
+                code_start=code_start,  # type: ignore[arg-type]  # checked by check_rehorizon_options
                 source_name=str(on) if on is not None else None, on_info=console.info, on_warning=console.warn,
-                progress=lambda total: (lambda _n, job=bar.add_task("measuring", total=total): bar.advance(job)),
+                progress=progress,
             )
         new_tok, d, comparison = done.tokenizer, done.action_dim, done.comparison
         report: dict = {"output": str(out), "source_tokenizer": tokenizer, "source_tokenizer_sha256": tok.sha256,
                         "horizon": horizon, "horizon_steps": new_steps, "action_dim": d, **done.report}
-        results = ([{"label": l, "split": done.split, **r.to_dict()} for l, r in zip(comparison.labels, comparison.results)]
+        results = ([{"label": lab, "split": done.split, **r.to_dict()} for lab, r in zip(comparison.labels, comparison.results)]
                    if comparison is not None else [])
         new_tok.save(out, source_tokenizer=tokenizer, source_tokenizer_sha256=tok.sha256, horizon=horizon,
                      horizon_steps=new_steps, fps=rate, retrained=retrain)

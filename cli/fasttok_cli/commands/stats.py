@@ -94,7 +94,7 @@ def register(app: typer.Typer) -> None:
                         tok, episodes, steps, norm=norm, normalization=norm_text, stride=stride,
                         source=str(src), horizon=h.text, fps=episodes.fps, fps_source=episodes.fps_source,
                         dim_names=episodes.dim_names, robot_units=robot_units,
-                        on_episode=lambda _n: bar.advance(task),
+                        on_episode=lambda _n: bar.advance(task),  # noqa: B023 (called within this iteration)
                     )
                 res.source_info = source_info(episodes)
                 if res.clipped_share > 0.05:  # q01/q99 clip about 2 % by construction
@@ -117,8 +117,8 @@ def register(app: typer.Typer) -> None:
         if plot is not None:
             from fasttok.plots import token_length_histogram
 
-            shown = [(r, l) for r, l in zip(results, labels) if r.n_chunks]
-            token_length_histogram([r for r, _ in shown], plot, [l for _, l in shown], budget=budget,
+            shown = [(r, lab) for r, lab in zip(results, labels) if r.n_chunks]
+            token_length_histogram([r for r, _ in shown], plot, [lab for _, lab in shown], budget=budget,
                                    tokenizer=tokenizer)
             console.info(f"wrote {plot}")
         if json_out:
@@ -132,4 +132,4 @@ def register(app: typer.Typer) -> None:
             return
         console.print_table(stats_table(results, labels, title=f"token statistics with {tokenizer}"))
         if budget is not None:
-            console.out.print(", ".join(f"{l}: B={budget} covers {r.coverage(budget):.2%}" for l, r in zip(labels, results)))
+            console.out.print(", ".join(f"{lab}: B={budget} covers {r.coverage(budget):.2%}" for lab, r in zip(labels, results)))

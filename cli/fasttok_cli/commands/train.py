@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional, cast
 
 import typer
 
-from fasttok.outputs import check_output
 from fasttok.errors import InputError
-from fasttok.tokenizer import TOKENIZER_DIR
 from fasttok.fitting import train_tokenizer
 from fasttok.horizon import parse_horizon
+from fasttok.outputs import check_output
+from fasttok.tokenizer import TOKENIZER_DIR
 from fasttok_cli import console
 from fasttok_cli.common import HORIZON_HELP, resolve_steps, stats_table
 from fasttok_cli.source_params import SOURCE, SourceOptions, source_options
@@ -85,10 +85,11 @@ def register(app: typer.Typer) -> None:
         episodes = open_cli_source(source, opts)
         steps = resolve_steps(horizon, episodes.fps)
         result = train_tokenizer(
-            episodes, steps, vocab_size=vocab_size, scale=scale, norm_mode=norm, val_fraction=val_episodes,
-            seed=seed, stride=stride, alphabet=alphabet, min_frequency=min_frequency,
-            max_train_chunks=max_train_chunks, horizon_text=horizon, on_stage=console.info,
-            code_start=code_start, on_warning=console.warn,
+            episodes, steps, vocab_size=vocab_size, scale=scale, val_fraction=val_episodes,
+            seed=seed, stride=stride, min_frequency=min_frequency,
+            max_train_chunks=max_train_chunks, horizon_text=horizon, on_stage=console.info, on_warning=console.warn,
+            # the library checks these strings and names the option in its error
+            norm_mode=cast(Any, norm), alphabet=cast(Any, alphabet), code_start=cast(Any, code_start),
             show_progress=console.verbosity() >= 0 and console.err.is_terminal,
         )
         tok = result.tokenizer
@@ -116,7 +117,7 @@ def register(app: typer.Typer) -> None:
         labels = ["train episodes"] + (["held-out episodes"] if result.val else [])
         if json_out:
             splits = ["train", "held_out"]
-            console.emit_results([{"split": s, "label": l, **r.to_dict()} for s, l, r in zip(splits, labels, results)],
+            console.emit_results([{"split": s, "label": lab, **r.to_dict()} for s, lab, r in zip(splits, labels, results)],
                                  **summary)
             return
         console.print_table(stats_table(results, labels, title=f"tokenizer {out} at {horizon}"))
