@@ -7,8 +7,10 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from fasttok.typing import Actions, ActionWindows, Chunks, Normalized, RobotUnits
 
-def episode_windows(actions: np.ndarray, horizon_steps: int, stride: int = 1) -> np.ndarray:
+
+def episode_windows(actions: Actions, horizon_steps: int, stride: int = 1) -> ActionWindows:
     """Every full window of one episode: (T, d) → (N, H, d), N = ⌊(T − H)/stride⌋ + 1 (0 if T < H).
 
     Returns a read-only strided view when possible (no copy).
@@ -22,11 +24,11 @@ def episode_windows(actions: np.ndarray, horizon_steps: int, stride: int = 1) ->
 
 
 def normalized_windows(
-    actions: np.ndarray,
+    actions: Actions,
     horizon_steps: int,
     stride: int,
-    normalize: Callable[[np.ndarray], tuple[np.ndarray, int]],
-) -> tuple[np.ndarray, int, int]:
+    normalize: Callable[[RobotUnits], tuple[Normalized, int]],
+) -> tuple[Chunks, int, int]:
     """Normalize one episode (T, d) and cut its windows, dropping those that hold NaN/inf.
 
     ``normalize`` maps (T, d) robot units → ((T, d) in [-1, 1], n_clipped)

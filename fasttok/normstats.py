@@ -58,6 +58,7 @@ import numpy as np
 
 from fasttok.artifacts import load_json_object, write_json_atomic
 from fasttok.errors import ArtifactError, InputError
+from fasttok.typing import DimStat, Normalized, RobotUnits
 
 EPS = 1e-6
 NORM_FORMAT = 1
@@ -77,12 +78,12 @@ class NormStats:
     """
 
     mode: Mode
-    q01: np.ndarray
-    q99: np.ndarray
-    mean: np.ndarray
-    std: np.ndarray
-    min: np.ndarray | None
-    max: np.ndarray | None
+    q01: DimStat
+    q99: DimStat
+    mean: DimStat
+    std: DimStat
+    min: DimStat | None
+    max: DimStat | None
     count: int
     names: list[str] = field(default_factory=list)
     source: str | None = None
@@ -93,7 +94,7 @@ class NormStats:
     def dim(self) -> int:
         return int(self.q01.shape[0])
 
-    def normalize(self, x: np.ndarray) -> tuple[np.ndarray, int]:
+    def normalize(self, x: RobotUnits) -> tuple[Normalized, int]:
         """Robot units (..., d) → normalized (..., d) in [-1, 1], and the count of clipped values.
 
         openpi's rule, then fasttok's clip: quantile ``(x − q01)/(q99 − q01 + 1e-6)·2 − 1``,
@@ -109,7 +110,7 @@ class NormStats:
         clipped = int(np.count_nonzero((y < -1.0) | (y > 1.0)))
         return np.clip(y, -1.0, 1.0), clipped
 
-    def denormalize(self, y: np.ndarray) -> np.ndarray:
+    def denormalize(self, y: Normalized) -> RobotUnits:
         """Normalized (..., d) → robot units (..., d): openpi's inverse, exact up to the clip.
 
         quantile ``(y + 1)/2·(q99 − q01 + 1e-6) + q01`` (−1 → q01 on a constant dim),

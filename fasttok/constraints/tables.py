@@ -42,6 +42,7 @@ from fasttok.artifacts import (
 from fasttok.constraints.automaton import Utf8RangeAutomaton, finish_steps, finish_table
 from fasttok.constraints.capacity import build_dp_table, min_tokens_capacity, token_bytes
 from fasttok.errors import ArtifactError, InputError
+from fasttok.typing import Logits, RowMask, TokenBatch, VocabMask
 
 CONSTRAINTS_FORMAT = 1
 CONSTRAINTS_KIND = "fasttok-constraints"
@@ -178,7 +179,7 @@ class ConstraintTables:
         z = np.zeros(int(n), dtype=np.int32)
         return DecodeState(z.copy(), z.copy(), z.copy())
 
-    def allowed(self, state: DecodeState) -> np.ndarray:
+    def allowed(self, state: DecodeState) -> VocabMask:
         """(n, V) bool: token ids each row may emit next (EOS excluded).
 
         Exact: the token's automaton transition is not dead, it fits the
@@ -232,7 +233,7 @@ class ConstraintTables:
             self._need_c = need.astype(np.int16)
         return cast(np.ndarray, self._need_c)
 
-    def allowed_tokens(self, state: DecodeState, token_ids: np.ndarray) -> np.ndarray:
+    def allowed_tokens(self, state: DecodeState, token_ids: TokenBatch) -> RowMask:
         """(n,) bool: whether each row's given token is allowed (the mask at one column per row)."""
         ids = self._check_ids(token_ids, len(state))
         step, used = np.asarray(state.step), np.asarray(state.used)
@@ -250,9 +251,9 @@ class ConstraintTables:
     def advance(
         self,
         state: DecodeState,
-        token_ids: np.ndarray,
+        token_ids: TokenBatch,
         *,
-        active: np.ndarray | None = None,
+        active: RowMask | None = None,
         check: bool = True,
     ) -> DecodeState:
         """State after each row emits one token id (``token_ids`` (n,) int in [0, V)).
@@ -285,14 +286,14 @@ class ConstraintTables:
             auto=np.where(rows, self.next_state[ids, auto], auto).astype(np.int32),
         )
 
-    def masked_logits(self, state: DecodeState, logits: np.ndarray) -> np.ndarray:
+    def masked_logits(self, state: DecodeState, logits: Logits) -> Logits:
         """(n, V) logits with −inf where :meth:`allowed` is False (a copy, float)."""
         logits = np.asarray(logits)
         if logits.shape != (len(state), self.vocab_size):
             raise InputError(f"logits must be ({len(state)}, {self.vocab_size}), got {logits.shape}")
         return np.where(self.allowed(state), logits, -np.inf)
 
-    def is_complete(self, state: DecodeState) -> np.ndarray:
+    def is_complete(self, state: DecodeState) -> RowMask:
         """(n,) bool: capacity exactly C and, in exact mode, no continuation byte pending."""
         full = np.asarray(state.used) == self.C
         if self.exact:

@@ -40,6 +40,7 @@ import numpy as np
 from fasttok.errors import InputError, MissingExtraError
 from fasttok.policy.config import ModelConfig
 from fasttok.policy.masks import check_mode, chunk_valid, support_logits, support_mask, to_model_ids
+from fasttok.typing import JaxMask, JaxState, JaxTokens
 
 try:
     import jax
@@ -215,8 +216,9 @@ def compiled_prefill(cfg: ModelConfig):
     return jax.jit(partial(prefill, cfg=cfg))
 
 
-def decode(params, cfg: ModelConfig, spec: DecodeSpec, *, tables, support, terminators, tokens, ar_mask, valid,
-           state=None, key=None, min_steps: int = 0, max_steps: int | None = None) -> DecodeOutput:
+def decode(params, cfg: ModelConfig, spec: DecodeSpec, *, tables, support, terminators, tokens: JaxTokens,
+           ar_mask: JaxMask, valid: JaxMask, state: JaxState | None = None, key=None, min_steps: int = 0,
+           max_steps: int | None = None) -> DecodeOutput:
     """Decode ``spec.n_chunks`` chunks per trajectory from a batch of prompts (b, P); see the module docstring.
 
     ``tables``: a ``DeviceTables`` (``masks.device_tables``) or None for

@@ -32,6 +32,7 @@ from typing import Any, NamedTuple
 
 from fasttok.errors import InputError, MissingExtraError
 from fasttok.policy.config import ModelConfig
+from fasttok.typing import JaxLogits, JaxMask, JaxState, JaxTokens
 
 try:
     import jax
@@ -187,13 +188,15 @@ def _full(params: Params, cfg: ModelConfig, tokens, ar_mask, valid, state):
 
 
 # ---------------------------------------------------------------------- public
-def forward(params: Params, cfg: ModelConfig, tokens, ar_mask, valid, state=None):
+def forward(params: Params, cfg: ModelConfig, tokens: JaxTokens, ar_mask: JaxMask, valid: JaxMask,
+            state: JaxState | None = None) -> JaxLogits:
     """logits float32 (B, T, V) for tokens int32 (B, T), ar_mask int32 (B, T), valid bool (B, T), state (B, S) | None."""
     x, _, _ = _full(params, cfg, tokens, ar_mask, valid, state)
     return _logits(params, cfg, x)
 
 
-def prefill(params: Params, cfg: ModelConfig, tokens, ar_mask, valid, state=None):
+def prefill(params: Params, cfg: ModelConfig, tokens: JaxTokens, ar_mask: JaxMask, valid: JaxMask,
+            state: JaxState | None = None) -> tuple[Any, PrefixCache]:
     """Run the prompt once: (logits of its last valid token float32 (B, V), :class:`PrefixCache`)."""
     x, k, v = _full(params, cfg, tokens, ar_mask, valid, state)
     valid = valid.astype(bool)
@@ -211,7 +214,8 @@ def init_decode_cache(cfg: ModelConfig, batch: int, n: int, max_new: int) -> Dec
     return DecodeCache(z, z)
 
 
-def decode_step(params: Params, cfg: ModelConfig, prefix: PrefixCache, cache: DecodeCache, tokens, step):
+def decode_step(params: Params, cfg: ModelConfig, prefix: PrefixCache, cache: DecodeCache, tokens: JaxTokens,
+                step: Any) -> tuple[Any, DecodeCache]:
     """Feed one token per trajectory: tokens int32 (B, N) at decode index ``step`` (int32 scalar, 0-based).
 
     The token's position is ``prefix.length + step``; it attends to every

@@ -15,7 +15,6 @@ from functools import lru_cache
 from typing import Any, Literal, Sequence
 
 import numpy as np
-import scipy.fft
 
 from fasttok.errors import InputError
 from fasttok.tokenizer.config import TokenizerConfig
@@ -86,12 +85,16 @@ def as_batch(chunks: np.ndarray) -> np.ndarray:
 
 def quantize(x: np.ndarray, scale: float) -> np.ndarray:
     """(N, H, d) actions → (N, H, d) int64 ``np.around(scale · DCT-II over H)``, in the input's dtype."""
+    import scipy.fft  # here, not at import: scipy.fft costs ~0.5 s, which `fasttok --help` should not pay
+
     coef = scipy.fft.dct(x, axis=1, norm="ortho")
     return np.around(coef * scale).astype(np.int64)
 
 
 def dequantize(coefs: np.ndarray, scale: float) -> np.ndarray:
     """(N, H, d) integer coefficients → (N, H, d) float64 actions (inverse DCT of coef / scale)."""
+    import scipy.fft
+
     return scipy.fft.idct(coefs / float(scale), axis=1, norm="ortho")
 
 

@@ -35,6 +35,7 @@ from fasttok.tokenizer.config import TokenizerConfig
 from fasttok.tokenizer.results import DecodeResult, EncodeReport
 from fasttok.tokenizer.training import FitOptions, fit_bpe
 from fasttok.tokenizer.vocab import VocabBytes
+from fasttok.typing import Chunks, Coefficients, TokenIds
 
 OutOfRange = Literal["clamp", "error"]
 OnLostBytes = Literal["error", "count"]
@@ -176,8 +177,8 @@ class FastTokenizer:
         return codec.quantize(codec.as_batch(chunks), self.scale)
 
     def encode_with_report(
-        self, chunks: np.ndarray, **options: Unpack[EncodeOptions]
-    ) -> tuple[list[list[int]], EncodeReport]:
+        self, chunks: Chunks, **options: Unpack[EncodeOptions]
+    ) -> tuple[TokenIds, EncodeReport]:
         """Normalized chunks (N, H, d) or (H, d) → (one list of token ids per chunk, the :class:`EncodeReport`).
 
         Options as :meth:`encode_quantized_with_report`, after :meth:`quantize`.
@@ -186,12 +187,12 @@ class FastTokenizer:
 
     def encode_quantized_with_report(
         self,
-        q: np.ndarray,
+        q: Coefficients,
         *,
         out_of_range: OutOfRange = "clamp",
         on_lost_bytes: OnLostBytes = "error",
         cache: bool = True,
-    ) -> tuple[list[list[int]], EncodeReport]:
+    ) -> tuple[TokenIds, EncodeReport]:
         """Quantized coefficients (N, H, d) int → (one list of token ids per chunk, the :class:`EncodeReport`).
 
         The report counts the coefficients clamped into :meth:`coef_range`
@@ -216,14 +217,14 @@ class FastTokenizer:
         self._pipeline.check_lost_bytes(codes, strings, ids, self._bytes().lengths, report, on_lost_bytes)
         return ids, report
 
-    def encode(self, chunks: np.ndarray, **options: Unpack[EncodeOptions]) -> list[list[int]]:
+    def encode(self, chunks: Chunks, **options: Unpack[EncodeOptions]) -> TokenIds:
         """Normalized chunks (N, H, d) or (H, d) → one list of token ids per chunk.
 
         :meth:`encode_with_report` without the report (same options, same checks).
         """
         return self.encode_with_report(chunks, **options)[0]
 
-    def encode_quantized(self, q: np.ndarray, **options: Unpack[EncodeOptions]) -> list[list[int]]:
+    def encode_quantized(self, q: Coefficients, **options: Unpack[EncodeOptions]) -> TokenIds:
         """Quantized coefficients (N, H, d) int → token ids (see :meth:`encode_quantized_with_report`)."""
         return self.encode_quantized_with_report(q, **options)[0]
 

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from typing import Annotated
 
 import numpy as np
+
+from fasttok.typing import Chunks, Coefficients
 
 
 @dataclass
@@ -42,10 +45,10 @@ class DecodeResult:
     ``coefficients`` (N, H, d) holds the quantized integer coefficients.
     """
 
-    actions: np.ndarray
-    valid: np.ndarray
+    actions: Chunks  # (N, H, d) normalized
+    valid: Annotated[np.ndarray, "N", "bool"]
     reasons: list[str | None] = field(default_factory=list)
-    coefficients: np.ndarray | None = None
+    coefficients: Coefficients | None = None
 
     @property
     def n_invalid(self) -> int:
