@@ -183,7 +183,7 @@ def _click_module():
     try:
         from typer._click import exceptions as click
     except ImportError:  # pragma: no cover - older typer uses the click package
-        import click  # type: ignore[no-redef]
+        import click  # type: ignore[no-redef]  # same role, the standalone package
     return click
 
 

@@ -88,7 +88,7 @@ def given_options(**values: Any) -> list[str]:
     try:
         from typer._click.globals import get_current_context
     except ImportError:  # pragma: no cover - older typer uses the click package
-        from click import get_current_context  # type: ignore[no-redef]
+        from click import get_current_context  # type: ignore[no-redef]  # same function, the standalone click
     ctx = get_current_context(silent=True)
     given = []
     for flag, name in _PARAM_NAMES.items():

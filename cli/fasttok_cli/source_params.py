@@ -176,7 +176,7 @@ def _typed_flags() -> list[str]:
     try:
         from typer._click.globals import get_current_context
     except ImportError:  # pragma: no cover - older typer uses the click package
-        from click import get_current_context  # type: ignore[no-redef]
+        from click import get_current_context  # type: ignore[no-redef]  # same function, the standalone click
     ctx = get_current_context(silent=True)
     if ctx is None:
         return []
