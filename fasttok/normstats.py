@@ -58,6 +58,7 @@ import numpy as np
 
 from fasttok.artifacts import load_json_object, write_json_atomic
 from fasttok.errors import ArtifactError, InputError
+from fasttok.typing import DimStat, Normalized, RobotUnits
 
 EPS = 1e-6
 NORM_FORMAT = 1
@@ -77,12 +78,12 @@ class NormStats:
     """
 
     mode: Mode
-    q01: np.ndarray
-    q99: np.ndarray
-    mean: np.ndarray
-    std: np.ndarray
-    min: np.ndarray | None
-    max: np.ndarray | None
+    q01: DimStat
+    q99: DimStat
+    mean: DimStat
+    std: DimStat
+    min: DimStat | None
+    max: DimStat | None
     count: int
     names: list[str] = field(default_factory=list)
     source: str | None = None
@@ -93,7 +94,7 @@ class NormStats:
     def dim(self) -> int:
         return int(self.q01.shape[0])
 
-    def normalize(self, x: np.ndarray) -> tuple[np.ndarray, int]:
+    def normalize(self, x: RobotUnits) -> tuple[Normalized, int]:
         """Robot units (..., d) → normalized (..., d) in [-1, 1], and the count of clipped values.
 
         openpi's rule, then fasttok's clip: quantile ``(x − q01)/(q99 − q01 + 1e-6)·2 − 1``,
@@ -109,7 +110,7 @@ class NormStats:
         clipped = int(np.count_nonzero((y < -1.0) | (y > 1.0)))
         return np.clip(y, -1.0, 1.0), clipped
 
-    def denormalize(self, y: np.ndarray) -> np.ndarray:
+    def denormalize(self, y: Normalized) -> RobotUnits:
         """Normalized (..., d) → robot units (..., d): openpi's inverse, exact up to the clip.
 
         quantile ``(y + 1)/2·(q99 − q01 + 1e-6) + q01`` (−1 → q01 on a constant dim),
@@ -208,7 +209,7 @@ class NormStats:
         missing = [k for k in ("q01", "q99", "mean", "std") if k not in d]
         if missing:
             raise ArtifactError(f"{where} lacks '{missing[0]}'")
-        arrays = {k: _stat_array(d.get(k), k, where) for k in STAT_KEYS}
+        arrays: dict[str, Any] = {k: _stat_array(d.get(k), k, where) for k in STAT_KEYS}
         mode = d.get("mode", "quantile")
         if mode not in ("quantile", "zscore"):
             raise ArtifactError(f"{where}: unknown mode '{mode}'")
@@ -237,7 +238,7 @@ class NormStats:
         missing = [k for k in STAT_KEYS if k not in stats]
         if missing:
             raise InputError(f"{where} lacks {missing} for this feature (v2.1 has no quantiles)")
-        arrays = {k: _stat_array(stats[k], k, where, flatten=True) for k in STAT_KEYS}
+        arrays: dict[str, Any] = {k: _stat_array(stats[k], k, where, flatten=True) for k in STAT_KEYS}
         count = int(np.asarray(stats.get("count", [0])).reshape(-1)[0])
         return cls(mode="quantile", count=count, names=names or [], source="meta/stats.json", origin=where,
                    **arrays).validate()
@@ -325,8 +326,8 @@ def _openpi_name(table: dict[str, Any], key: str, where: str) -> str:
 
 
 def _concat(entries: list[dict[str, Any]], stat_keys: tuple[str, ...], dims: tuple[int, ...] | None,
-            where: str) -> dict[str, np.ndarray]:
-    """Per stat: the entries' values concatenated (in key order), then ``dims`` selected."""
+            where: str) -> dict[str, Any]:
+    """Per stat (name → (d,) float64 array): the entries' values concatenated (in key order), then ``dims`` selected."""
     out = {}
     for k in stat_keys:
         vec = np.concatenate([_stat_array(e[k], k, where, flatten=True) for e in entries])

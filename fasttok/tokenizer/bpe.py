@@ -41,7 +41,7 @@ class BpePipeline:
             raise TokenizerError(f"{where} cannot be parsed: {exc}") from None
         self.tokenizer_json = tokenizer_json
         self.vocab_size = int(self.bpe.get_vocab_size())
-        self._whole = None
+        self._whole: Any = None  # tokenizers.Tokenizer, built on first use
         self._requested = engine
         self.engine_choice, self._tiktoken = choose_engine(engine, tokenizer_json, self.bpe)
 
