@@ -9,17 +9,26 @@ Readers that know more than actions (LeRobot ``observation.state`` and
 tasks, npz ``states``/``tasks``) also give :meth:`Episodes.iter_records`:
 one :class:`EpisodeRecord` per episode with the per-step states and the
 instruction, which the policy's training pipeline consumes.
+
+``Episodes`` is immutable (a frozen dataclass): ``with_fps``/``subset``/
+``split`` return new ones, and ``count()`` caches an unknown count in a
+private slot that is not part of its state (not compared, not copied). What
+other modules need to know about a source is a typed field (``episode_ids``,
+``tasks``, ``rate``, ``topic``, ``source_stats``, ``counts``, see
+:mod:`fasttok.sourceinfo`); ``metadata`` only holds a reader's own facts for
+reports (``--json``'s source info), which no module depends on.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any, Callable, Hashable, Iterator, Mapping, Sequence
 
 import numpy as np
 
 from fasttok.errors import InputError
+from fasttok.sourceinfo import RateEstimate, ReadCounts, SourceStats, TopicChoice
 
 
 @dataclass(frozen=True)
@@ -33,24 +42,53 @@ class EpisodeRecord:
     episode_id: int | None = None
 
 
-@dataclass
+class ReadOnlyMapping(Mapping[str, Any]):
+    """A read-only copy of a dict (``Episodes.metadata``): reads like a dict, cannot be changed, copies and pickles."""
+
+    def __init__(self, data: Mapping[str, Any] | None = None) -> None:
+        self._data = dict(data or {})
+
+    def __getitem__(self, key: str) -> Any:
+        return self._data[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._data)
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+    def __repr__(self) -> str:
+        return f"ReadOnlyMapping({self._data!r})"
+
+
+@dataclass(frozen=True)
 class Episodes:
-    """A re-iterable collection of episodes of actions.
+    """A re-iterable, immutable collection of episodes of actions.
 
     ``fps``: control rate in Hz (None when unknown; seconds-horizons then need
     --fps). ``fps_source``: how it was found (``"meta/info.json"``,
     ``"header stamps (median diff)"``, ``"--fps"``, ...). ``dim_names``: one
     name per action dimension. ``iter_factory()`` returns a fresh iterator of
-    (T_i, d) float64 arrays. ``episode_ids`` (optional): the ids of the
-    episodes the factory yields, in order, for splitting. ``metadata``:
-    reader-specific facts (topic ranking, splits at gaps, tasks ...).
-    ``warnings``: lines the CLI prints on stderr.
+    (T_i, d) float64 arrays. ``n_episodes``/``n_steps``: known counts (None
+    when the reader does not know them without reading; :meth:`count`
+    counts). ``warnings``: lines the CLI prints on stderr (a list; treat it as
+    read-only). ``metadata``: a read-only mapping of reader-specific facts for
+    reports (LeRobot ``codebase_version``, ``keys``, rosbag ``publishers`` ...);
+    nothing outside the reader depends on its keys.
 
-    Typed extras (None when the source has none): ``tasks`` (instruction per
-    episode, in iteration order), ``state_dim_names`` (one per state
-    dimension), ``episode_ids`` (source id per episode, in iteration order),
+    Typed extras (None when the source has none), all in iteration order:
+    ``tasks`` (instruction per episode), ``state_dim_names`` (one per state
+    dimension), ``episode_ids`` (source id per episode: LeRobot
+    ``episode_index``, else the position), ``episode_labels`` (the source's
+    name per episode: npz array name, parquet file stem, LeRobot index),
     ``record_factory`` (a fresh iterator of :class:`EpisodeRecord`, one per
-    episode of ``iter_factory``, same order).
+    episode of ``iter_factory``, same order). Facts about the reading:
+    ``rate`` (logs: :class:`~fasttok.sourceinfo.RateEstimate` of the
+    timestamps), ``topic`` (logs: :class:`~fasttok.sourceinfo.TopicChoice`),
+    ``source_stats`` (LeRobot ``meta/stats.json``:
+    :class:`~fasttok.sourceinfo.SourceStats`), ``counts``
+    (:class:`~fasttok.sourceinfo.ReadCounts`: skipped/duplicate messages,
+    NaN/inf values kept).
     """
 
     source: str
@@ -61,7 +99,7 @@ class Episodes:
     n_episodes: int | None = None
     n_steps: int | None = None
     format: str = "unknown"
-    metadata: dict[str, Any] = field(default_factory=dict)
+    metadata: Mapping[str, Any] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     selected: Sequence[int] | None = None
     """when set, only the episodes at these positions (0-based, in iteration order) are yielded."""
@@ -69,6 +107,18 @@ class Episodes:
     state_dim_names: tuple[str, ...] | None = None
     episode_ids: tuple[int, ...] | None = None
     record_factory: Callable[[], Iterator[EpisodeRecord]] | None = None
+    episode_labels: tuple[Hashable, ...] | None = None
+    rate: RateEstimate | None = None
+    topic: TopicChoice | None = None
+    source_stats: SourceStats | None = None
+    counts: ReadCounts = field(default_factory=ReadCounts)
+    _count_cache: list[int] = field(default_factory=list, init=False, repr=False, compare=False)
+    """:meth:`count`'s result when ``n_episodes`` is None (a cache, not state)."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.metadata, ReadOnlyMapping):
+            object.__setattr__(self, "metadata", ReadOnlyMapping(self.metadata))
+        object.__setattr__(self, "warnings", list(self.warnings))
 
     @property
     def action_dim(self) -> int:
@@ -121,6 +171,7 @@ class Episodes:
         rel = sorted(positions)
         tasks = None if self.tasks is None else tuple(self.tasks[p] for p in rel)
         ids = None if self.episode_ids is None else tuple(self.episode_ids[p] for p in rel)
+        labels = None if self.episode_labels is None else tuple(self.episode_labels[p] for p in rel)
         if self.selected is not None:
             positions = [int(self.selected[p]) for p in positions]
         return replace(
@@ -128,16 +179,19 @@ class Episodes:
             selected=sorted(int(p) for p in positions),
             tasks=tasks,
             episode_ids=ids,
+            episode_labels=labels,
             n_episodes=len(positions),
             n_steps=None,
             metadata={**self.metadata, "subset": label},
         )
 
     def count(self) -> int:
-        """Number of episodes (iterates once when unknown)."""
-        if self.n_episodes is None:
-            self.n_episodes = sum(1 for _ in self)
-        return self.n_episodes
+        """Number of episodes (iterates once when unknown, then remembers it; the object is not changed)."""
+        if self.n_episodes is not None:
+            return self.n_episodes
+        if not self._count_cache:
+            self._count_cache.append(sum(1 for _ in self))
+        return self._count_cache[0]
 
     def split(self, val_fraction: float, seed: int = 0) -> tuple["Episodes", "Episodes"]:
         """Split by episode into (train, val); val gets round(fraction·n) episodes, at least 1 when fraction > 0."""
@@ -153,6 +207,33 @@ class Episodes:
         val = sorted(order[:n_val].tolist())
         train = sorted(order[n_val:].tolist())
         return self.subset(train, "train"), self.subset(val, "val")
+
+    def source_info(self) -> dict[str, Any]:
+        """How the source was read, JSON-ready (``stats --json``'s ``source_info``; no data read).
+
+        ``format`` and ``fps_source``; for logs ``topic``, ``msgtype``, ``field``,
+        ``timestamps``, ``splits_at_gaps`` and ``rate``; the reader's report facts
+        (``codebase_version``, ``keys``, ``interleaved``, ``publishers``,
+        ``publisher``); ``skipped_messages`` and ``duplicates_dropped`` when counted.
+        """
+        meta = self.metadata
+        info: dict[str, Any] = {"format": self.format, "fps_source": self.fps_source}
+        if self.topic is not None:
+            info.update(topic=self.topic.topic, msgtype=self.topic.msgtype, field=self.topic.field,
+                        timestamps=self.topic.timestamps)
+        if self.rate is not None:
+            info.update(splits_at_gaps=self.rate.n_gaps, rate=self.rate.to_dict())
+        for key in ("codebase_version", "keys"):
+            if key in meta:
+                info[key] = meta[key]
+        if self.counts.skipped_messages is not None:
+            info["skipped_messages"] = dict(self.counts.skipped_messages)
+        if self.counts.duplicates_dropped is not None:
+            info["duplicates_dropped"] = self.counts.duplicates_dropped
+        for key in ("interleaved", "publishers", "publisher"):
+            if key in meta:
+                info[key] = meta[key]
+        return info
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready description (no data read)."""
@@ -217,5 +298,6 @@ def from_arrays(
         tasks=task_t,
         state_dim_names=None if sts is None else tuple(f"s{i}" for i in range(s_dim)),
         episode_ids=tuple(range(len(eps))),
+        episode_labels=tuple(range(len(eps))),
         record_factory=records,
     )

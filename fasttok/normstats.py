@@ -431,11 +431,9 @@ def resolve_norm_stats(
         data_eps = episodes if fit_on is None else fit_on
         stats = compute_norm_stats(data_eps, mode, names=getattr(episodes, "dim_names", None), source=source)
         return NormChoice(stats, "source", "quantile q01/q99 computed exactly from the source")
-    meta = getattr(episodes, "metadata", {}) or {}
-    st = meta.get("lerobot_stats")
-    if not st:
+    own = getattr(episodes, "source_stats", None)
+    if own is None or not own.stats:
         raise InputError("--norm-stats dataset needs a LeRobot dataset with meta/stats.json for this key")
-    stats_file = str(meta.get("lerobot_stats_source") or "meta/stats.json").split(" ")[0]
     names = list(getattr(episodes, "dim_names", []) or [])
-    stats = NormStats.from_lerobot_stats(st, names, where=str(Path(str(source)) / stats_file))
+    stats = NormStats.from_lerobot_stats(dict(own.stats), names, where=str(Path(str(source)) / own.file))
     return checked(stats, "dataset", "the dataset's meta/stats.json q01/q99")

@@ -88,7 +88,7 @@ def test_lerobot_stats_file_hand_written_and_the_fixture(tmp_path):
     from fasttok.normalize import NormStats
 
     fixture = read_norm_stats_file(FIXTURE_STATS)
-    via_reader = NormStats.from_lerobot_stats(open_source(LEROBOT_V3).metadata["lerobot_stats"])
+    via_reader = NormStats.from_lerobot_stats(open_source(LEROBOT_V3).source_stats.stats)
     for k in ("q01", "q99", "mean", "std", "min", "max"):
         np.testing.assert_array_equal(getattr(fixture, k), getattr(via_reader, k))
     assert fixture.dim == 4 and fixture.count == 1663

@@ -25,8 +25,8 @@ def test_npz_per_episode_keys_in_natural_order(tmp_path):
     np.savez(path, **{f"episode_{i}": a for i, a in enumerate(eps)}, fps=np.float64(15), dim_names=np.array(["x", "y"]))
     got = open_source(path)
     assert got.format == "npz" and got.fps == 15.0 and got.dim_names == ["x", "y"]
-    assert got.metadata["episode_ids"][:3] == ["episode_0", "episode_1", "episode_2"]
-    assert got.metadata["episode_ids"][10] == "episode_10"
+    assert list(got.episode_labels)[:3] == ["episode_0", "episode_1", "episode_2"]
+    assert list(got.episode_labels)[10] == "episode_10"
     assert got.n_episodes == 12 and got.n_steps == sum(len(a) for a in eps)
     for a, b in zip(eps, got, strict=True):
         np.testing.assert_array_equal(a, b)
@@ -78,7 +78,7 @@ def test_npz_nonfinite(tmp_path):
     path = tmp_path / "n.npz"
     np.savez(path, first=np.ones((3, 2)), second=a)
     got = open_source(path)
-    assert got.metadata["nonfinite_values"] == 1 and "episode second" in got.warnings[0]
+    assert got.counts.nonfinite_values == 1 and "episode second" in got.warnings[0]
     with pytest.raises(SourceError, match="episode second"):
         open_source(path, strict=True)
 
@@ -160,8 +160,8 @@ def test_parquet_nonfinite_counted_on_selected_dims(tmp_path):
     path = tmp_path / "nan.parquet"
     pq.write_table(_table(eps), path)
     got = open_source(path, keys=("act",))
-    assert got.metadata["nonfinite_values"] == 1 and "episode 1" in got.warnings[0]
-    assert open_source(path, keys=("act",), dims=(0,)).metadata["nonfinite_values"] == 0
+    assert got.counts.nonfinite_values == 1 and "episode 1" in got.warnings[0]
+    assert open_source(path, keys=("act",), dims=(0,)).counts.nonfinite_values == 0
     with pytest.raises(SourceError, match="episode 1"):
         open_source(path, keys=("act",), strict=True)
 
@@ -202,7 +202,7 @@ def test_nonfinite_warning_says_chunks_are_dropped(tmp_path):
 
 
 def test_npz_actions_are_decompressed_once_when_small(tmp_path, monkeypatch):
-    import fasttok.readers.arrays as arrays
+    import fasttok.readers.npz as arrays
 
     eps = _eps(n=5, d=3, seed=4)
     path = tmp_path / "cache.npz"
@@ -234,20 +234,20 @@ def test_npz_per_episode_with_string_tasks_and_scalars(tmp_path):
     np.savez(path, **{f"ep{i}": a for i, a in enumerate(eps)}, tasks=np.array(["pick", "place", "push"]),
              robot=np.array("arm"), seed=np.int64(7), fps=np.float64(10))
     got = open_source(path)
-    assert got.metadata["episode_ids"] == ["ep0", "ep1", "ep2"] and got.fps == 10.0
-    assert got.metadata["tasks"] == {"ep0": "pick", "ep1": "place", "ep2": "push"}
+    assert list(got.episode_labels) == ["ep0", "ep1", "ep2"] and got.fps == 10.0
+    assert dict(zip(got.episode_labels, got.tasks)) == {"ep0": "pick", "ep1": "place", "ep2": "push"}
     assert got.metadata["npz_extra_arrays"] == ["robot", "seed", "tasks"]
     for a, b in zip(eps, got, strict=True):
         np.testing.assert_array_equal(a, b)
 
     one = tmp_path / "one_task.npz"
     np.savez(one, ep0=eps[0], ep1=eps[1], task=np.array("wipe"))
-    assert open_source(one).metadata["tasks"] == {"ep0": "wipe", "ep1": "wipe"}
+    assert open_source(one).tasks == ("wipe", "wipe")
 
     odd = tmp_path / "odd.npz"
     np.savez(odd, ep0=eps[0], ep1=eps[1], tasks=np.array(["a", "b", "c"]))
     got = open_source(odd)
-    assert "tasks" not in got.metadata and any("not used as tasks" in w for w in got.warnings)
+    assert got.tasks is None and any("not used as tasks" in w for w in got.warnings)
 
     # the per-episode tasks reach a LeRobot export
     from fasttok.writers.lerobot import _episode_tasks

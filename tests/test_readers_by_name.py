@@ -50,7 +50,7 @@ def test_joint_state_reordered_to_the_first_message(tmp_path: Path, kind: str):
     eps = open_source(WRITERS[kind](tmp_path, _shuffled_log()))
     assert eps.dim_names == JOINTS and eps.fps == 100.0
     np.testing.assert_array_equal(next(iter(eps)), _expected())
-    assert "skipped_messages" not in eps.metadata and eps.warnings == []
+    assert eps.counts.skipped_messages is None and eps.warnings == []
 
 
 @pytest.mark.parametrize("kind", list(WRITERS))
@@ -66,7 +66,7 @@ def test_other_names_or_length_refused_with_index_or_skipped_and_counted(tmp_pat
 
     eps = open_source(path, skip_bad_messages=True)
     np.testing.assert_array_equal(next(iter(eps)), _expected(skip=(7, 12)))
-    skipped = eps.metadata["skipped_messages"]
+    skipped = eps.counts.skipped_messages
     assert skipped["count"] == 2 and skipped["by_kind"] == {"names": 2} and skipped["first_index"] == 7
     (warning,) = [w for w in eps.warnings if "dropped 2 of 40" in w]
     assert "message 7" in warning and "--skip-bad-messages" in warning
@@ -81,7 +81,7 @@ def test_values_of_another_length_than_the_names(tmp_path: Path):
     with pytest.raises(SourceError, match=r"message 5 has 2 position value\(s\) for 3 joint names"):
         open_source(path)
     eps = open_source(path, skip_bad_messages=True)
-    assert eps.metadata["skipped_messages"]["by_kind"] == {"length": 1}
+    assert eps.counts.skipped_messages["by_kind"] == {"length": 1}
     assert eps.n_steps == 19
 
 
@@ -108,7 +108,7 @@ def test_trajectory_stop_messages_refused_with_index_or_skipped(tmp_path: Path, 
     eps = open_source(path, skip_bad_messages=True)
     assert eps.dim_names == JOINTS
     np.testing.assert_array_equal(next(iter(eps)), _expected(30, skip=(0, 9)))
-    skipped = eps.metadata["skipped_messages"]
+    skipped = eps.counts.skipped_messages
     assert skipped == {"count": 2, "by_kind": {"no points": 2}, "first_index": 0,
                        "first": "is a JointTrajectory with no points (a stop/cancel message)"}
     vel = open_source(path, field="points[0].velocities", skip_bad_messages=True)
@@ -163,7 +163,7 @@ def test_joints_option_fixes_order_and_selects(tmp_path: Path, kind: str):
     assert eps.dim_names == ["wrist", "shoulder"]
     want = _expected(30, skip=(4,))[:, [2, 0]]
     np.testing.assert_array_equal(next(iter(eps)), want)
-    assert eps.metadata["skipped_messages"]["by_kind"] == {"names": 1}
+    assert eps.counts.skipped_messages["by_kind"] == {"names": 1}
     with pytest.raises(SourceError, match=r"message 4 has joint names \['shoulder', 'elbow'\], without \['wrist'\]"):
         open_source(path, joints=("wrist", "shoulder"))
     # the elbow-only order works without the wrist, so message 4 is fine then

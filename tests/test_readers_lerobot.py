@@ -49,7 +49,7 @@ def test_fixture_reads_exactly():
     assert [a.shape[0] for a in arrays] == [r["dataset_to_index"] - r["dataset_from_index"] for r in meta]
     assert eps.n_steps == sum(r["length"] for r in meta) == 1663
     direct = _direct()
-    assert eps.metadata["episode_ids"] == list(range(30))
+    assert eps.episode_ids == tuple(range(30))
     for i, a in enumerate(arrays):
         assert a.dtype == np.float64 and a.shape[1] == 4
         np.testing.assert_array_equal(a, direct[i])
@@ -59,16 +59,16 @@ def test_fixture_reads_exactly():
 
 def test_fixture_metadata_tasks_and_stats():
     eps = open_source(FIXTURE)
-    tasks = eps.metadata["tasks"]
+    tasks = dict(zip(eps.episode_ids, eps.tasks))
     assert tasks[0] == "pick-place-v3" and tasks[10] == "push-v3" and tasks[29] == "reach-v3"
     stats = json.loads((FIXTURE / "meta" / "stats.json").read_text())["action"]
-    got = eps.metadata["lerobot_stats"]
+    got = eps.source_stats.stats
     for k in ("min", "max", "mean", "std", "q01", "q99"):
         assert got[k] == stats[k]
     assert got["count"] == [1663]
     ns = NormStats.from_lerobot_stats(got, names=eps.dim_names)
     assert ns.dim == 4 and ns.count == 1663
-    assert eps.metadata["nonfinite_values"] == 0 and eps.warnings == []
+    assert eps.counts.nonfinite_values == 0 and eps.warnings == []
 
 
 def test_fixture_keys_concatenated_then_dims():
@@ -78,7 +78,7 @@ def test_fixture_keys_concatenated_then_dims():
     act, state = _direct("action")[0], _direct("observation.state")[0]
     np.testing.assert_array_equal(a, np.concatenate([act, state], axis=1)[:, [0, 3, 4, 42]])
     stats = json.loads((FIXTURE / "meta" / "stats.json").read_text())
-    assert eps.metadata["lerobot_stats"]["max"] == [
+    assert eps.source_stats.stats["max"] == [
         stats["action"]["max"][0], stats["action"]["max"][3], stats["observation.state"]["max"][0], stats["observation.state"]["max"][38]
     ]
 
@@ -125,7 +125,7 @@ def test_written_v3_reads_back_with_exact_global_stats(tmp_path):
     assert back.format == "lerobot-v3.0" and back.fps == 80.0 and back.dim_names == src.dim_names
     for a, b in zip(src, back, strict=True):
         np.testing.assert_array_equal(a, b)
-    assert back.metadata["tasks"][15] == "push-v3"
+    assert dict(zip(back.episode_ids, back.tasks))[15] == "push-v3"
     schema = pq.read_schema(tmp_path / "out" / "data" / "chunk-000" / "file-000.parquet")
     assert pa.types.is_fixed_size_list(schema.field("action").type)
     assert schema.field("action").type.value_type == pa.float32()
@@ -173,14 +173,14 @@ def test_v21_two_chunks(tmp_path, list_type):
     assert back.dim_names == ["j0", "j1", "j2"]
     for a, b in zip(arrays, back, strict=True):
         np.testing.assert_array_equal(b, a.astype(np.float32).astype(np.float64))
-    assert back.metadata["tasks"] == {i: "stack blocks" for i in range(5)}
+    assert dict(zip(back.episode_ids, back.tasks)) == {i: "stack blocks" for i in range(5)}
     # v2.1 has no stats.json: the per-episode stats are aggregated, without quantiles
-    stats = back.metadata["lerobot_stats"]
+    stats = back.source_stats.stats
     allv = np.concatenate(list(back))
     np.testing.assert_allclose(stats["mean"], allv.mean(axis=0), rtol=1e-9)
     np.testing.assert_allclose(stats["std"], allv.std(axis=0), rtol=1e-9)
     np.testing.assert_allclose(stats["min"], allv.min(axis=0))
-    assert "q01" not in stats and "episodes_stats" in back.metadata["lerobot_stats_source"]
+    assert "q01" not in stats and "episodes_stats" in back.source_stats.where
 
 
 @pytest.mark.parametrize(
@@ -224,14 +224,14 @@ def test_nonfinite_counted_or_refused(tmp_path):
     arrays[1][3, 1] = np.inf
     write_lerobot_v21(from_arrays(arrays, fps=10.0), tmp_path / "ds")
     eps = open_source(tmp_path / "ds")
-    assert eps.metadata["nonfinite_values"] == 2
+    assert eps.counts.nonfinite_values == 2
     assert len(eps.warnings) == 1 and "episode 1" in eps.warnings[0]
     got = list(eps)[1]
     assert np.isnan(got[2, 0]) and np.isinf(got[3, 1])  # rows kept as-is
     with pytest.raises(SourceError, match="episode 1"):
         open_source(tmp_path / "ds", strict=True)
     # dims that avoid the bad values are clean
-    assert open_source(tmp_path / "ds", dims=(0,)).metadata["nonfinite_values"] == 1
+    assert open_source(tmp_path / "ds", dims=(0,)).counts.nonfinite_values == 1
 
 
 def test_dataset_without_rows_holds_no_steps(tmp_path):

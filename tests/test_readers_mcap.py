@@ -67,11 +67,11 @@ def test_reads_every_encoding(tmp_path: Path, encoding: str):
     assert eps.format == "mcap"
     assert eps.fps == 80.0 and "header stamps" in eps.fps_source
     assert eps.dim_names == ["delta[0]", "delta[1]", "delta[2]", "gripper"]
-    assert eps.n_episodes == 3 and eps.metadata["splits_at_gaps"] == 2
+    assert eps.n_episodes == 3 and eps.rate.n_gaps == 2
     got = list(eps)
     for a, b in zip(got, expected_actions()):
         np.testing.assert_array_equal(a, b)
-    ranking = eps.metadata["topic_ranking"]
+    ranking = eps.topic.ranking
     assert ranking[0]["topic"] == "/robot/cmd" and ranking[0]["dims"] == 4
     by_topic = {r["topic"]: r for r in ranking}
     assert by_topic["/joint_states"]["score"] < ranking[0]["score"]
@@ -93,7 +93,7 @@ def test_topic_override_and_joint_state_keyed_by_name(tmp_path: Path):
                                {"header": _header(t), "name": ["a"], "velocity": [float(k)]}))
     path = write_mcap_ros2(tmp_path / "js.mcap", sorted_by_time(msgs))
     eps = open_source(path)
-    assert eps.metadata["topic"] == "/joint_command"
+    assert eps.topic.topic == "/joint_command"
     assert eps.dim_names == ["a", "b", "c"] and eps.fps == 100.0
     a = next(iter(eps))
     np.testing.assert_array_equal(a[:, 1] - a[:, 0], 10.0)
@@ -208,7 +208,7 @@ def test_nan_actions_strict_and_not(tmp_path: Path):
     for writer in (write_mcap_ros2, write_mcap_json):
         path = writer(tmp_path / f"nan_{writer.__name__}.mcap", msgs)
         eps = open_source(path)
-        assert eps.metadata["nonfinite_values"] == 1
+        assert eps.counts.nonfinite_values == 1
         assert any("NaN" in w for w in eps.warnings)
         assert np.isnan(next(iter(eps))[5, 3])
         with pytest.raises(SourceError) as err:
@@ -225,9 +225,9 @@ def test_nonmonotonic_and_duplicate_timestamps(tmp_path: Path):
     eps = open_source(path)
     assert eps.fps == 50.0 and "log time" in eps.fps_source
     np.testing.assert_array_equal(next(iter(eps))[:, 0], np.arange(12.0))
-    rate = eps.metadata["rate"]
+    rate = eps.rate.to_dict()
     assert rate["n_nonmonotonic"] == 1 and rate["n_duplicates"] == 0
-    assert eps.metadata["duplicates_dropped"] == 1  # same log time, same values: a re-send
+    assert eps.counts.duplicates_dropped == 1  # same log time, same values: a re-send
     assert any("non-monotonic" in w for w in eps.warnings)
     assert any("duplicate" in w for w in eps.warnings)
 
@@ -251,7 +251,7 @@ def test_committed_samples_read_alike():
         eps = open_source(root / rel)
         assert eps.fps == 80.0, rel
         assert eps.n_episodes == len(ref["episode_ends"]) == 4, rel
-        assert eps.metadata["topic"] == "/robot/cmd"
+        assert eps.topic.topic == "/robot/cmd"
         np.testing.assert_array_equal(np.concatenate(list(eps)), ref["actions"])
 
 
@@ -363,7 +363,7 @@ def test_out_of_order_topic_is_reordered_into_a_spool_when_spilled(tmp_path: Pat
     path = write_mcap_json(tmp_path / "unordered.mcap", msgs)
     ref_eps = open_source(path)
     ref = [e.copy() for e in ref_eps]
-    assert ref_eps.metadata["rate"]["n_nonmonotonic"] > 0 and ref_eps.metadata["rate"]["n_duplicates"] == 3
+    assert ref_eps.rate.n_nonmonotonic > 0 and ref_eps.rate.n_duplicates == 3
     assert not any(isinstance(e, np.memmap) for e in ref)
 
     monkeypatch.setattr("fasttok.readers.spool.DEFAULT_SPILL_BYTES", 256)

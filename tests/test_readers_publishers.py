@@ -117,11 +117,11 @@ def test_resent_duplicates_dropped_and_counted(tmp_path: Path):
     for kind, write in (("mcap", lambda m: write_mcap_ros2(tmp_path / "d.mcap", m)),
                         ("rosbag1", lambda m: write_rosbag1(tmp_path / "d.bag", m))):
         eps = open_source(write(sorted_by_time(msgs)))
-        assert eps.metadata["duplicates_dropped"] == 3, kind
+        assert eps.counts.duplicates_dropped == 3, kind
         assert any("dropped 3 re-sent duplicate message(s) (the same header stamp and values" in w
                    for w in eps.warnings), kind
         assert not any("interleaved" in w for w in eps.warnings), kind
-        assert eps.metadata["rate"]["n_duplicates"] == 1  # the other payload at a repeated stamp: not a re-send
+        assert eps.rate.n_duplicates == 1  # the other payload at a repeated stamp: not a re-send
         a = next(iter(eps))
         np.testing.assert_allclose(a[:, 0], 0.01 * np.arange(50))
 

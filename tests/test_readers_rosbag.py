@@ -30,7 +30,7 @@ def test_reads_bags(tmp_path: Path, kind: str):
     assert eps.n_episodes == 3
     for a, b in zip(eps, expected_actions()):
         np.testing.assert_array_equal(a, b)
-    ranking = eps.metadata["topic_ranking"]
+    ranking = eps.topic.ranking
     assert ranking[0]["topic"] == "/robot/cmd"
     assert {r["topic"]: r["score"] for r in ranking}["/joint_states"] < ranking[0]["score"]
     js = open_source(path, topic="/joint_states")

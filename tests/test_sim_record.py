@@ -32,7 +32,7 @@ def test_recording_reads_back_with_states_actions_fps_and_tasks(recorded):
     assert [a.shape[0] for a in a_list] == [s.shape[0] for s in s_list]
     assert all(np.abs(a).max() <= 1.0 for a in a_list)  # the clipped expert action is the label
     want = [INSTRUCTIONS["reach-v3"]] * 2 + [INSTRUCTIONS["drawer-close-v3"]] * 2
-    assert [acts.metadata["tasks"][e] for e in acts.metadata["episode_ids"]] == want
+    assert list(acts.tasks) == want
     info = json.loads((out / "meta" / "info.json").read_text())
     assert info["fps"] == 80 and info["robot_type"] == "sawyer"
     assert info["fasttok"]["recording"]["tasks"][INSTRUCTIONS["reach-v3"]] == "reach-v3"

@@ -21,7 +21,7 @@ Signatures::
 ``dims`` is ``fasttok_cli.options.parse_dims`` syntax (``0:7,8``). With
 ``announce`` the source summary goes to stderr (hidden by -q); so does the
 count of episode splits at time gaps and, for an auto-detected log topic,
-``metadata["topic_ranking"]`` (at -v only when ``--topic`` chose it; -v also
+``Episodes.topic.ranking`` (at -v only when ``--topic`` chose it; -v also
 prints the rate facts). The source's warnings always print.
 Options that do not apply to a source's format (:data:`APPLIES_TO`: ``--key``
 on a log, ``--topic``/``--field``/``--gap-factor`` on an array file or dataset)
@@ -115,6 +115,7 @@ def check_sources(sources: list[Path] | tuple[Path, ...], options: SourceOptions
     opts = options if options is not None else _legacy(values)
     opts.read_options()
     given = opts.given_flags()
+    _load_readers()
     for src in sources:
         spec = find_reader(Path(src))
         _check_magic(Path(src))
@@ -125,6 +126,22 @@ def check_sources(sources: list[Path] | tuple[Path, ...], options: SourceOptions
                     f"{', '.join(APPLIES_TO[flag])} sources only",
                     hint=f"drop {flag}" + (", or run the sources one at a time" if len(sources) > 1 else ""),
                 )
+
+
+def _load_readers() -> None:
+    """Load the reader registry (once), printing a broken reader plug-in as a warning line on stderr."""
+    import warnings
+
+    from fasttok.readers import ReaderPluginWarning, readers
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ReaderPluginWarning)
+        readers()
+    for w in caught:
+        if issubclass(w.category, ReaderPluginWarning):
+            console.warn(escape(str(w.message)))
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
 
 
 def _check_magic(path: Path) -> None:
@@ -165,12 +182,12 @@ def _ranking_lines(ranking: Any) -> list[str]:
 
 def gap_split_line(episodes: Episodes) -> str | None:
     """"split the log into 4 episode(s) at 3 time gap(s) longer than 5 × 12.5 ms (the median period)", or None."""
-    n = episodes.metadata.get("splits_at_gaps")
+    rate = episodes.rate
+    n = rate.n_gaps if rate is not None else None
     if not isinstance(n, int) or n <= 0:
         return None
-    factor = episodes.metadata.get("gap_factor")
-    rate = episodes.metadata.get("rate") or {}
-    period = rate.get("period_s") if isinstance(rate, dict) else None
+    factor = episodes.topic.gap_factor if episodes.topic is not None else None
+    period = rate.period_s if rate is not None else None
     n_eps = episodes.n_episodes if episodes.n_episodes is not None else n + 1
     line = f"split the log into {n_eps} episode(s) at {n} time gap(s)"
     if isinstance(factor, (int, float)):
@@ -183,20 +200,20 @@ def gap_split_line(episodes: Episodes) -> str | None:
 
 def rate_line(episodes: Episodes) -> str | None:
     """The rate facts of a timed log: median-period and count/span rates, snapped or not."""
-    rate = episodes.metadata.get("rate")
-    if not isinstance(rate, dict) or rate.get("median_rate_hz") is None:
+    rate = episodes.rate
+    if rate is None or rate.median_rate_hz is None:
         return None
-    parts = [f"1/median period = {rate['median_rate_hz']:.6g} Hz"]
-    if rate.get("count_rate_hz") is not None:
-        parts.append(f"count/span {rate['count_rate_hz']:.6g} Hz")
+    parts = [f"1/median period = {rate.median_rate_hz:.6g} Hz"]
+    if rate.count_rate_hz is not None:
+        parts.append(f"count/span {rate.count_rate_hz:.6g} Hz")
     fps = episodes.fps
-    if rate.get("snapped") and rate.get("snapped_to") == "integer":
+    if rate.snapped and rate.snapped_to == "integer":
         parts.append(f"snapped to the nearest integer rate {fps:g} Hz (not a standard rate)" if fps is not None else "snapped")
-    elif rate.get("snapped"):
+    elif rate.snapped:
         parts.append(f"snapped to the standard rate {fps:g} Hz" if fps is not None else "snapped")
     else:
         parts.append("not snapped (no standard or integer rate within 2%)")
-    stamps = episodes.metadata.get("timestamps")
+    stamps = episodes.topic.timestamps if episodes.topic is not None else None
     return f"rate ({stamps}): " + ", ".join(parts) if stamps else "rate: " + ", ".join(parts)
 
 
@@ -213,9 +230,9 @@ def report_source(episodes: Episodes, announce: bool = True) -> None:
     rate = rate_line(episodes)
     if rate:
         console.debug(escape(rate))
-    ranking = episodes.metadata.get("topic_ranking")
+    ranking = list(episodes.topic.ranking) if episodes.topic is not None else None
     if ranking:
-        show = console.info if episodes.metadata.get("topic_auto", True) else console.debug
+        show = console.info if episodes.topic.auto else console.debug
         lines = _ranking_lines(ranking)
         show(escape("topic ranking (auto-detected action topic first):" if show is console.info
                     else "topic ranking (--topic chose the topic):"))

@@ -1,15 +1,28 @@
 """Readers: any supported source → one :class:`fasttok.episodes.Episodes`.
 
-One module per format, one registry. A reader module registers a
-:class:`ReaderSpec` with ``register``; :func:`open_source` picks the first
-spec whose ``sniff(path)`` accepts the path. Options every reader takes are
-in :class:`ReadOptions`; a reader ignores options that do not apply to it
-(the CLI refuses such options before reading: ``fasttok_cli.source_options``).
+One module per format, one registry. Each reader module defines a
+:class:`ReaderSpec` named ``SPEC``; the registry is the explicit ordered list
+:data:`BUILTIN_READERS` (imported on first use), then the third-party readers
+of the entry point group :data:`ENTRY_POINT_GROUP` (``fasttok.readers``, in
+entry point name order), then any added with :func:`register`.
+:func:`open_source` picks the first spec whose ``sniff(path)`` accepts the
+path, so a plug-in cannot take over a built-in format. Options every reader
+takes are in :class:`ReadOptions`; a reader ignores options that do not apply
+to it (the CLI refuses such options before reading: ``fasttok_cli.source_options``).
+
+A plug-in package declares, in its ``pyproject.toml``::
+
+    [project.entry-points."fasttok.readers"]
+    csvact = "fasttok_csvact:SPEC"        # a ReaderSpec, or a function returning one
+
+An entry point that cannot be loaded, or gives no :class:`ReaderSpec`, is
+skipped with a :class:`ReaderPluginWarning` naming it; it never stops fasttok.
 """
 
 from __future__ import annotations
 
 import importlib
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -54,40 +67,83 @@ class ReadOptions:
 
 @dataclass(frozen=True)
 class ReaderSpec:
+    """One source format: ``name`` (short, e.g. ``"npz"``), ``sniff(path)`` (cheap: True when
+    this reader takes the path; reads no data), ``open(path, options)`` → :class:`Episodes`,
+    ``description`` (for "supported: ..." messages)."""
+
     name: str
     sniff: Callable[[Path], bool]
     open: Callable[[Path, ReadOptions], Episodes]
     description: str = ""
 
 
-_REGISTRY: list[ReaderSpec] = []
-_READER_MODULES = ["arrays", "lerobot", "mcap_reader", "rosbag"]
-_loaded = False
+BUILTIN_READERS: tuple[str, ...] = (
+    "fasttok.readers.npz:SPEC",
+    "fasttok.readers.npy:SPEC",
+    "fasttok.readers.parquet:SPEC",
+    "fasttok.readers.lerobot:SPEC",
+    "fasttok.readers.mcap_reader:SPEC",
+    "fasttok.readers.rosbag:SPEC",
+)
+"""The built-in readers, in sniffing order (``module:attribute`` of each :class:`ReaderSpec`)."""
+
+ENTRY_POINT_GROUP = "fasttok.readers"
+"""The entry point group third-party readers register in (each names a ReaderSpec or a factory of one)."""
+
+
+class ReaderPluginWarning(UserWarning):
+    """A ``fasttok.readers`` entry point that cannot be used (it is skipped)."""
+
+
+_ADDED: list[ReaderSpec] = []
+_cache: list[ReaderSpec] | None = None
 
 
 def register(spec: ReaderSpec) -> ReaderSpec:
-    """Add a reader to the registry (called by reader modules at import)."""
-    _REGISTRY.append(spec)
+    """Add a reader after the built-in and entry point ones (for programs that define a reader in code)."""
+    global _cache
+    _ADDED.append(spec)
+    _cache = None
     return spec
 
 
-def _load_all() -> None:
-    global _loaded
-    if _loaded:
-        return
-    _loaded = True
-    for name in _READER_MODULES:
+def _builtin(ref: str) -> ReaderSpec:
+    module, attr = ref.split(":")
+    spec = getattr(importlib.import_module(module), attr)
+    assert isinstance(spec, ReaderSpec), ref
+    return spec
+
+
+def _plugins() -> list[ReaderSpec]:
+    """The readers of the ``fasttok.readers`` entry points; a broken one is skipped with a warning naming it."""
+    from importlib.metadata import entry_points
+
+    found: list[ReaderSpec] = []
+    for ep in sorted(entry_points(group=ENTRY_POINT_GROUP), key=lambda e: e.name):
+        where = f"reader plug-in {ep.name!r} ({ep.value}"
+        dist = getattr(ep, "dist", None)
+        where += f", from {dist.name})" if dist is not None and getattr(dist, "name", None) else ")"
         try:
-            importlib.import_module(f"fasttok.readers.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"fasttok.readers.{name}":
-                raise
+            obj = ep.load()
+            spec = obj if isinstance(obj, ReaderSpec) else obj() if callable(obj) else obj
+        except Exception as exc:  # noqa: BLE001 - a broken plug-in must not stop fasttok
+            warnings.warn(f"{where} cannot be loaded, skipped: {type(exc).__name__}: {exc}",
+                          ReaderPluginWarning, stacklevel=3)
+            continue
+        if not isinstance(spec, ReaderSpec):
+            warnings.warn(f"{where} gives {type(spec).__name__}, not a fasttok.readers.ReaderSpec; "
+                          "skipped", ReaderPluginWarning, stacklevel=3)
+            continue
+        found.append(spec)
+    return found
 
 
 def readers() -> list[ReaderSpec]:
-    """All registered readers, in sniffing order."""
-    _load_all()
-    return list(_REGISTRY)
+    """All readers, in sniffing order: built-in, then entry point plug-ins, then :func:`register`-ed."""
+    global _cache
+    if _cache is None:
+        _cache = [_builtin(ref) for ref in BUILTIN_READERS] + _plugins() + list(_ADDED)
+    return list(_cache)
 
 
 def open_source(path: str | Path, options: ReadOptions | None = None, **kwargs) -> Episodes:

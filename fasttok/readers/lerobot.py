@@ -40,12 +40,13 @@ Streaming: opening reads the selected columns once, one row group at a time,
 to validate the dimension, count rows per episode and count NaN/inf;
 iterating re-reads them the same way. Memory: one row group plus one episode.
 
-``Episodes.metadata`` keys: ``codebase_version``, ``keys``, ``episode_ids``
-(dataset episode_index per yielded episode), ``tasks`` ({episode_index:
-task text, several joined with "; "}), ``lerobot_stats`` (the selected
-feature's entry of the dataset stats, concatenated over keys and restricted
-to ``dims``; usable with ``NormStats.from_lerobot_stats``),
-``lerobot_stats_source``, ``nonfinite_values``, ``robot_type``.
+Typed fields: ``Episodes.episode_ids`` (dataset episode_index per yielded
+episode, also ``episode_labels``), ``tasks`` (task text per episode, several
+joined with "; "), ``source_stats`` (the selected feature's entry of the
+dataset stats, concatenated over keys and restricted to ``dims``; usable with
+``NormStats.from_lerobot_stats``, and where it came from),
+``counts.nonfinite_values``. ``Episodes.metadata`` (report facts):
+``codebase_version``, ``keys``, ``robot_type``, ``state_key``.
 Note that LeRobot's q01/q99 aggregate per-episode quantiles; they are not the
 exact global quantiles fasttok computes.
 """
@@ -60,8 +61,11 @@ import numpy as np
 
 from fasttok.episodes import EpisodeRecord, Episodes
 from fasttok.errors import SourceError
-from fasttok.readers import ReaderSpec, ReadOptions, register
-from fasttok.readers.arrays import _check_finite, _finish, iter_parquet_runs, natural_key, parquet_errors, select_dims
+from fasttok.readers import ReaderSpec, ReadOptions
+from fasttok.readers.arraytools import natural_key, select_dims
+from fasttok.readers.finite import NonFinite
+from fasttok.readers.parquet import iter_parquet_runs, parquet_errors
+from fasttok.sourceinfo import SourceStats
 
 FLOAT_DTYPES = {"float16", "float32", "float64", "bfloat16"}
 V3_DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
@@ -359,11 +363,11 @@ def open_lerobot(path: Path, options: ReadOptions) -> Episodes:
     # validation pass
     episode_ids: list[int] = []
     lengths: list[int] = []
-    counts: dict[Any, int] = {}
+    nonfinite = NonFinite(where, options.strict)
     for label, a in raw_runs():
         episode_ids.append(label)
         lengths.append(a.shape[0])
-        _check_finite(a if idx is None else a[:, idx], label, options.strict, where, counts)
+        nonfinite.check(a if idx is None else a[:, idx], label)
     if not episode_ids or sum(lengths) == 0:
         raise SourceError(f"{root} holds no steps (empty dataset: no episodes with rows in its data files)",
                           hint="record or download some episodes first")
@@ -412,13 +416,10 @@ def open_lerobot(path: Path, options: ReadOptions) -> Episodes:
     metadata: dict[str, Any] = {
         "codebase_version": version,
         "keys": list(keys),
-        "episode_ids": episode_ids,
-        "tasks": {e: episode_tasks.get(e, "") for e in episode_ids},
         "robot_type": info.get("robot_type"),
     }
-    if stats is not None:
-        metadata["lerobot_stats"] = stats
-        metadata["lerobot_stats_source"] = stats_source
+    if state_key:
+        metadata["state_key"] = state_key
     ep = Episodes(
         source=str(root),
         fps=float(fps) if fps else None,
@@ -433,15 +434,15 @@ def open_lerobot(path: Path, options: ReadOptions) -> Episodes:
         tasks=task_tuple,
         state_dim_names=state_names,
         episode_ids=tuple(episode_ids),
+        episode_labels=tuple(episode_ids),
         record_factory=records,
+        source_stats=None if stats is None else SourceStats(stats, stats_source or "meta/stats.json"),
     )
-    if state_key:
-        metadata["state_key"] = state_key
-    return _finish(ep, counts)
+    return nonfinite.finish(ep)
 
 
 def _sniff(p: Path) -> bool:
     return p.is_dir() and (p / "meta" / "info.json").is_file()
 
 
-register(ReaderSpec("lerobot", _sniff, open_lerobot, "LeRobot dataset directory (v3.0, v2.1)"))
+SPEC = ReaderSpec("lerobot", _sniff, open_lerobot, "LeRobot dataset directory (v3.0, v2.1)")

@@ -9,7 +9,7 @@ Decoding, per schema (each decoder built once and cached):
 * ``json``: :func:`json.loads`.
 * ``protobuf``: the ``mcap-protobuf-support`` decoder factory.
 
-The action topic is chosen by :func:`fasttok.readers.messages.rank_topics`
+The action topic is chosen by :func:`fasttok.readers.topics.rank_topics`
 (``ReadOptions.topic`` overrides; ``ReadOptions.field`` picks a field), only
 that topic's messages are read, flattened into one (T, d) float64 array, timed
 by header stamps (else log time) and split at gaps into episodes.
@@ -31,9 +31,10 @@ from typing import Any, Callable, Iterator
 
 from fasttok.episodes import Episodes
 from fasttok.errors import SourceError
-from fasttok.readers import ReaderSpec, ReadOptions, register
-from fasttok.readers.messages import choose_topic, collect, episodes_from_arrays
+from fasttok.readers import ReaderSpec, ReadOptions
+from fasttok.readers.assemble import collect, episodes_from_arrays
 from fasttok.readers.named import Skipped
+from fasttok.readers.topics import choose_topic
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -349,5 +350,5 @@ def open_mcap(path: Path, options: ReadOptions) -> Episodes:
     )
 
 
-SPEC = register(ReaderSpec(name="mcap", sniff=sniff, open=open_mcap,
-                           description="MCAP log (.mcap: ROS2 CDR, JSON, protobuf)"))
+SPEC = ReaderSpec(name="mcap", sniff=sniff, open=open_mcap,
+                  description="MCAP log (.mcap: ROS2 CDR, JSON, protobuf)")

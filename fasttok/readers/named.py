@@ -7,7 +7,7 @@ numeric array of the same length are read **by name**: the first message fixes
 the order (and the dimension names); a message with the same names in another
 order is reordered; one with other names or another length is a
 :class:`BadMessage`. So is a JointTrajectory with empty ``points`` (a stop or
-cancel). :func:`fasttok.readers.messages.collect` refuses a bad message with
+cancel). :func:`fasttok.readers.assemble.collect` refuses a bad message with
 its index, or drops and counts it in a :class:`Skipped` with
 ``ReadOptions.skip_bad_messages``.
 """

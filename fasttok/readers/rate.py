@@ -20,10 +20,9 @@ array (into the original order) of the kept, sorted samples.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
-from typing import Any
-
 import numpy as np
+
+from fasttok.sourceinfo import RateEstimate  # noqa: F401 - defined there, used and re-exported here
 
 STANDARD_RATES_HZ: tuple[float, ...] = (
     1, 2, 5, 10, 15, 20, 25, 30, 40, 50, 60, 80, 100, 120, 125, 200, 250, 400, 500, 1000,
@@ -32,43 +31,6 @@ STANDARD_RATES_HZ: tuple[float, ...] = (
 
 SNAP_TOLERANCE = 0.02
 """Relative tolerance for snapping and for the two estimates to agree."""
-
-
-@dataclass
-class RateEstimate:
-    """What the timestamps of one log say about its control rate.
-
-    ``fps``: the chosen rate in Hz (None with fewer than 2 distinct stamps).
-    ``fps_source``: a printable sentence on how it was found.
-    ``median_rate_hz``: 1 / median period within segments.
-    ``count_rate_hz``: (samples − 1) / span, summed over segments (gaps excluded).
-    ``snapped``: ``fps`` is a standard rate, or the nearest integer Hz, within 2 % of an estimate.
-    ``snapped_to``: ``"standard"`` or ``"integer"`` when snapped, else None.
-    ``n_gaps``: splits made at gaps (segments − 1).
-    ``n_duplicates``: samples dropped for repeating the previous timestamp.
-    ``n_nonmonotonic``: places where a stamp is earlier than its predecessor.
-    ``segments``: [start, stop) sample indices into the cleaned sequence.
-    ``period_s``: the median period in seconds.
-    """
-
-    fps: float | None
-    fps_source: str
-    median_rate_hz: float | None
-    count_rate_hz: float | None
-    snapped: bool
-    n_gaps: int
-    n_duplicates: int
-    n_nonmonotonic: int
-    warnings: list[str] = field(default_factory=list)
-    segments: list[tuple[int, int]] = field(default_factory=list)
-    period_s: float | None = None
-    snapped_to: str | None = None
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready form."""
-        d = asdict(self)
-        d["segments"] = [list(s) for s in self.segments]
-        return d
 
 
 def to_seconds(stamps: np.ndarray) -> np.ndarray:

@@ -4,7 +4,7 @@ Read through ``rosbags.highlevel.AnyReader`` (rosbag2 storage: sqlite3 or
 mcap). Bags that embed no message definitions are decoded with a default
 typestore (ROS1 Noetic for ``.bag``, ROS2 Humble for rosbag2). Topic ranking,
 flattening, timing and gap splitting are the same as for MCAP
-(:mod:`fasttok.readers.messages`, :mod:`fasttok.readers.rate`); only the
+(:mod:`fasttok.readers.messages` by job, :mod:`fasttok.readers.rate`); only the
 chosen topic's connections are read.
 """
 
@@ -19,10 +19,11 @@ import numpy as np
 
 from fasttok.episodes import Episodes
 from fasttok.errors import SourceError
-from fasttok.readers import ReaderSpec, ReadOptions, register
-from fasttok.readers.messages import choose_topic, collect, episodes_from_arrays
+from fasttok.readers import ReaderSpec, ReadOptions
+from fasttok.readers.assemble import collect, episodes_from_arrays
 from fasttok.readers.named import Skipped
 from fasttok.readers.streams import publisher_summary, publisher_text
+from fasttok.readers.topics import choose_topic
 
 ROS1_MAGIC = b"#ROSBAG V2.0"
 
@@ -208,5 +209,5 @@ def _storage(path: Path) -> str:
     return "unknown"
 
 
-SPEC = register(ReaderSpec(name="rosbag", sniff=sniff, open=open_rosbag,
-                           description="ROS bag (.bag, rosbag2 directory with sqlite3 or mcap storage)"))
+SPEC = ReaderSpec(name="rosbag", sniff=sniff, open=open_rosbag,
+                  description="ROS bag (.bag, rosbag2 directory with sqlite3 or mcap storage)")

@@ -97,18 +97,14 @@ RecordFactory = Callable[[], Iterable[Any]]
 
 
 def _episode_tasks(episodes: Episodes, task: str | None) -> Iterator[str]:
-    """Task text per yielded episode: ``task`` if given, else the source's metadata["tasks"], else a default."""
-    tasks = episodes.metadata.get("tasks") or {}
-    ids = list(episodes.metadata.get("episode_ids") or [])
-    if episodes.selected is not None and ids:
-        ids = [ids[int(i)] for i in sorted(int(s) for s in episodes.selected)]
+    """Task text per yielded episode: ``task`` if given, else the source's ``Episodes.tasks``, else a default."""
+    tasks = episodes.tasks or ()
     pos = 0
     while True:
         if task is not None:
             yield task
         else:
-            key = ids[pos] if pos < len(ids) else None
-            yield str(tasks.get(key) or tasks.get(str(key)) or DEFAULT_TASK)
+            yield str((tasks[pos] if pos < len(tasks) else None) or DEFAULT_TASK)
         pos += 1
 
 

@@ -24,13 +24,7 @@ NORM_HELP = (
 )
 def source_info(episodes) -> dict:
     """How a source was read, for --json: format, and for logs topic, field, message type and rates."""
-    meta = episodes.metadata
-    info = {"format": episodes.format, "fps_source": episodes.fps_source}
-    for key in ("topic", "msgtype", "field", "timestamps", "splits_at_gaps", "rate", "codebase_version", "keys",
-                "skipped_messages", "duplicates_dropped", "interleaved", "publishers", "publisher"):
-        if key in meta:
-            info[key] = meta[key]
-    return info
+    return episodes.source_info()
 
 
 def register(app: typer.Typer) -> None:
