@@ -147,12 +147,12 @@ def episodes_from_arrays(
 
     One log is one episode, split at time gaps (``options.gap_factor`` × the
     median period). Re-sent duplicates (same stamp, same values) are dropped
-    and counted (``metadata["duplicates_dropped"]``); bad messages dropped by
-    :func:`collect` are reported from ``skipped`` (``metadata["skipped_messages"]``).
+    and counted (``Episodes.counts.duplicates_dropped``); bad messages dropped by
+    :func:`collect` are reported from ``skipped`` (``counts.skipped_messages``).
     Interleaved streams (:func:`~fasttok.readers.streams.interleave_evidence`)
     get a warning stating the numbers plus ``interleave_hint`` (None: not checked,
     e.g. when the publishers are already named). Non-finite values: refused with
-    ``options.strict``, else kept and counted in ``metadata["nonfinite_values"]``
+    ``options.strict``, else kept and counted in ``counts.nonfinite_values``
     (plus a warning). ``options.dims`` keeps a subset of dimensions.
     """
     from fasttok.readers.finite import (
