@@ -230,9 +230,10 @@ def report_source(episodes: Episodes, announce: bool = True) -> None:
     rate = rate_line(episodes)
     if rate:
         console.debug(escape(rate))
-    ranking = list(episodes.topic.ranking) if episodes.topic is not None else None
-    if ranking:
-        show = console.info if episodes.topic.auto else console.debug
+    topic = episodes.topic
+    if topic is not None and topic.ranking:
+        ranking = list(topic.ranking)
+        show = console.info if topic.auto else console.debug
         lines = _ranking_lines(ranking)
         show(escape("topic ranking (auto-detected action topic first):" if show is console.info
                     else "topic ranking (--topic chose the topic):"))
