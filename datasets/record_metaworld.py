@@ -139,8 +139,8 @@ def main(argv: list[str] | None = None) -> int:
         }
         episodes = from_arrays([e["actions"] for e in eps], source=f"metaworld:{name}", fps=1.0 / DT_S,
                                fps_source="Meta-World dt 0.0125 s",
-                               dim_names=["dx", "dy", "dz", "gripper"], format="metaworld")
-        episodes.metadata["tasks"] = [name] * len(eps)
+                               dim_names=["dx", "dy", "dz", "gripper"], format="metaworld",
+                               tasks=[name] * len(eps))
         for fmt in formats:
             d = out / fmt
             d.mkdir(parents=True, exist_ok=True)
