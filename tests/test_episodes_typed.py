@@ -64,3 +64,25 @@ def test_dataset_facts_are_typed():
     sub = eps.subset([3, 1], "pick")
     assert sub.episode_ids == (eps.episode_ids[1], eps.episode_ids[3]) and sub.tasks == (eps.tasks[1], eps.tasks[3])
     assert sub.episode_labels == sub.episode_ids
+
+
+def test_one_nonfinite_warning_for_logs_and_arrays(tmp_path: Path):
+    """Every reader words kept NaN/inf the same way, from fasttok.readers.finite (logs per message, arrays per episode)."""
+    import math
+
+    from fasttok.writers.rosbag_writer import LogMessage
+    from test_readers_mcap import make_log
+
+    msgs = make_log(n_eps=1, distractors=False)
+    msgs[5] = LogMessage(msgs[5].topic, msgs[5].msgtype, msgs[5].log_ns, {**msgs[5].data, "gripper": math.nan})
+    log = open_source(write_mcap_ros2(tmp_path / "nan.mcap", msgs))
+    a = np.zeros((6, 2))
+    a[2, 1] = np.inf
+    np.savez(tmp_path / "nan.npz", first=a)
+    arr = open_source(tmp_path / "nan.npz")
+    tail = "; kept as-is, stats/train drop the chunks that contain them (--strict refuses them)"
+    (log_w,) = [w for w in log.warnings if "NaN/inf" in w]
+    (arr_w,) = arr.warnings
+    assert log_w.endswith("1 NaN/inf value(s) in 1 message(s)" + tail)
+    assert arr_w == "1 NaN/inf value(s) in 1 episode(s) (episode first: 1)" + tail
+    assert log.counts.nonfinite_values == arr.counts.nonfinite_values == 1 and log.counts.nonfinite_messages == 1
