@@ -123,6 +123,21 @@ class LengthPass:
     def n_chunks(self) -> int:
         return self.histogram.n_chunks
 
+    def merge(self, other: "LengthPass") -> None:
+        """Add another pass's counts (a disjoint set of episodes) into this one: counts and histograms add."""
+        if other.action_dim is not None:
+            if self.action_dim is None:
+                self.action_dim = other.action_dim
+            elif other.action_dim != self.action_dim:
+                raise InputError(f"episodes have varying action dimension ({self.action_dim} and {other.action_dim})")
+        counts = other.histogram.counts
+        if counts.size > self.histogram.counts.size:
+            self.histogram.counts = np.pad(self.histogram.counts, (0, counts.size - self.histogram.counts.size))
+        self.histogram.counts[: counts.size] += counts
+        for name in ("n_episodes", "n_short_episodes", "n_values", "normalization_clipped",
+                     "nonfinite_chunks_dropped", "clamped_coefficients"):
+            setattr(self, name, getattr(self, name) + getattr(other, name))
+
 
 def measure_lengths(
     tok,

@@ -7,8 +7,16 @@ every full window of H steps at ``stride`` (never across episodes) → drop
 chunks holding NaN/inf (counted) → encode → decode → compare with the
 normalized, clipped chunk.
 
+The error needs no BPE decode: BPE is lossless, so an encoding whose
+Σ C_v = H·d decodes to exactly the (clamped) quantized coefficients, and its
+actions are the inverse DCT of q/scale (:func:`reconstruction`); only the
+rows failing that check are decoded, and ``decode_failures`` counts those
+that do not decode. Squared errors are summed exactly
+(:class:`fasttok.exactsum.ExactSum`), so the result does not depend on the
+batching or on how episodes are split among workers.
+
 The windows → encode → length-histogram pass is :func:`fasttok.lengths.measure_lengths`
-(shared with ``build-dp --coverage``); this module adds the decode and the errors.
+(shared with ``build-dp --coverage``); this module adds the errors.
 Percentiles of token length use the inverted CDF: p_q is the smallest length
 L such that at least a share q of chunks has ≤ L tokens — the same rule as
 ``suggested_B``, so p99 == suggested_B["0.99"].
@@ -22,9 +30,11 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from fasttok.errors import InputError
-from fasttok.lengths import LengthHistogram, measure_lengths
+from fasttok.exactsum import ExactSum
+from fasttok.lengths import LengthHistogram, LengthPass, measure_lengths
 from fasttok.normalize import NormStats
-from fasttok.tokenizer import FastTokenizer
+from fasttok.tokenizer import FastTokenizer, codec
+from fasttok.tokenizer.results import EncodeReport
 
 COVERAGES = (0.95, 0.99, 1.0)
 
@@ -95,6 +105,165 @@ def length_summary(hist: np.ndarray) -> tuple[dict[str, float], dict[str, int | 
     return LengthHistogram(hist).summary(COVERAGES)
 
 
+@dataclass
+class StatsPartial:
+    """What :func:`measure_stats` counted over some episodes; partials of disjoint episodes merge exactly.
+
+    ``sq``/``sq_robot``: exact per-dim sums of squared reconstruction errors
+    (normalized units², robot units²) over the validly decoded chunks, as
+    :class:`~fasttok.exactsum.ExactSum` (so the merge order never changes a
+    bit); ``max_abs``: max |error| (normalized); ``failures``: chunks whose
+    ids do not decode.
+    """
+
+    lengths: LengthPass
+    sq: ExactSum | None = None
+    sq_robot: ExactSum | None = None
+    max_abs: float = 0.0
+    failures: int = 0
+
+    def merge(self, other: "StatsPartial") -> None:
+        """Add ``other`` (other episodes of the same source) into this partial."""
+        self.lengths.merge(other.lengths)
+        self.sq = _merge_sums(self.sq, other.sq)
+        self.sq_robot = _merge_sums(self.sq_robot, other.sq_robot)
+        self.max_abs = max(self.max_abs, other.max_abs)
+        self.failures += other.failures
+
+
+def _merge_sums(a: ExactSum | None, b: ExactSum | None) -> ExactSum | None:
+    if a is None or b is None:
+        return a if b is None else b
+    a.merge(b)
+    return a
+
+
+def reconstruction(tok: FastTokenizer, x: np.ndarray, ids: list[list[int]], capacity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(actions of the chunks that decode, their row indices into ``x``) without the BPE decode where it is exact.
+
+    ``x`` (n, H, d) normalized chunks, ``ids`` their encodings, ``capacity``
+    C_v per id. BPE is lossless, so an encoding whose Σ C_v = H·d (every
+    character complete; encode already refused lost bytes) decodes to exactly
+    the clamped quantized coefficients: its actions are the inverse DCT of
+    q/scale, computed here from q directly. Rows failing the check go through
+    :meth:`FastTokenizer.decode` (their invalid rows are left out).
+    """
+    n, h, d = x.shape
+    q = tok.quantize(x)
+    lo, hi = tok.coef_range(h)
+    coefs = codec.coefficient_codes(q, lo, hi, tok.min_token, EncodeReport()).reshape(n, h, d) + tok.min_token
+    lengths = np.fromiter((len(s) for s in ids), dtype=np.int64, count=n)
+    flat = np.fromiter((t for s in ids for t in s), dtype=np.int64, count=int(lengths.sum()))
+    sums = np.zeros(n, dtype=np.int64)
+    nonempty = lengths > 0
+    if flat.size:
+        starts = np.concatenate(([0], np.cumsum(lengths)[:-1]))
+        sums[nonempty] = np.add.reduceat(capacity[flat], starts[nonempty])
+    exact = sums == h * d
+    rows = np.flatnonzero(exact)
+    actions = codec.dequantize(coefs[rows], tok.scale)
+    others = np.flatnonzero(~exact)
+    if others.size:
+        res = tok.decode([ids[i] for i in others.tolist()], horizon=h, action_dim=d)
+        rows = np.concatenate((rows, others[res.valid]))
+        actions = np.concatenate((actions, res.actions[res.valid]))
+    return actions, rows
+
+
+def measure_stats(
+    tok: FastTokenizer,
+    episodes: Iterable[np.ndarray],
+    horizon_steps: int,
+    *,
+    norm: NormStats,
+    stride: int = 1,
+    batch_chunks: int = 32768,
+    robot_units: bool = False,
+    on_episode: Callable[[int], None] | None = None,
+) -> StatsPartial:
+    """The counting half of :func:`token_stats`: lengths and exact error sums over ``episodes`` (mergeable)."""
+    h = int(horizon_steps)
+    capacity = tok.capacity_per_id().astype(np.int64)
+    part = StatsPartial(LengthPass())
+
+    def measure_errors(x: np.ndarray, ids: list[list[int]], _lengths: np.ndarray) -> None:
+        """Add one batch's reconstruction errors (normalized, and robot units if asked)."""
+        actions, rows = reconstruction(tok, x, ids, capacity)
+        part.failures += len(ids) - rows.size
+        if part.sq is None:
+            part.sq = ExactSum(x.shape[2])
+            part.sq_robot = ExactSum(x.shape[2]) if robot_units else None
+        err = actions - x[rows]
+        part.sq.add((err**2).reshape(-1, x.shape[2]))
+        if err.size:
+            part.max_abs = max(part.max_abs, float(np.abs(err).max()))
+        if part.sq_robot is not None:
+            er = norm.denormalize(actions) - norm.denormalize(x[rows])
+            part.sq_robot.add((er**2).reshape(-1, x.shape[2]))
+
+    part.lengths = measure_lengths(tok, episodes, h, norm.normalize, stride=stride, batch_chunks=batch_chunks,
+                                   on_batch=measure_errors, on_episode=on_episode)
+    return part
+
+
+def finish_stats(
+    tok: FastTokenizer,
+    part: StatsPartial,
+    horizon_steps: int,
+    *,
+    normalization: str = "quantile stats",
+    stride: int = 1,
+    source: str = "<episodes>",
+    horizon: str | None = None,
+    fps: float | None = None,
+    fps_source: str = "unknown",
+    dim_names: list[str] | None = None,
+    robot_units: bool = False,
+) -> TokenStats:
+    """:class:`TokenStats` from a (merged) :class:`StatsPartial`."""
+    h = int(horizon_steps)
+    measured = part.lengths
+    d, n_chunks, hist = measured.action_dim, measured.n_chunks, measured.histogram
+    if d is None:
+        raise InputError(f"{source} holds no episodes")
+    good = n_chunks - part.failures
+    sq_sum = part.sq.value() if part.sq is not None else None
+    mse_dim = (sq_sum / (good * h)) if (sq_sum is not None and good) else np.full(d, np.nan)
+    sq_sum_robot = part.sq_robot.value() if part.sq_robot is not None else None
+    summary, suggested = hist.summary(COVERAGES)
+    mean_len = summary["mean"]
+    return TokenStats(
+        source=source,
+        horizon=horizon or f"{h}steps",
+        horizon_steps=h,
+        fps=fps,
+        fps_source=fps_source,
+        action_dim=int(d),
+        n_episodes=measured.n_episodes,
+        n_short_episodes=measured.n_short_episodes,
+        n_chunks=n_chunks,
+        stride=stride,
+        token_length=summary,
+        suggested_B=suggested,
+        histogram=hist,
+        mse=float(np.mean(mse_dim)) if good else float("nan"),
+        mse_per_dim=[float(v) for v in mse_dim],
+        max_abs_error=part.max_abs,
+        compression_ratio=float(h * d / mean_len) if n_chunks and mean_len > 0 else float("nan"),
+        decode_failures=int(part.failures),
+        clipped={"normalization": int(measured.normalization_clipped),
+                 "coefficients": int(measured.clamped_coefficients)},
+        nonfinite_chunks_dropped=int(measured.nonfinite_chunks_dropped),
+        normalization=normalization,
+        tokenizer={"sha256": tok.sha256, "path": str(tok.path) if tok.path else None, "vocab_size": tok.vocab_size},
+        mse_robot_units=(
+            [float(v) for v in sq_sum_robot / (good * h)] if robot_units and sq_sum_robot is not None and good else None
+        ),
+        dim_names=list(dim_names or []),
+        n_values=int(measured.n_values),
+    )
+
+
 def token_stats(
     tok: FastTokenizer,
     episodes: Iterable[np.ndarray],
@@ -117,64 +286,10 @@ def token_stats(
     ``episodes`` yields (T_i, d) arrays in robot units; ``norm`` maps them to
     [-1, 1]. ``robot_units`` adds the per-dim MSE after denormalization.
     ``on_episode(n_steps)`` is called after each episode (progress bars).
+    :func:`measure_stats` then :func:`finish_stats`; ``fasttok.parallel``
+    runs the first half on shards in other processes and merges.
     """
-    h = int(horizon_steps)
-    sq_sum = sq_sum_robot = None
-    max_abs = 0.0
-    failures = 0
-
-    def measure_errors(x: np.ndarray, ids: list[list[int]], _lengths: np.ndarray) -> None:
-        """Decode one batch and add its reconstruction errors (normalized, and robot units if asked)."""
-        nonlocal sq_sum, sq_sum_robot, max_abs, failures
-        res = tok.decode(ids, horizon=h, action_dim=x.shape[2])
-        failures += res.n_invalid
-        ok = res.valid
-        err = res.actions[ok] - x[ok]
-        sq = (err**2).sum(axis=(0, 1))
-        sq_sum = sq if sq_sum is None else sq_sum + sq
-        if err.size:
-            max_abs = max(max_abs, float(np.abs(err).max()))
-        if robot_units:
-            er = norm.denormalize(res.actions[ok]) - norm.denormalize(x[ok])
-            sqr = (er**2).sum(axis=(0, 1))
-            sq_sum_robot = sqr if sq_sum_robot is None else sq_sum_robot + sqr
-
-    measured = measure_lengths(tok, episodes, h, norm.normalize, stride=stride, batch_chunks=batch_chunks,
-                               on_batch=measure_errors, on_episode=on_episode)
-    d, n_chunks, hist = measured.action_dim, measured.n_chunks, measured.histogram
-    if d is None:
-        raise InputError(f"{source} holds no episodes")
-    good = n_chunks - failures
-    mse_dim = (sq_sum / (good * h)) if (sq_sum is not None and good) else np.full(d, np.nan)
-    summary, suggested = hist.summary(COVERAGES)
-    mean_len = summary["mean"]
-    return TokenStats(
-        source=source,
-        horizon=horizon or f"{h}steps",
-        horizon_steps=h,
-        fps=fps,
-        fps_source=fps_source,
-        action_dim=int(d),
-        n_episodes=measured.n_episodes,
-        n_short_episodes=measured.n_short_episodes,
-        n_chunks=n_chunks,
-        stride=stride,
-        token_length=summary,
-        suggested_B=suggested,
-        histogram=hist,
-        mse=float(np.mean(mse_dim)) if good else float("nan"),
-        mse_per_dim=[float(v) for v in mse_dim],
-        max_abs_error=max_abs,
-        compression_ratio=float(h * d / mean_len) if n_chunks and mean_len > 0 else float("nan"),
-        decode_failures=int(failures),
-        clipped={"normalization": int(measured.normalization_clipped),
-                 "coefficients": int(measured.clamped_coefficients)},
-        nonfinite_chunks_dropped=int(measured.nonfinite_chunks_dropped),
-        normalization=normalization,
-        tokenizer={"sha256": tok.sha256, "path": str(tok.path) if tok.path else None, "vocab_size": tok.vocab_size},
-        mse_robot_units=(
-            [float(v) for v in sq_sum_robot / (good * h)] if robot_units and sq_sum_robot is not None and good else None
-        ),
-        dim_names=list(dim_names or []),
-        n_values=int(measured.n_values),
-    )
+    part = measure_stats(tok, episodes, horizon_steps, norm=norm, stride=stride, batch_chunks=batch_chunks,
+                         robot_units=robot_units, on_episode=on_episode)
+    return finish_stats(tok, part, horizon_steps, normalization=normalization, stride=stride, source=source,
+                        horizon=horizon, fps=fps, fps_source=fps_source, dim_names=dim_names, robot_units=robot_units)

@@ -1,0 +1,81 @@
+"""Exact, mergeable sums of float64 values: the same result whatever the order, batching or partitioning.
+
+Parallel workers (``--workers N``) and Ray tasks each sum part of the data;
+a float sum depends on the order of its additions, so merging their partial
+sums would change the last bits of the result with the partitioning.
+:class:`ExactSum` keeps every sum exactly (as integers per binary exponent),
+so merging is integer addition and :meth:`ExactSum.value` is the correctly
+rounded float64 of the exact total: identical for any order of ``add`` and
+``merge`` calls.
+
+Method: each finite value v = m · 2^(e−53) with m an integer of at most 53
+bits (``np.frexp``). m is split into three 18-bit limbs; per column and per
+exponent, each limb is summed with ``np.bincount`` (float64 weights, exact
+while a batch has fewer than 2^35 values) and added to int64 accumulators
+(exact up to 2^45 values per bucket). Negative values go to their own
+accumulator. Cost: a few vectorized passes per batch, far below one encode.
+"""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+
+_LIMB = 18
+_MASK = (1 << _LIMB) - 1
+_EXP_MIN, _EXP_MAX = -1074, 1025  # frexp exponents of float64 (subnormals included)
+_N_EXP = _EXP_MAX - _EXP_MIN + 1
+
+
+class ExactSum:
+    """Per-column exact sums of (n, d) float64 blocks (``d`` fixed at construction)."""
+
+    def __init__(self, d: int) -> None:
+        self.d = int(d)
+        # [sign (0: +, 1: −), limb (high → low), column, exponent bucket]
+        self.acc = np.zeros((2, 3, self.d, _N_EXP), dtype=np.int64)
+
+    def add(self, values: np.ndarray) -> None:
+        """Add an (n, d) block (column j into sum j); every value must be finite."""
+        v = np.asarray(values, dtype=np.float64).reshape(-1, self.d)
+        if v.size == 0:
+            return
+        if not np.isfinite(v).all():
+            raise ValueError("ExactSum takes finite values only")
+        mant, exp = np.frexp(v)  # v = mant · 2^exp, 0.5 ≤ |mant| < 1
+        m = np.abs(np.ldexp(mant, 53)).astype(np.int64)  # exact 53-bit integers
+        key = (exp.astype(np.int64) - _EXP_MIN) + _N_EXP * np.arange(self.d, dtype=np.int64)[None, :]
+        neg = mant < 0
+        limbs = ((m >> (2 * _LIMB)) & _MASK, (m >> _LIMB) & _MASK, m & _MASK)
+        for s, mask in ((0, ~neg), (1, neg)):
+            if not mask.any():
+                continue
+            k = key[mask]
+            for li, limb in enumerate(limbs):
+                part = np.bincount(k, weights=limb[mask].astype(np.float64), minlength=self.d * _N_EXP)
+                self.acc[s, li] += part.astype(np.int64).reshape(self.d, _N_EXP)
+
+    def merge(self, other: "ExactSum") -> None:
+        """Add another accumulator's sums into this one (exact)."""
+        if other.d != self.d:
+            raise ValueError(f"cannot merge sums of {other.d} and {self.d} columns")
+        self.acc += other.acc
+
+    def exact(self) -> list[Fraction]:
+        """The d exact sums as fractions."""
+        out = []
+        for j in range(self.d):
+            total = 0
+            for s, sign in ((0, 1), (1, -1)):
+                for li, shift in enumerate((2 * _LIMB, _LIMB, 0)):
+                    col = self.acc[s, li, j]
+                    for b in np.flatnonzero(col).tolist():
+                        # value m · 2^(e − 53), with e = b + _EXP_MIN; scaled by 2^(1074 + 53) to stay integral
+                        total += sign * (int(col[b]) << (shift + b))
+            out.append(Fraction(total, 1 << (53 - _EXP_MIN)))
+        return out
+
+    def value(self) -> np.ndarray:
+        """(d,) float64: each exact sum, correctly rounded."""
+        return np.array([float(f) for f in self.exact()], dtype=np.float64)

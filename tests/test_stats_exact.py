@@ -1,0 +1,67 @@
+"""Reconstruction error without the BPE decode, and exact (partition-independent) error sums."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fasttok.exactsum import ExactSum
+from fasttok.stats import reconstruction
+from fasttok.tokenizer import FastTokenizer
+
+
+def _chunks(seed: int, n: int, h: int, d: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    x = np.cumsum(rng.standard_normal((n, h, d)) * 0.2, axis=1)
+    return np.clip(x, -1, 1)
+
+
+def test_reconstruction_equals_the_decode_path_on_fast_plus():
+    tok = FastTokenizer.load("fast-plus")
+    x = _chunks(0, 400, 6, 7)
+    x[:20] *= 1.5  # some values at the clip edge, coefficients clamped: still the decode's result
+    ids, _ = tok.encode_with_report(x)
+    actions, rows = reconstruction(tok, x, ids, tok.capacity_per_id().astype(np.int64))
+    ref = tok.decode(ids, horizon=6, action_dim=7)
+    assert ref.valid.all() and rows.tolist() == list(range(400))
+    assert np.array_equal(actions, ref.actions)  # bit for bit
+
+
+def test_rows_failing_the_capacity_check_are_decoded_and_invalid_ones_left_out():
+    tok = FastTokenizer.load("fast-plus")
+    x = _chunks(1, 6, 5, 3)
+    ids, _ = tok.encode_with_report(x)
+    crafted = [list(s) for s in ids]
+    crafted[1] = crafted[1][:-1]  # too few coefficients
+    crafted[4] = crafted[4] + crafted[4][:1]  # too many
+    actions, rows = reconstruction(tok, x, crafted, tok.capacity_per_id().astype(np.int64))
+    ref = tok.decode(crafted, horizon=5, action_dim=3)
+    assert ref.valid.tolist() == [True, False, True, True, False, True]
+    assert sorted(rows.tolist()) == [0, 2, 3, 5]
+    order = np.argsort(rows)
+    assert np.array_equal(actions[order], ref.actions[ref.valid])
+
+
+def test_fast_plus_encodings_pass_the_capacity_check():
+    """The cheap path is the common one: every FAST+ encoding carries Σ C_v = H·d."""
+    tok = FastTokenizer.load("fast-plus")
+    x = _chunks(2, 50, 8, 2)
+    ids, _ = tok.encode_with_report(x)
+    cap = tok.capacity_per_id().astype(np.int64)
+    assert all(int(cap[s].sum()) == 16 for s in ids)
+
+
+def test_exact_sum_is_independent_of_order_and_partition():
+    rng = np.random.default_rng(3)
+    v = rng.standard_normal((5000, 4)) * 10.0 ** rng.integers(-20, 20, (5000, 4))
+    v[7, 1] = 5e-324
+    whole = ExactSum(4)
+    whole.add(v)
+    parts = ExactSum(4)
+    for chunk in np.array_split(v[::-1], 7):
+        p = ExactSum(4)
+        p.add(chunk)
+        parts.merge(p)
+    expect = np.array([math.fsum(v[:, j]) for j in range(4)])
+    assert np.array_equal(whole.value(), expect) and np.array_equal(parts.value(), expect)
