@@ -52,6 +52,17 @@ PUBLISHER_OPTION = typer.Option(
     None, "--publisher", metavar="NAME",
     help="ROS1 bags: read only this publisher's messages on the topic (callerid; stderr lists them when several).")
 
+WORKERS_OPTION = typer.Option(
+    1, "--workers", "-j", min=1,
+    help="Processes (local engine) or shards (ray) to measure the episodes in; results are identical for any "
+         "number. Default 1: extra workers pay off on sources of more than ~100k chunks.")
+ENGINE_OPTION = typer.Option(
+    "local", "--engine",
+    help="local (this machine, --workers processes) or ray (Ray tasks; needs the fasttok[ray] extra).")
+ADDRESS_OPTION = typer.Option(
+    None, "--address", metavar="ADDR",
+    help="--engine ray: the Ray cluster to join (e.g. ray://head:10001 or auto); default: a local Ray instance.")
+
 
 def load_tokenizer(name: str) -> FastTokenizer:
     """``fast-plus`` or a directory; errors are one-line TokenizerErrors."""

@@ -12,7 +12,15 @@ from fasttok.horizon import parse_horizon_list
 from fasttok.normstats import check_norm_spec, norm_stats_from_spec, resolve_norm_stats
 from fasttok.stats import token_stats
 from fasttok_cli import console
-from fasttok_cli.common import TOKENIZER_HELP, horizon_to_steps, load_tokenizer, stats_table
+from fasttok_cli.common import (
+    ADDRESS_OPTION,
+    ENGINE_OPTION,
+    TOKENIZER_HELP,
+    WORKERS_OPTION,
+    horizon_to_steps,
+    load_tokenizer,
+    stats_table,
+)
 from fasttok_cli.source_params import SOURCE, SourceOptions, source_options
 
 NORM_HELP = (
@@ -22,6 +30,8 @@ NORM_HELP = (
     "or a LeRobot meta/stats.json (detected by content; the entry/feature of --key, openpi's 'actions' for the "
     "default), or a directory holding norm_stats.json or meta/stats.json."
 )
+
+
 def source_info(episodes) -> dict:
     """How a source was read, for --json: format, and for logs topic, field, message type and rates."""
     meta = episodes.metadata
@@ -31,6 +41,56 @@ def source_info(episodes) -> dict:
         if key in meta:
             info[key] = meta[key]
     return info
+
+
+def _measure_all(sources, opts, horizons, tok, tokenizer, norm_spec, stride, robot_units, run_on, runner,
+                 results: list, labels: list) -> None:
+    """Measure every source at every horizon into ``results``/``labels`` (warnings on stderr)."""
+    from fasttok_cli.source_options import open_cli_source
+
+    for src in sources:
+        episodes = open_cli_source(src, opts)
+        steps_per_horizon = [horizon_to_steps(h, episodes.fps) for h in horizons]  # fail fast, before any work
+        choice = resolve_norm_stats(norm_spec, episodes=episodes, tokenizer_stats=tok.norm_stats,
+                                    tokenizer_name=tokenizer)
+        norm, norm_text = choice.stats, choice.text
+        console.info(f"{src}: normalization from {norm_text}")
+        refs = None
+        if run_on.name != "local" or run_on.workers > 1:
+            from fasttok.parallel.tasks import shard_refs
+
+            refs = shard_refs(src, opts.read_options(), episodes.count(), run_on)
+        for h, steps in zip(horizons, steps_per_horizon):
+            with console.progress() as bar:
+                task = bar.add_task(f"{src.name} @ {h.text}", total=episodes.n_episodes)
+                meta = dict(normalization=norm_text, stride=stride, source=str(src), horizon=h.text,
+                            fps=episodes.fps, fps_source=episodes.fps_source, dim_names=episodes.dim_names,
+                            robot_units=robot_units)
+                if refs is None:
+                    res = token_stats(tok, episodes, steps, norm=norm, on_episode=lambda _n: bar.advance(task),
+                                      **meta)
+                else:
+                    from fasttok.parallel.tasks import parallel_stats
+                    from fasttok.stats import finish_stats
+
+                    part = parallel_stats(tok, refs, steps, norm=norm, stride=stride, robot_units=robot_units,
+                                          runner=runner,
+                                          on_done=lambda i, _p: bar.advance(task, len(refs[i].positions or ())))
+                    res = finish_stats(tok, part, steps, **meta)
+            res.source_info = source_info(episodes)
+            if res.clipped_share > 0.05:  # q01/q99 clip about 2 % by construction
+                console.warn(
+                    f"{src} @ {h.text}: normalization clipped {res.clipped_share:.1%} of the action values "
+                    f"to [-1, 1] ({res.clipped['normalization']} values; {norm_text})"
+                )
+            if res.n_short_episodes:
+                console.warn(f"{src} @ {h.text}: {res.n_short_episodes} episode(s) shorter than {steps} steps were skipped")
+            if res.n_chunks == 0:
+                console.warn(f"{src} @ {h.text}: no full chunk of {steps} steps (its result has n_chunks 0)")
+            if res.nonfinite_chunks_dropped:
+                console.warn(f"{src}: dropped {res.nonfinite_chunks_dropped} chunk(s) holding NaN/inf")
+            results.append(res)
+            labels.append(f"{src.name} @ {h.text}")
 
 
 def register(app: typer.Typer) -> None:
@@ -50,6 +110,9 @@ def register(app: typer.Typer) -> None:
             help="Write a histogram of token lengths (p99 and B marked): .png, .svg or .pdf by the extension; "
             "replaces only a plot fasttok wrote.",
         ),
+        workers: int = WORKERS_OPTION,
+        engine: str = ENGINE_OPTION,
+        address: Optional[str] = ADDRESS_OPTION,
         json_out: bool = typer.Option(False, "--json", help="JSON on stdout: {\"format\": 1, \"results\": [...]}, one result per source and horizon (docs/json.md)."),
     ) -> None:
         """How many tokens a chunk takes, how much B must cover, and what the tokenizer loses.
@@ -73,6 +136,9 @@ def register(app: typer.Typer) -> None:
 
             plot_format(plot)
             check_output(plot, "--plot", file=PLOT_FILE)
+        from fasttok.parallel import check_engine
+
+        run_on = check_engine(engine, workers, address)
         horizons = parse_horizon_list(horizon)
         read = SourceOptions(key=opts.key, dims=opts.dims).read_options()  # the keys and dims a stats file is for
         norm_spec = norm_stats_from_spec(norm_stats, read.keys, read.dims) or norm_stats
@@ -80,36 +146,11 @@ def register(app: typer.Typer) -> None:
         tok = load_tokenizer(tokenizer)
         check_norm_spec(norm_spec, tok.norm_stats, tokenizer)
         results, labels = [], []
-        for src in sources:
-            episodes = open_cli_source(src, opts)
-            steps_per_horizon = [horizon_to_steps(h, episodes.fps) for h in horizons]  # fail fast, before any work
-            choice = resolve_norm_stats(norm_spec, episodes=episodes, tokenizer_stats=tok.norm_stats,
-                                        tokenizer_name=tokenizer)
-            norm, norm_text = choice.stats, choice.text
-            console.info(f"{src}: normalization from {norm_text}")
-            for h, steps in zip(horizons, steps_per_horizon):
-                with console.progress() as bar:
-                    task = bar.add_task(f"{src.name} @ {h.text}", total=episodes.n_episodes)
-                    res = token_stats(
-                        tok, episodes, steps, norm=norm, normalization=norm_text, stride=stride,
-                        source=str(src), horizon=h.text, fps=episodes.fps, fps_source=episodes.fps_source,
-                        dim_names=episodes.dim_names, robot_units=robot_units,
-                        on_episode=lambda _n: bar.advance(task),
-                    )
-                res.source_info = source_info(episodes)
-                if res.clipped_share > 0.05:  # q01/q99 clip about 2 % by construction
-                    console.warn(
-                        f"{src} @ {h.text}: normalization clipped {res.clipped_share:.1%} of the action values "
-                        f"to [-1, 1] ({res.clipped['normalization']} values; {norm_text})"
-                    )
-                if res.n_short_episodes:
-                    console.warn(f"{src} @ {h.text}: {res.n_short_episodes} episode(s) shorter than {steps} steps were skipped")
-                if res.n_chunks == 0:
-                    console.warn(f"{src} @ {h.text}: no full chunk of {steps} steps (its result has n_chunks 0)")
-                if res.nonfinite_chunks_dropped:
-                    console.warn(f"{src}: dropped {res.nonfinite_chunks_dropped} chunk(s) holding NaN/inf")
-                results.append(res)
-                labels.append(f"{src.name} @ {h.text}")
+        from fasttok.parallel import Runner
+
+        with Runner(run_on) as runner:
+            _measure_all(sources, opts, horizons, tok, tokenizer, norm_spec, stride, robot_units, run_on, runner,
+                         results, labels)
         if not any(r.n_chunks for r in results):
             raise InputError(
                 f"no source has a full chunk at {horizon}", hint="use a shorter --horizon"
@@ -128,7 +169,7 @@ def register(app: typer.Typer) -> None:
                 if budget is not None:
                     d["coverage_of_B"] = {"B": budget, "share": r.coverage(budget)}
                 dicts.append(d)
-            console.emit_results(dicts)
+            console.emit_results(dicts, engine=run_on.describe())
             return
         console.print_table(stats_table(results, labels, title=f"token statistics with {tokenizer}"))
         if budget is not None:
