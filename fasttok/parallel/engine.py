@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import multiprocessing
+import os
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
@@ -70,6 +71,12 @@ def mp_context() -> multiprocessing.context.BaseContext:
     return ctx
 
 
+def _worker_init() -> None:
+    """In each worker: one core per process (the BPE's own thread pool would oversubscribe the cores)."""
+    os.environ["TOKENIZERS_PARALLELISM"] = "false"
+    os.environ.setdefault("RAYON_NUM_THREADS", "1")
+
+
 class Runner:
     """An engine's workers, kept for several runs (``with Runner(engine) as r: r.run(tasks)``).
 
@@ -118,7 +125,8 @@ class Runner:
                     on_done(i, results[-1])
             return results
         if self._pool is None:
-            self._pool = ProcessPoolExecutor(max_workers=self.engine.workers, mp_context=mp_context())
+            self._pool = ProcessPoolExecutor(max_workers=self.engine.workers, mp_context=mp_context(),
+                                             initializer=_worker_init)
         out: list[Any] = [None] * len(tasks)
         futures = {self._pool.submit(fn, *args): i for i, (fn, args) in enumerate(tasks)}
         pending = set(futures)

@@ -1,0 +1,49 @@
+"""--workers: the same JSON for any number of worker processes (floats included), and the engine options."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import LEROBOT_V3, smooth_episodes
+from fasttok.parallel import shard_positions
+
+
+def _npz(path, seed: int, nan: bool = False):
+    eps = smooth_episodes(np.random.default_rng(seed), 23, 5, lo=4, hi=90)
+    if nan:
+        eps[3][7, 2] = np.nan  # a dropped chunk, counted
+    np.savez(path, actions=np.concatenate(eps), episode_ends=np.cumsum([len(e) for e in eps]), fps=np.array(10.0))
+    return path
+
+
+def test_shards_are_contiguous_and_cover_every_position():
+    assert shard_positions(7, 3) == [[0, 1], [2, 3, 4], [5, 6]]
+    assert shard_positions(2, 5) == [[0], [1]]
+    assert shard_positions(0, 3) == []
+
+
+def test_stats_json_is_identical_for_1_2_and_3_workers(run_cli, tmp_path):
+    sources = [_npz(tmp_path / "a.npz", 0), _npz(tmp_path / "b.npz", 1, nan=True), LEROBOT_V3]
+    outs = {}
+    for w in (1, 2, 3):
+        code, out, err = run_cli("stats", *sources, "--horizon", "300ms,1s", "--robot-units", "--json",
+                                 "--workers", w)
+        assert code == 0, err
+        outs[w] = json.loads(out)
+        assert outs[w].pop("engine") == {"name": "local", "workers": w}
+    assert len(outs[1]["results"]) == 6 and outs[1]["results"][1]["nonfinite_chunks_dropped"] == 0
+    assert outs[1]["results"][2]["nonfinite_chunks_dropped"] > 0
+    assert outs[1] == outs[2] == outs[3]  # every float bit for bit
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--workers", "0"), "--workers"),
+    (("--address", "auto"), "--address applies to --engine ray only"),
+    (("--engine", "spark"), "unknown --engine 'spark'"),
+])
+def test_bad_engine_options_are_one_line_errors(run_cli, tmp_path, args, message):
+    code, out, err = run_cli("stats", _npz(tmp_path / "a.npz", 0), *args)
+    assert code == 2 and message in err and out == ""
