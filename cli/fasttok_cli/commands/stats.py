@@ -37,29 +37,66 @@ def source_info(episodes) -> dict:
     meta = episodes.metadata
     info = {"format": episodes.format, "fps_source": episodes.fps_source}
     for key in ("topic", "msgtype", "field", "timestamps", "splits_at_gaps", "rate", "codebase_version", "keys",
-                "skipped_messages", "duplicates_dropped", "interleaved", "publishers", "publisher"):
+                "skipped_messages", "duplicates_dropped", "interleaved", "publishers", "publisher", "files"):
         if key in meta:
             info[key] = meta[key]
     return info
 
 
+def _open_many(src: Path, opts: SourceOptions, runner, skip_bad: bool):
+    """A directory or glob of files as one source: (Episodes, one SourceRef per used file); bad files named."""
+    from fasttok.errors import FasttokError
+    from fasttok.multisource import FileScan, check_files, combined_episodes, expand, refuse, scan_file
+    from fasttok.parallel.tasks import SourceRef
+    from fasttok_cli.source_options import check_sources, report_source
+
+    files = expand(src)
+    read = opts.read_options()
+    early: dict[Path, str] = {}
+    for f in files:  # the options must apply to each file's format; magic bytes
+        try:
+            check_sources([f], opts)
+        except FasttokError as exc:
+            early[f] = str(exc)
+    todo = [f for f in files if f not in early]
+    with console.progress() as bar:
+        task = bar.add_task(f"scanning {len(todo)} file(s) of {src}", total=len(todo))
+        scanned = runner.run([(scan_file, (str(f), read)) for f in todo], on_done=lambda *_: bar.advance(task))
+    by_path = {Path(s.path): s for s in scanned}
+    scans = [by_path[f] if f in by_path else FileScan(str(f), error=early[f]) for f in files]
+    many, lines = check_files(str(src), scans)
+    for line in lines:
+        console.warn(("skipped " if skip_bad else "") + line)
+    refuse(many, skip_bad=skip_bad)
+    episodes = combined_episodes(many, read)
+    console.info(f"{src}: {len(many.used)} file(s) used, {len(many.skipped)} skipped")
+    report_source(episodes)
+    return episodes, [SourceRef(s.path, read) for s in many.used]
+
+
 def _measure_all(sources, opts, horizons, tok, tokenizer, norm_spec, stride, robot_units, run_on, runner,
-                 results: list, labels: list) -> None:
+                 results: list, labels: list, skip_bad: bool = False) -> None:
     """Measure every source at every horizon into ``results``/``labels`` (warnings on stderr)."""
+    from fasttok.multisource import is_many
     from fasttok_cli.source_options import open_cli_source
 
     for src in sources:
-        episodes = open_cli_source(src, opts)
+        if is_many(src):
+            episodes, refs = _open_many(src, opts, runner, skip_bad)
+        else:
+            episodes = open_cli_source(src, opts)
+            refs = None
+            if run_on.name != "local" or run_on.workers > 1:
+                from fasttok.parallel.tasks import shard_refs
+
+                refs = shard_refs(src, opts.read_options(), episodes.count(), run_on)
+        if run_on.name == "local" and run_on.workers <= 1:
+            refs = None
         steps_per_horizon = [horizon_to_steps(h, episodes.fps) for h in horizons]  # fail fast, before any work
         choice = resolve_norm_stats(norm_spec, episodes=episodes, tokenizer_stats=tok.norm_stats,
                                     tokenizer_name=tokenizer)
         norm, norm_text = choice.stats, choice.text
         console.info(f"{src}: normalization from {norm_text}")
-        refs = None
-        if run_on.name != "local" or run_on.workers > 1:
-            from fasttok.parallel.tasks import shard_refs
-
-            refs = shard_refs(src, opts.read_options(), episodes.count(), run_on)
         for h, steps in zip(horizons, steps_per_horizon):
             with console.progress() as bar:
                 task = bar.add_task(f"{src.name} @ {h.text}", total=episodes.n_episodes)
@@ -75,7 +112,7 @@ def _measure_all(sources, opts, horizons, tok, tokenizer, norm_spec, stride, rob
 
                     part = parallel_stats(tok, refs, steps, norm=norm, stride=stride, robot_units=robot_units,
                                           runner=runner,
-                                          on_done=lambda i, _p: bar.advance(task, len(refs[i].positions or ())))
+                                          on_done=lambda i, p: bar.advance(task, p.lengths.n_episodes))
                     res = finish_stats(tok, part, steps, **meta)
             res.source_info = source_info(episodes)
             if res.clipped_share > 0.05:  # q01/q99 clip about 2 % by construction
@@ -97,7 +134,9 @@ def register(app: typer.Typer) -> None:
     @app.command("stats")
     @source_options()
     def stats_cmd(
-        sources: List[Path] = typer.Argument(..., help="One or more sources: LeRobot dir, MCAP, ROS bag, .npz/.npy/.parquet."),
+        sources: List[Path] = typer.Argument(
+            ..., help="One or more sources: LeRobot dir, MCAP, ROS bag, .npz/.npy/.parquet; or a directory or "
+                      "quoted glob ('logs/*.mcap') of files of one format, aggregated as one source."),
         horizon: str = typer.Option("400ms", "--horizon", "-H", help="Chunk length(s), comma-separated: 200ms,400ms,1s or 6steps."),
         tokenizer: str = typer.Option("fast-plus", "--tokenizer", "-t", help=TOKENIZER_HELP),
         stride: int = typer.Option(1, "--stride", help="Steps between consecutive windows (1: every full window)."),
@@ -110,6 +149,11 @@ def register(app: typer.Typer) -> None:
             help="Write a histogram of token lengths (p99 and B marked): .png, .svg or .pdf by the extension; "
             "replaces only a plot fasttok wrote.",
         ),
+        skip_bad: bool = typer.Option(
+            False, "--skip-bad",
+            help="A directory or glob of files: skip (and count) the files that cannot be read or differ in "
+                 "action dimension, format or rate, each named on stderr; without it they stop the run before "
+                 "any output."),
         workers: int = WORKERS_OPTION,
         engine: str = ENGINE_OPTION,
         address: Optional[str] = ADDRESS_OPTION,
@@ -142,7 +186,13 @@ def register(app: typer.Typer) -> None:
         horizons = parse_horizon_list(horizon)
         read = SourceOptions(key=opts.key, dims=opts.dims).read_options()  # the keys and dims a stats file is for
         norm_spec = norm_stats_from_spec(norm_stats, read.keys, read.dims) or norm_stats
-        check_sources(sources, opts)
+        from fasttok.multisource import expand, is_many
+
+        for src in sources:  # before any work: each path, glob or directory
+            if is_many(src):
+                expand(src)
+            else:
+                check_sources([src], opts)
         tok = load_tokenizer(tokenizer)
         check_norm_spec(norm_spec, tok.norm_stats, tokenizer)
         results, labels = [], []
@@ -150,7 +200,7 @@ def register(app: typer.Typer) -> None:
 
         with Runner(run_on) as runner:
             _measure_all(sources, opts, horizons, tok, tokenizer, norm_spec, stride, robot_units, run_on, runner,
-                         results, labels)
+                         results, labels, skip_bad)
         if not any(r.n_chunks for r in results):
             raise InputError(
                 f"no source has a full chunk at {horizon}", hint="use a shorter --horizon"

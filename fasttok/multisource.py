@@ -1,0 +1,178 @@
+"""Many files as one source: a directory or a glob of logs of one format, aggregated into one :class:`Episodes`.
+
+``fasttok stats logs/ --horizon 400ms`` and ``fasttok stats 'logs/*.mcap'``
+(quoted: an unquoted glob is expanded by the shell into separate sources,
+one result each). A directory that a reader accepts as a whole (a LeRobot
+dataset) stays one dataset; any other directory means its files (recursive,
+hidden files left out) that a reader accepts.
+
+Every file is scanned first (opened and read through once, in parallel with
+``--workers``): a file that cannot be read (truncated, corrupt), a file whose
+action dimension differs from the others', and a file whose rate differs
+(a mix of rates) are each named in one line. Without ``skip_bad`` the run
+stops there, before any output is written; with it they are skipped and
+counted (``source_info.files`` in ``--json``). The episodes of the remaining
+files follow each other in sorted path order.
+"""
+
+from __future__ import annotations
+
+import glob
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from itertools import chain
+from pathlib import Path
+from typing import Any, Iterator
+
+from fasttok.episodes import Episodes
+from fasttok.errors import SourceError
+
+GLOB_CHARS = "*?["
+
+
+@dataclass(frozen=True)
+class FileScan:
+    """One file of a many-file source after its scan: counts, dims, rate, or the ``error`` that made it unreadable."""
+
+    path: str
+    format: str | None = None
+    n_episodes: int = 0
+    n_steps: int = 0
+    action_dim: int | None = None
+    dim_names: tuple[str, ...] = ()
+    fps: float | None = None
+    fps_source: str = "unknown"
+    error: str | None = None
+
+
+@dataclass
+class ManyFiles:
+    """The scanned files: ``used`` (in order) and ``skipped`` ((path, reason) pairs)."""
+
+    text: str
+    used: list[FileScan]
+    skipped: list[tuple[str, str]] = field(default_factory=list)
+
+    def summary(self) -> dict[str, Any]:
+        """For --json (``source_info.files``)."""
+        return {"n_files": len(self.used) + len(self.skipped), "n_used": len(self.used),
+                "n_skipped": len(self.skipped),
+                "skipped": [{"path": p, "reason": r} for p, r in self.skipped]}
+
+
+def is_many(path: str | Path) -> bool:
+    """True for a glob pattern, or a directory that no reader accepts as a whole (e.g. a folder of MCAP logs)."""
+    text = str(path)
+    if any(c in text for c in GLOB_CHARS) and not Path(text).exists():
+        return True
+    p = Path(text)
+    if not p.is_dir():
+        return False
+    from fasttok.readers import readers
+
+    return not any(spec.sniff(p) for spec in readers())
+
+
+def expand(path: str | Path) -> list[Path]:
+    """The files a directory or glob names (sorted; only files some reader accepts); SourceError when none."""
+    from fasttok.readers import readers
+
+    text = str(path)
+    if Path(text).is_dir():
+        found = [p for p in sorted(Path(text).rglob("*"))
+                 if not any(part.startswith(".") for part in p.relative_to(text).parts)]
+    else:
+        found = [Path(p) for p in sorted(glob.glob(text, recursive=True))]
+    specs = readers()
+    files = [p for p in found if (p.is_file() or p.is_dir()) and any(s.sniff(p) for s in specs)]
+    # a LeRobot dataset inside a directory is one source; its own files are not
+    datasets = [p for p in files if p.is_dir()]
+    files = [p for p in files if not any(d in p.parents for d in datasets)]
+    if not files:
+        raise SourceError(f"{text} names no readable source file",
+                          hint="give a directory or a quoted glob of logs of one format, e.g. 'logs/*.mcap'")
+    return files
+
+
+def scan_file(path: str, options: Any) -> FileScan:
+    """Open and read one file through (a worker task): its counts, or the one-line reason it cannot be used."""
+    from fasttok.readers import find_reader, open_source
+
+    fmt = None
+    try:
+        fmt = find_reader(Path(path)).name
+        eps = open_source(Path(path), options)
+        n_eps = n_steps = 0
+        d = eps.action_dim
+        for a in eps:
+            n_eps += 1
+            n_steps += len(a)
+            if a.ndim != 2 or a.shape[1] != d:
+                raise SourceError(f"an episode has shape {a.shape}, expected (T, {d})")
+        return FileScan(path, fmt, n_eps, n_steps, d, tuple(eps.dim_names), eps.fps, eps.fps_source)
+    except Exception as exc:  # noqa: BLE001 - a corrupt file can fail in any reader library; it is named, not hidden
+        text = str(exc).splitlines()[0] if str(exc) else ""
+        return FileScan(path, fmt, error=f"{type(exc).__name__}: {text}" if not hasattr(exc, "hint") else str(exc))
+
+
+def _same_rate(a: float | None, b: float | None) -> bool:
+    if a is None or b is None:
+        return a is b
+    return math.isclose(a, b, rel_tol=1e-6)
+
+
+def check_files(text: str, scans: list[FileScan]) -> tuple[ManyFiles, list[str]]:
+    """The files to use and one line per file left out (unreadable, another format, action dim or rate).
+
+    The reference format, action dimension and rate are the most common among
+    the readable files (ties: the first file's). The caller prints the lines,
+    then :func:`refuse` stops the run unless the bad files may be skipped.
+    """
+    good = [s for s in scans if s.error is None]
+    problems: list[tuple[str, str]] = [(s.path, f"cannot be read: {s.error}") for s in scans if s.error is not None]
+    if good:
+        fmt = Counter(s.format for s in good).most_common(1)[0][0]
+        d = Counter(s.action_dim for s in good).most_common(1)[0][0]
+        rates = Counter(s.fps for s in good)
+        fps = rates.most_common(1)[0][0]
+        for s in good:
+            if s.format != fmt:
+                problems.append((s.path, f"is {s.format}, the others are {fmt}"))
+            elif s.action_dim != d:
+                problems.append((s.path, f"has action dimension {s.action_dim}, the others {d}"))
+            elif not _same_rate(s.fps, fps):
+                problems.append((s.path, f"has rate {s.fps} Hz ({s.fps_source}), the others {fps} Hz"))
+    bad = {p for p, _ in problems}
+    used = [s for s in scans if s.path not in bad]
+    order = {s.path: i for i, s in enumerate(scans)}
+    problems.sort(key=lambda pr: order[pr[0]])
+    return ManyFiles(text, used, problems), [f"{p} {why}" for p, why in problems]
+
+
+def refuse(many: ManyFiles, *, skip_bad: bool) -> None:
+    """SourceError when a file is bad and ``skip_bad`` is off, or when no file is left."""
+    n = len(many.used) + len(many.skipped)
+    if many.skipped and not skip_bad:
+        raise SourceError(f"{len(many.skipped)} of {n} file(s) of {many.text} cannot be used (each named above)",
+                          hint="fix or remove them, or pass --skip-bad to skip and count them")
+    if not many.used:
+        raise SourceError(f"no file of {many.text} can be used (each named above)")
+
+
+def combined_episodes(many: ManyFiles, options: Any) -> Episodes:
+    """One :class:`Episodes` over the used files, in order (each file reopened per pass)."""
+    from fasttok.readers import open_source
+
+    first = many.used[0]
+    paths = [s.path for s in many.used]
+
+    def iterate() -> Iterator:
+        return chain.from_iterable(open_source(Path(p), options) for p in paths)
+
+    return Episodes(
+        source=many.text, fps=first.fps, dim_names=list(first.dim_names), iter_factory=iterate,
+        fps_source=first.fps_source, n_episodes=sum(s.n_episodes for s in many.used),
+        n_steps=sum(s.n_steps for s in many.used), format=first.format or "unknown",
+        metadata={"files": many.summary()},
+    )

@@ -1,0 +1,77 @@
+"""A directory or glob of files as one source: aggregated, bad files named, skipped with --skip-bad or refused."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from conftest import LEROBOT_V3, smooth_episodes
+
+
+def _log(path, seed: int, d: int = 4, fps: float = 10.0):
+    eps = smooth_episodes(np.random.default_rng(seed), 4, d, lo=20, hi=70)
+    np.savez(path, actions=np.concatenate(eps), episode_ends=np.cumsum([len(e) for e in eps]), fps=np.array(fps))
+    return eps
+
+
+def _stats(run_cli, *args):
+    code, out, err = run_cli("stats", *args, "--horizon", "500ms", "--json")
+    return code, (json.loads(out) if out else None), err
+
+
+def test_a_directory_of_logs_is_one_source_equal_to_the_concatenated_episodes(run_cli, tmp_path):
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    eps = [e for i in range(3) for e in _log(logs / f"run{i}.npz", i)]
+    whole = tmp_path / "whole.npz"
+    np.savez(whole, actions=np.concatenate(eps), episode_ends=np.cumsum([len(e) for e in eps]), fps=np.array(10.0))
+    code, many, err = _stats(run_cli, logs)
+    assert code == 0, err
+    code, one, _ = _stats(run_cli, whole)
+    a, b = many["results"][0], one["results"][0]
+    assert a["source_info"]["files"] == {"n_files": 3, "n_used": 3, "n_skipped": 0, "skipped": []}
+    for key in ("n_episodes", "n_chunks", "histogram", "mse_per_dim", "max_abs_error", "token_length"):
+        assert a[key] == b[key], key
+    code, globbed, _ = _stats(run_cli, str(logs / "run[01].npz"))
+    assert code == 0 and globbed["results"][0]["n_episodes"] == 8
+
+
+def test_bad_files_stop_the_run_before_any_output_or_are_skipped_and_counted(run_cli, tmp_path):
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    for i in range(3):
+        _log(logs / f"run{i}.npz", i)
+    raw = (logs / "run1.npz").read_bytes()
+    (logs / "run1b.npz").write_bytes(raw[: len(raw) // 2])  # truncated, in the middle of the sorted files
+    _log(logs / "run1c.npz", 7, d=5)
+    _log(logs / "run1d.npz", 8, fps=30.0)
+    code, out, err = _stats(run_cli, logs)
+    assert code == 2 and out is None
+    lines = err.splitlines()
+    assert any("run1b.npz cannot be read" in line for line in lines)
+    assert any("run1c.npz has action dimension 5, the others 4" in line for line in lines)
+    assert any("run1d.npz has rate 30.0 Hz" in line for line in lines)
+    assert "fasttok: error: 3 of 6 file(s)" in err and "--skip-bad" in err
+    for workers in ("1", "2"):
+        code, res, err = _stats(run_cli, logs, "--skip-bad", "--workers", workers)
+        assert code == 0, err
+        files = res["results"][0]["source_info"]["files"]
+        assert (files["n_used"], files["n_skipped"]) == (3, 3)
+        assert [f["path"].rsplit("/", 1)[1] for f in files["skipped"]] == ["run1b.npz", "run1c.npz", "run1d.npz"]
+        assert res["results"][0]["n_episodes"] == 12
+        res.pop("engine")
+        if workers == "1":
+            first = res
+    assert res == first
+
+
+def test_a_lerobot_dataset_directory_stays_one_dataset(run_cli):
+    code, res, err = _stats(run_cli, LEROBOT_V3)
+    assert code == 0, err
+    assert "files" not in res["results"][0]["source_info"]
+
+
+def test_a_glob_matching_nothing_is_one_line(run_cli, tmp_path):
+    code, out, err = _stats(run_cli, str(tmp_path / "*.mcap"))
+    assert code == 2 and "names no readable source file" in err
