@@ -60,7 +60,7 @@ def test_bad_files_stop_the_run_before_any_output_or_are_skipped_and_counted(run
         assert (files["n_used"], files["n_skipped"]) == (3, 3)
         assert [f["path"].rsplit("/", 1)[1] for f in files["skipped"]] == ["run1b.npz", "run1c.npz", "run1d.npz"]
         assert res["results"][0]["n_episodes"] == 12
-        res.pop("engine")
+        res.pop("engine", None)
         if workers == "1":
             first = res
     assert res == first

@@ -33,7 +33,7 @@ def test_stats_json_is_identical_for_1_2_and_3_workers(run_cli, tmp_path):
                                  "--workers", w)
         assert code == 0, err
         outs[w] = json.loads(out)
-        assert outs[w].pop("engine") == {"name": "local", "workers": w}
+        assert outs[w].pop("engine", None) == (None if w == 1 else {"name": "local", "workers": w})
     assert len(outs[1]["results"]) == 6 and outs[1]["results"][1]["nonfinite_chunks_dropped"] == 0
     assert outs[1]["results"][2]["nonfinite_chunks_dropped"] > 0
     assert outs[1] == outs[2] == outs[3]  # every float bit for bit

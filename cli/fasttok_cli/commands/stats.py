@@ -180,7 +180,7 @@ def register(app: typer.Typer) -> None:
 
             plot_format(plot)
             check_output(plot, "--plot", file=PLOT_FILE)
-        from fasttok.parallel import check_engine
+        from fasttok.parallel import Engine, check_engine
 
         run_on = check_engine(engine, workers, address)
         horizons = parse_horizon_list(horizon)
@@ -188,11 +188,10 @@ def register(app: typer.Typer) -> None:
         norm_spec = norm_stats_from_spec(norm_stats, read.keys, read.dims) or norm_stats
         from fasttok.multisource import expand, is_many
 
-        for src in sources:  # before any work: each path, glob or directory
-            if is_many(src):
-                expand(src)
-            else:
-                check_sources([src], opts)
+        many = [src for src in sources if is_many(src)]
+        for src in many:  # before any work: each path, glob or directory
+            expand(src)
+        check_sources([src for src in sources if src not in many], opts)
         tok = load_tokenizer(tokenizer)
         check_norm_spec(norm_spec, tok.norm_stats, tokenizer)
         results, labels = [], []
@@ -219,7 +218,7 @@ def register(app: typer.Typer) -> None:
                 if budget is not None:
                     d["coverage_of_B"] = {"B": budget, "share": r.coverage(budget)}
                 dicts.append(d)
-            console.emit_results(dicts, engine=run_on.describe())
+            console.emit_results(dicts, **({} if run_on == Engine() else {"engine": run_on.describe()}))
             return
         console.print_table(stats_table(results, labels, title=f"token statistics with {tokenizer}"))
         if budget is not None:
