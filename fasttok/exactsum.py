@@ -54,13 +54,15 @@ class ExactSum:
             k = key[mask]
             for li, limb in enumerate(limbs):
                 part = np.bincount(k, weights=limb[mask].astype(np.float64), minlength=self.d * _N_EXP)
+                if not self.acc.flags.writeable:
+                    self.acc = self.acc.copy()
                 self.acc[s, li] += part.astype(np.int64).reshape(self.d, _N_EXP)
 
     def merge(self, other: "ExactSum") -> None:
         """Add another accumulator's sums into this one (exact)."""
         if other.d != self.d:
             raise ValueError(f"cannot merge sums of {other.d} and {self.d} columns")
-        self.acc += other.acc
+        self.acc = self.acc + other.acc  # not in place: ``self.acc`` may be a read-only buffer (Ray)
 
     def exact(self) -> list[Fraction]:
         """The d exact sums as fractions."""

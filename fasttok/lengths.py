@@ -130,10 +130,9 @@ class LengthPass:
                 self.action_dim = other.action_dim
             elif other.action_dim != self.action_dim:
                 raise InputError(f"episodes have varying action dimension ({self.action_dim} and {other.action_dim})")
-        counts = other.histogram.counts
-        if counts.size > self.histogram.counts.size:
-            self.histogram.counts = np.pad(self.histogram.counts, (0, counts.size - self.histogram.counts.size))
-        self.histogram.counts[: counts.size] += counts
+        a, b = self.histogram.counts, other.histogram.counts
+        size = max(a.size, b.size)
+        self.histogram.counts = np.pad(a, (0, size - a.size)) + np.pad(b, (0, size - b.size))
         for name in ("n_episodes", "n_short_episodes", "n_values", "normalization_clipped",
                      "nonfinite_chunks_dropped", "clamped_coefficients"):
             setattr(self, name, getattr(self, name) + getattr(other, name))

@@ -80,8 +80,10 @@ def parallel_stats(tok, refs: Sequence[SourceRef], horizon_steps: int, *, norm: 
     tref = TokenizerRef.of(tok)
     tasks: list[Task] = [(stats_task, (ref, tref, int(horizon_steps), norm, int(stride), bool(robot_units)))
                          for ref in refs]
-    parts = (runner or Runner()).run(tasks, on_done)
-    total = parts[0]
-    for part in parts[1:]:
+    from fasttok.lengths import LengthPass
+    from fasttok.stats import StatsPartial
+
+    total = StatsPartial(LengthPass())
+    for part in (runner or Runner()).run(tasks, on_done):
         total.merge(part)
     return total
