@@ -47,3 +47,18 @@ def test_stats_json_is_identical_for_1_2_and_3_workers(run_cli, tmp_path):
 def test_bad_engine_options_are_one_line_errors(run_cli, tmp_path, args, message):
     code, out, err = run_cli("stats", _npz(tmp_path / "a.npz", 0), *args)
     assert code == 2 and message in err and out == ""
+
+
+def test_build_dp_coverage_is_identical_for_1_and_2_workers(run_cli, tmp_path):
+    src = _npz(tmp_path / "a.npz", 2, nan=True)
+    outs = []
+    for w in (1, 2):
+        code, out, err = run_cli("build-dp", "-o", tmp_path / f"dp{w}", "--auto-B", "0.99", "--horizon", "500ms",
+                                 "--coverage", src, "--json", "--workers", w)
+        assert code == 0, err
+        res = json.loads(out)
+        for key in ("build_time_s", "output", "engine"):
+            res.pop(key, None)
+        outs.append(res)
+    assert outs[0]["coverage"]["n_chunks"] > 0 and outs[0]["coverage"]["nonfinite_chunks_dropped"] > 0
+    assert outs[0] == outs[1]

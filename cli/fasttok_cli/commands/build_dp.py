@@ -11,7 +11,7 @@ from rich.markup import escape
 from fasttok.outputs import check_output
 from fasttok.constraints.tables import CONSTRAINTS_DIR
 from fasttok_cli import console
-from fasttok_cli.common import check_fps
+from fasttok_cli.common import ADDRESS_OPTION, ENGINE_OPTION, WORKERS_OPTION, check_fps
 from fasttok_cli.source_params import SOURCE, SourceOptions, source_options
 
 _HELP = """Build constraint tables so every decode ends within B tokens with a valid chunk.
@@ -70,6 +70,9 @@ def register(app: typer.Typer) -> None:
             None, "--control-period", help="Control period Δt, e.g. 66.7ms (default 1/fps)."
         ),
         external_latency: str = typer.Option("0ms", "--external-latency", help="External latency ε (network, sensors), e.g. 9ms."),
+        workers: int = WORKERS_OPTION,
+        engine: str = ENGINE_OPTION,
+        address: Optional[str] = ADDRESS_OPTION,
         json_out: bool = typer.Option(False, "--json", help="One JSON object on stdout (fields: docs/json.md)."),
     ) -> None:
         from fasttok.constraints import BudgetRequest, build_tables, resolve_budget
@@ -80,6 +83,9 @@ def register(app: typer.Typer) -> None:
         if mode not in ("exact", "capacity"):
             raise InputError(f"unknown --mode '{mode}'", hint="use exact or capacity")
         check_output(output, "-o", directory=CONSTRAINTS_DIR)  # before any work
+        from fasttok.parallel import Engine, Runner, check_engine
+
+        run_on = check_engine(engine, workers, address)
         check_fps(opts.fps)
         if coverage is not None:
             from fasttok_cli.source_options import check_sources
@@ -101,19 +107,30 @@ def register(app: typer.Typer) -> None:
 
         def measure(m: int, d: int):
             console.info(f"encoding {m}-step chunks of the source for coverage …")
-            rep = token_lengths(tok, episodes, m, action_dim=d, stride=stride, keep_sequences=True)
+            if run_on == Engine():
+                rep = token_lengths(tok, episodes, m, action_dim=d, stride=stride, keep_sequences=True)
+            else:
+                from fasttok.normstats import resolve_norm_stats
+                from fasttok.parallel.tasks import parallel_coverage, shard_refs
+
+                choice = resolve_norm_stats("auto", episodes=episodes, tokenizer_stats=tok.norm_stats)
+                refs = shard_refs(coverage, opts.read_options(), episodes.count(), run_on)
+                rep = parallel_coverage(tok, refs, m, d, norm=choice.stats, stride=stride, runner=runner,
+                                        norm_source="source (exact quantiles)" if choice.kind == "source"
+                                        else "tokenizer")
             if rep.n_chunks == 0:
                 raise InputError(f"the source has no episode of at least {m} steps", hint="use a shorter horizon")
             if rep.capacity_mismatches:
                 console.warn(f"{rep.capacity_mismatches} encoding(s) whose C_v sum is not m·d = {m * d}")
             return rep
 
-        spec = resolve_budget(
-            request, tok, source_fps=episodes.fps if episodes is not None else None,
-            source_dim=episodes.action_dim if episodes is not None else None,
-            measure=measure if episodes is not None else None, profile=profile,
-            on_warning=console.warn, on_info=console.info,
-        )
+        with Runner(run_on) as runner:
+            spec = resolve_budget(
+                request, tok, source_fps=episodes.fps if episodes is not None else None,
+                source_dim=episodes.action_dim if episodes is not None else None,
+                measure=measure if episodes is not None else None, profile=profile,
+                on_warning=console.warn, on_info=console.info,
+            )
         m, d, budget, how, horizon_text = spec.m, spec.d, spec.B, spec.B_source, spec.horizon_text
         report, latency_choice, extra = spec.coverage, spec.latency, spec.manifest_extra
 
@@ -150,6 +167,8 @@ def register(app: typer.Typer) -> None:
         if latency_choice is not None:
             result["latency"] = {k: extra["latency"][k] for k in ("deadline_ms", "chain")}
         if json_out:
+            if run_on != Engine():
+                result["engine"] = run_on.describe()
             console.emit_json(result)
             return
         out = console.out
