@@ -82,11 +82,13 @@ class RunningMoments:
             return np.sqrt(self.m2 / self.count)
 
     def quantiles(self, factory: Callable[[], Iterator[np.ndarray]], qs: tuple[float, ...], *,
-                  gather_limit: int = DEFAULT_GATHER_LIMIT) -> tuple[np.ndarray, ...]:
+                  gather_limit: int = DEFAULT_GATHER_LIMIT, run_pass: "PassRunner | None" = None
+                  ) -> tuple[np.ndarray, ...]:
         """Exact (d,) quantiles per q: in memory if the values were kept, else :func:`streamed_quantiles` over ``factory``."""
         if self.kept is not None:
             return tuple(np.quantile(np.concatenate(self.kept), list(qs), axis=0))
-        return streamed_quantiles(factory, self.count, self.lo, self.hi, tuple(qs), gather_limit=gather_limit)
+        return streamed_quantiles(factory, self.count, self.lo, self.hi, tuple(qs), gather_limit=gather_limit,
+                                  run_pass=run_pass)
 
 
 def compute_norm_stats(
@@ -97,6 +99,7 @@ def compute_norm_stats(
     source: str | None = None,
     in_memory_limit: int = 8_000_000,
     gather_limit: int | None = None,
+    run_pass: "PassRunner | None" = None,
 ) -> NormStats:
     """Exact statistics over all actions of ``episodes``.
 
@@ -105,7 +108,9 @@ def compute_norm_stats(
     NaN/inf are left out. Sources of at most ``in_memory_limit`` values are
     quantiled in memory; larger ones are streamed again (usually twice) by
     :func:`streamed_quantiles`, gathering at most ``gather_limit`` values per
-    pass (default ``max(1_000_000, in_memory_limit // 8)``).
+    pass (default ``max(1_000_000, in_memory_limit // 8)``); ``run_pass``
+    runs those passes (e.g. over shards in worker processes, see
+    :func:`streamed_quantiles`).
     """
     if mode not in ("quantile", "zscore"):
         raise InputError(f"unknown normalization '{mode}'", hint="use quantile or zscore")
@@ -127,7 +132,7 @@ def compute_norm_stats(
         )
     if gather_limit is None:
         gather_limit = max(DEFAULT_GATHER_LIMIT, in_memory_limit // 8)
-    q01, q99 = acc.quantiles(factory, (0.01, 0.99), gather_limit=gather_limit)
+    q01, q99 = acc.quantiles(factory, (0.01, 0.99), gather_limit=gather_limit, run_pass=run_pass)
     return NormStats(
         mode=mode, q01=np.asarray(q01), q99=np.asarray(q99), mean=mean, std=std, min=acc.lo, max=acc.hi,
         count=int(acc.count), names=names or [], source=source,
@@ -209,6 +214,7 @@ def streamed_quantiles(
     gather_limit: int = DEFAULT_GATHER_LIMIT,
     max_levels: int = 64,
     stats: dict[str, Any] | None = None,
+    run_pass: PassRunner | None = None,
 ) -> tuple[np.ndarray, ...]:
     """Exact per-dimension quantiles of a source too large to hold, in bounded memory.
 
@@ -239,7 +245,15 @@ def streamed_quantiles(
 
     ``stats``: if a dict, receives ``passes`` (int) and ``max_gathered`` (the
     most values gathered in one pass).
+
+    ``run_pass``: how one pass reads the source, ``run_pass(gather, refine,
+    bins)`` with the arguments and result of :func:`quantile_pass`; default
+    one :func:`quantile_pass` over ``factory()``. Parallel runs map
+    :func:`quantile_pass` over shards of the episodes and merge with
+    :func:`merge_pass_results` (values concatenate, histograms and counts
+    add, so the result is the same bit for bit).
     """
+    scan = run_pass or (lambda g, r, b: quantile_pass(factory(), g, r, b))
     lo = np.asarray(lo, dtype=np.float64)
     hi = np.asarray(hi, dtype=np.float64)
     d = lo.shape[0]
@@ -265,25 +279,15 @@ def streamed_quantiles(
                 gather.append(node)
                 total += node.count
             else:
-                node.hist = np.zeros(bins, dtype=np.int64)
                 refine.append(node)
         max_gathered = max(max_gathered, total)
         passes += 1
-        for ep in factory():
-            a = _finite(ep)
-            if a is None:
-                continue
-            for node in gather:
-                x = _members(a[:, node.j], node.chain, bins)
-                if x.size:
-                    node.parts.append(x.copy())
-                    node.seen += x.size
-            for node in refine:
-                x = _members(a[:, node.j], node.chain, bins)
-                if x.size:
-                    node.hist += np.bincount(_bin(x, node.L, node.w, bins), minlength=bins)
-                    node.seen += x.size
-                    node.mn, node.mx = min(node.mn, float(x.min())), max(node.mx, float(x.max()))
+        got, hists = scan([(n.j, n.chain) for n in gather], [(n.j, n.chain, n.L, n.w) for n in refine], bins)
+        for node, (values, seen) in zip(gather, got):
+            node.parts, node.seen = [values], seen
+        for node, (hist, seen, mn, mx) in zip(refine, hists):
+            node.hist, node.seen, node.mn, node.mx = hist, seen, mn, mx
+        got = hists = values = hist = None  # the nodes hold the arrays now, and free them when refined
         candidates = []
         for node in gather + refine:
             if node.seen != node.count:
@@ -325,6 +329,60 @@ def streamed_quantiles(
 
 
 _streamed_quantiles = streamed_quantiles  # the former private name
+
+GatherSpec = tuple  # (dimension j, chain)
+RefineSpec = tuple  # (dimension j, chain, L, w)
+PassResult = tuple  # ([(values (k,) float64, seen)] per gather spec, [(hist (bins,) int64, seen, min, max)] per refine spec)
+PassRunner = Callable[[list, list, int], PassResult]
+
+
+def quantile_pass(episodes: Iterable[np.ndarray], gather: list, refine: list, bins: int) -> PassResult:
+    """One pass of :func:`streamed_quantiles` over ``episodes``: the values of each gather node, the histogram of each refine node.
+
+    ``gather``: (j, chain) per node: the values of dimension j inside the
+    chain's bins are returned; ``refine``: (j, chain, L, w) per node: those
+    values are histogrammed into ``bins`` bins of width w from L (plus their
+    count, min and max). Rows holding NaN/inf are left out.
+    """
+    parts: list[list[np.ndarray]] = [[] for _ in gather]
+    seen_g = [0] * len(gather)
+    hists = [np.zeros(bins, dtype=np.int64) for _ in refine]
+    seen_r = [0] * len(refine)
+    mn = [np.inf] * len(refine)
+    mx = [-np.inf] * len(refine)
+    for ep in episodes:
+        a = _finite(ep)
+        if a is None:
+            continue
+        for k, (j, chain) in enumerate(gather):
+            x = _members(a[:, j], chain, bins)
+            if x.size:
+                parts[k].append(x.copy())
+                seen_g[k] += x.size
+        for k, (j, chain, L, w) in enumerate(refine):
+            x = _members(a[:, j], chain, bins)
+            if x.size:
+                hists[k] += np.bincount(_bin(x, L, w, bins), minlength=bins)
+                seen_r[k] += x.size
+                mn[k], mx[k] = min(mn[k], float(x.min())), max(mx[k], float(x.max()))
+    got = [(np.concatenate(p) if p else np.zeros(0), s) for p, s in zip(parts, seen_g)]
+    return got, list(zip(hists, seen_r, mn, mx))
+
+
+def merge_pass_results(results: Iterable[PassResult]) -> PassResult:
+    """The pass result over the union of the shards' episodes (exact: concatenation, sums, min, max)."""
+    merged_g: list | None = None
+    merged_r: list | None = None
+    for got, hists in results:
+        if merged_g is None:
+            merged_g, merged_r = [list(g) for g in got], [list(h) for h in hists]
+            continue
+        assert merged_r is not None
+        for m, (values, seen) in zip(merged_g, got):
+            m[0], m[1] = np.concatenate((m[0], values)), m[1] + seen
+        for m, (hist, seen, lo, hi) in zip(merged_r, hists):
+            m[0], m[1], m[2], m[3] = m[0] + hist, m[1] + seen, min(m[2], lo), max(m[3], hi)
+    return [tuple(g) for g in merged_g or []], [tuple(h) for h in merged_r or []]
 
 
 def _finite(ep) -> np.ndarray | None:

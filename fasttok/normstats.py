@@ -397,6 +397,7 @@ def resolve_norm_stats(
     fit_on: Any = None,
     mode: Mode = "quantile",
     tokenizer_name: str | None = None,
+    run_pass: Any = None,
 ) -> NormChoice:
     """The normalization for ``episodes``: the one rule used by stats, re-horizon, coverage and training.
 
@@ -407,6 +408,8 @@ def resolve_norm_stats(
     reader found). Stats from a file must have the data's dimension count
     (checked when ``episodes`` knows its ``action_dim``; one line naming the file).
     ``episodes``: an :class:`~fasttok.episodes.Episodes` or any re-iterable of (T, d) arrays.
+    ``run_pass``: runs the streamed quantile passes of ``source`` (see
+    :func:`fasttok.normalize.streamed_quantiles`; workers).
     """
     source = getattr(episodes, "source", None)
     data = f"the actions of {source}" if source is not None else "the data"
@@ -429,7 +432,8 @@ def resolve_norm_stats(
         from fasttok.normalize import compute_norm_stats  # normalize imports this module
 
         data_eps = episodes if fit_on is None else fit_on
-        stats = compute_norm_stats(data_eps, mode, names=getattr(episodes, "dim_names", None), source=source)
+        stats = compute_norm_stats(data_eps, mode, names=getattr(episodes, "dim_names", None), source=source,
+                                   run_pass=run_pass)
         return NormChoice(stats, "source", "quantile q01/q99 computed exactly from the source")
     meta = getattr(episodes, "metadata", {}) or {}
     st = meta.get("lerobot_stats")

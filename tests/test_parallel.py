@@ -62,3 +62,25 @@ def test_build_dp_coverage_is_identical_for_1_and_2_workers(run_cli, tmp_path):
         outs.append(res)
     assert outs[0]["coverage"]["n_chunks"] > 0 and outs[0]["coverage"]["nonfinite_chunks_dropped"] > 0
     assert outs[0] == outs[1]
+
+
+def test_streamed_quantile_passes_mapped_over_worker_shards_are_exact(tmp_path):
+    from fasttok.normalize import compute_norm_stats
+    from fasttok.parallel import Engine, Runner
+    from fasttok.parallel.tasks import pass_runner, shard_refs
+    from fasttok.readers import ReadOptions, open_source
+
+    rng = np.random.default_rng(5)
+    eps = [rng.standard_normal((int(rng.integers(500, 1500)), 3)) for _ in range(12)]
+    eps[4][10, 1] = 1e9  # an outlier: refinement passes, not one gather
+    path = tmp_path / "q.npz"
+    np.savez(path, actions=np.concatenate(eps), episode_ends=np.cumsum([len(e) for e in eps]), fps=np.array(10.0))
+    source = open_source(path)
+    ref = compute_norm_stats(source, in_memory_limit=1000, gather_limit=2000)
+    engine = Engine("local", 2)
+    with Runner(engine) as runner:
+        run_pass = pass_runner(shard_refs(path, ReadOptions(), source.count(), engine), runner)
+        par = compute_norm_stats(source, in_memory_limit=1000, gather_limit=2000, run_pass=run_pass)
+    allv = np.concatenate(eps)
+    np.testing.assert_array_equal(par.q01, np.quantile(allv, 0.01, axis=0))
+    np.testing.assert_array_equal(par.q99, ref.q99)

@@ -129,3 +129,20 @@ def parallel_coverage(tok, refs: Sequence[SourceRef], horizon_steps: int, action
         lengths=np.concatenate([p.lengths for p in parts]) if parts else np.zeros(0, np.int64),
         sequences=[s for p in parts for s in p.sequences],
     )
+
+
+def quantile_pass_task(ref: SourceRef, gather: list, refine: list, bins: int):
+    """One streamed-quantile pass over one shard (see :func:`fasttok.normalize.quantile_pass`)."""
+    from fasttok.normalize import quantile_pass
+
+    return quantile_pass(ref.open(), gather, refine, bins)
+
+
+def pass_runner(refs: Sequence[SourceRef], runner: Runner) -> Callable:
+    """A ``run_pass`` for :func:`fasttok.normalize.streamed_quantiles`: each pass mapped over ``refs``, merged exactly."""
+    from fasttok.normalize import merge_pass_results
+
+    def run_pass(gather: list, refine: list, bins: int):
+        return merge_pass_results(runner.run([(quantile_pass_task, (ref, gather, refine, bins)) for ref in refs]))
+
+    return run_pass
