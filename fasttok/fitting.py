@@ -103,12 +103,17 @@ def train_tokenizer(
     code_start: Literal["letters", "data"] | None = None,
     on_warning: Callable[[str], None] | None = None,
     show_progress: bool = False,
+    evaluate: Callable[..., TokenStats] | None = None,
 ) -> TrainResult:
     """Split episodes, fit normalization on the training ones, fit the BPE, evaluate both splits.
 
     With fewer than 2 episodes there is nothing to hold out: a warning says so
-    and only the training episodes are evaluated.
+    and only the training episodes are evaluated. ``evaluate``: measures a
+    split, with :func:`~fasttok.stats.token_stats`'s signature (default that
+    function; ``fasttok.parallel.tasks.stats_evaluator`` runs it in workers,
+    with identical results).
     """
+    evaluate = evaluate or token_stats
     say = on_stage or (lambda _msg: None)
     warn = on_warning or (lambda _msg: None)
     if val_fraction > 0 and episodes.count() < 2:
@@ -141,11 +146,11 @@ def train_tokenizer(
         normalization=f"{norm_mode} stats fitted on the training episodes",
     )
     say("evaluating on training episodes")
-    train_stats = token_stats(tok, train_eps, horizon_steps, norm=norm, source=f"{episodes.source} [train]", **common)
+    train_stats = evaluate(tok, train_eps, horizon_steps, norm=norm, source=f"{episodes.source} [train]", **common)
     val_stats = None
     if val_eps is not None:
         say("evaluating on held-out episodes")
-        val_stats = token_stats(tok, val_eps, horizon_steps, norm=norm, source=f"{episodes.source} [held_out]", **common)
+        val_stats = evaluate(tok, val_eps, horizon_steps, norm=norm, source=f"{episodes.source} [held_out]", **common)
     info = {
         "alphabet_size": int(tok.max_token - tok.min_coefficient + 1),
         "first_code_point": int(tok.min_coefficient - tok.min_token),

@@ -84,3 +84,18 @@ def test_streamed_quantile_passes_mapped_over_worker_shards_are_exact(tmp_path):
     allv = np.concatenate(eps)
     np.testing.assert_array_equal(par.q01, np.quantile(allv, 0.01, axis=0))
     np.testing.assert_array_equal(par.q99, ref.q99)
+
+
+def test_train_evaluation_in_workers_gives_the_same_json(run_cli, tmp_path):
+    src = _npz(tmp_path / "a.npz", 3)
+    outs = []
+    for w in (1, 2):
+        code, out, err = run_cli("train", src, "--horizon", "500ms", "--vocab-size", "300", "-o", tmp_path / f"t{w}",
+                                 "--json", "--workers", w)
+        assert code == 0, err
+        res = json.loads(out)
+        res.pop("output")
+        res.pop("engine", None)
+        outs.append(res)
+    assert [r["split"] for r in outs[0]["results"]] == ["train", "held_out"]
+    assert outs[0] == outs[1]

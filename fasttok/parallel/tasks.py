@@ -146,3 +146,23 @@ def pass_runner(refs: Sequence[SourceRef], runner: Runner) -> Callable:
         return merge_pass_results(runner.run([(quantile_pass_task, (ref, gather, refine, bins)) for ref in refs]))
 
     return run_pass
+
+
+def stats_evaluator(path: str | Path, options: Any, runner: Runner, n_shards: int) -> Callable:
+    """A drop-in for :func:`~fasttok.stats.token_stats` over episodes of the source at ``path`` (or a subset of
+    them, such as train's split): the episodes' positions are cut into ``n_shards`` shards measured by
+    ``runner`` and merged exactly, so the result equals ``token_stats``'s."""
+    from fasttok.stats import finish_stats
+
+    def evaluate(tok, episodes, horizon_steps: int, *, norm, stride: int = 1, robot_units: bool = False,
+                 **meta: Any):
+        meta.pop("on_episode", None)
+        chosen = episodes.selected if episodes.selected is not None else range(episodes.count())
+        chosen = [int(p) for p in chosen]
+        refs = [SourceRef(str(path), options, tuple(chosen[i] for i in shard))
+                for shard in shard_positions(len(chosen), n_shards)]
+        part = parallel_stats(tok, refs, horizon_steps, norm=norm, stride=stride, robot_units=robot_units,
+                              runner=runner)
+        return finish_stats(tok, part, horizon_steps, stride=stride, robot_units=robot_units, **meta)
+
+    return evaluate

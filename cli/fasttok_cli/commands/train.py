@@ -13,7 +13,7 @@ from fasttok.tokenizer import TOKENIZER_DIR
 from fasttok.fitting import train_tokenizer
 from fasttok.horizon import parse_horizon
 from fasttok_cli import console
-from fasttok_cli.common import HORIZON_HELP, resolve_steps, stats_table
+from fasttok_cli.common import ADDRESS_OPTION, ENGINE_OPTION, HORIZON_HELP, WORKERS_OPTION, resolve_steps, stats_table
 from fasttok_cli.source_params import SOURCE, SourceOptions, source_options
 
 
@@ -48,6 +48,9 @@ def register(app: typer.Typer) -> None:
             help="openpi: DIR/norm_stats.json also carries openpi's block {\"norm_stats\": {\"actions\": "
             "{mean, std, q01, q99}}}, so openpi's normalize.load(DIR) reads the same file (it ignores fasttok's keys).",
         ),
+        workers: int = WORKERS_OPTION,
+        engine: str = ENGINE_OPTION,
+        address: Optional[str] = ADDRESS_OPTION,
         json_out: bool = typer.Option(
             False, "--json",
             help="JSON on stdout: the summary, with results [train, held_out] (docs/json.md).",
@@ -80,17 +83,26 @@ def register(app: typer.Typer) -> None:
         if export_norm_stats not in (None, "openpi"):
             raise InputError(f"--export-norm-stats must be openpi, got '{export_norm_stats}'")
         check_output(out, "-o", directory=TOKENIZER_DIR)  # before any work
+        from fasttok.parallel import Engine, Runner, check_engine
+
+        run_on = check_engine(engine, workers, address)
         parse_horizon(horizon)  # its syntax; the steps need the source's rate
         check_sources([source], opts)
         episodes = open_cli_source(source, opts)
         steps = resolve_steps(horizon, episodes.fps)
-        result = train_tokenizer(
-            episodes, steps, vocab_size=vocab_size, scale=scale, norm_mode=norm, val_fraction=val_episodes,
-            seed=seed, stride=stride, alphabet=alphabet, min_frequency=min_frequency,
-            max_train_chunks=max_train_chunks, horizon_text=horizon, on_stage=console.info,
-            code_start=code_start, on_warning=console.warn,
-            show_progress=console.verbosity() >= 0 and console.err.is_terminal,
-        )
+        with Runner(run_on) as runner:
+            evaluate = None
+            if run_on != Engine():
+                from fasttok.parallel.tasks import stats_evaluator
+
+                evaluate = stats_evaluator(source, opts.read_options(), runner, run_on.workers)
+            result = train_tokenizer(
+                episodes, steps, vocab_size=vocab_size, scale=scale, norm_mode=norm, val_fraction=val_episodes,
+                seed=seed, stride=stride, alphabet=alphabet, min_frequency=min_frequency,
+                max_train_chunks=max_train_chunks, horizon_text=horizon, on_stage=console.info,
+                code_start=code_start, on_warning=console.warn,
+                show_progress=console.verbosity() >= 0 and console.err.is_terminal, evaluate=evaluate,
+            )
         tok = result.tokenizer
         tok.norm_stats.export_openpi = export_norm_stats == "openpi"
         tok.save(out, seed=seed, source=str(source), horizon=horizon, horizon_steps=steps, fps=episodes.fps,
@@ -116,8 +128,9 @@ def register(app: typer.Typer) -> None:
         labels = ["train episodes"] + (["held-out episodes"] if result.val else [])
         if json_out:
             splits = ["train", "held_out"]
+            engine_key = {} if run_on == Engine() else {"engine": run_on.describe()}
             console.emit_results([{"split": s, "label": l, **r.to_dict()} for s, l, r in zip(splits, labels, results)],
-                                 **summary)
+                                 **summary, **engine_key)
             return
         console.print_table(stats_table(results, labels, title=f"tokenizer {out} at {horizon}"))
         console.out.print(
