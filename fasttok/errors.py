@@ -15,10 +15,22 @@ class FasttokError(Exception):
         self.message = message
         self.hint = hint
 
+    def __reduce__(self):
+        """Pickle by class, message and hint (worker processes send errors back; subclasses' own
+        ``__init__`` signatures, like :class:`MissingExtraError`'s, are bypassed)."""
+        return (_rebuild, (type(self), self.message, self.hint))
+
     def __str__(self) -> str:
         if self.hint:
             return f"{self.message} ({self.hint})"
         return self.message
+
+
+def _rebuild(cls: type, message: str, hint: str | None) -> "FasttokError":
+    exc = cls.__new__(cls)
+    Exception.__init__(exc, message)
+    exc.message, exc.hint = message, hint
+    return exc
 
 
 class InputError(FasttokError):

@@ -99,3 +99,19 @@ def test_train_evaluation_in_workers_gives_the_same_json(run_cli, tmp_path):
         outs.append(res)
     assert [r["split"] for r in outs[0]["results"]] == ["train", "held_out"]
     assert outs[0] == outs[1]
+
+
+def test_an_error_in_a_worker_comes_back_as_the_same_one_line_error():
+    import pickle
+
+    from fasttok.errors import HorizonError, MissingExtraError
+    from fasttok.horizon import parse_horizon
+    from fasttok.parallel import Engine, run_tasks
+
+    err = pickle.loads(pickle.dumps(MissingExtraError("ray", "ray")))
+    assert type(err) is MissingExtraError and str(err) == str(MissingExtraError("ray", "ray"))
+    with pytest.raises(HorizonError) as got:
+        run_tasks([(parse_horizon, ("400ms",)), (parse_horizon, ("four",))], Engine("local", 2))
+    with pytest.raises(HorizonError) as direct:
+        parse_horizon("four")
+    assert str(got.value) == str(direct.value)
