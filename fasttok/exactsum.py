@@ -58,7 +58,7 @@ class ExactSum:
                     self.acc = self.acc.copy()
                 self.acc[s, li] += part.astype(np.int64).reshape(self.d, _N_EXP)
 
-    def merge(self, other: "ExactSum") -> None:
+    def merge(self, other: ExactSum) -> None:
         """Add another accumulator's sums into this one (exact)."""
         if other.d != self.d:
             raise ValueError(f"cannot merge sums of {other.d} and {self.d} columns")

@@ -20,10 +20,11 @@ from __future__ import annotations
 import glob
 import math
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from itertools import chain
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 from fasttok.episodes import Episodes
 from fasttok.errors import SourceError

@@ -122,7 +122,7 @@ class StatsPartial:
     max_abs: float = 0.0
     failures: int = 0
 
-    def merge(self, other: "StatsPartial") -> None:
+    def merge(self, other: StatsPartial) -> None:
         """Add ``other`` (other episodes of the same source) into this partial."""
         self.lengths.merge(other.lengths)
         self.sq = _merge_sums(self.sq, other.sq)

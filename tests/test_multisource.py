@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 
 import numpy as np
-
 from conftest import LEROBOT_V3, smooth_episodes
 
 
@@ -74,4 +73,4 @@ def test_a_lerobot_dataset_directory_stays_one_dataset(run_cli):
 
 def test_a_glob_matching_nothing_is_one_line(run_cli, tmp_path):
     code, out, err = _stats(run_cli, str(tmp_path / "*.mcap"))
-    assert code == 2 and "names no readable source file" in err
+    assert code == 2 and out is None and "names no readable source file" in err

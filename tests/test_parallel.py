@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import LEROBOT_V3, smooth_episodes
+
 from fasttok.parallel import shard_positions
 
 

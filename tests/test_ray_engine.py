@@ -6,7 +6,6 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import LEROBOT_V3, smooth_episodes
 
 

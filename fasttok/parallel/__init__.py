@@ -16,6 +16,13 @@ does not survive a fork). ``ray``: Ray tasks (the ``fasttok[ray]`` extra), on
 the cluster at ``address`` or a local CPU-only instance started for the run.
 """
 
-from fasttok.parallel.engine import DEFAULT_WORKERS, Engine, Runner, check_engine, run_tasks, shard_positions
+from fasttok.parallel.engine import (
+    DEFAULT_WORKERS,
+    Engine,
+    Runner,
+    check_engine,
+    run_tasks,
+    shard_positions,
+)
 
 __all__ = ["DEFAULT_WORKERS", "Engine", "Runner", "check_engine", "run_tasks", "shard_positions"]

@@ -14,7 +14,8 @@ traceback does not).
 
 from __future__ import annotations
 
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 from fasttok.errors import FasttokError, require_extra
 
@@ -27,18 +28,11 @@ def require_ray() -> Any:
 
 
 def _call(fn: Callable[..., Any], args: tuple) -> tuple:
-    """Run one task on a Ray worker: ("ok", result) or ("error", class, message, hint) for a FasttokError."""
+    """Run one task on a Ray worker: ("ok", result), or ("error", the FasttokError) (it pickles with its hint)."""
     try:
         return ("ok", fn(*args))
     except FasttokError as exc:
-        return ("error", type(exc), exc.message, exc.hint)
-
-
-def _rebuild(cls: type, message: str, hint: str | None) -> FasttokError:
-    exc = cls.__new__(cls)
-    Exception.__init__(exc, message)
-    exc.message, exc.hint = message, hint
-    return exc
+        return ("error", exc)
 
 
 class RaySession:
@@ -72,7 +66,7 @@ class RaySession:
                 for ref in done:
                     reply = self.ray.get(ref)
                     if reply[0] == "error":
-                        raise _rebuild(*reply[1:])
+                        raise reply[1]
                     out[index[ref]] = reply[1]
                     if on_done:
                         on_done(index[ref], reply[1])

@@ -9,9 +9,10 @@ coverage partial), merged in the caller.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 from fasttok.parallel.engine import Engine, Runner, Task, shard_positions
 
@@ -27,7 +28,7 @@ class TokenizerRef:
     sha256: str
 
     @classmethod
-    def of(cls, tok) -> "TokenizerRef":
+    def of(cls, tok) -> TokenizerRef:
         return cls(tok.tokenizer_json, dict(tok.config), tok.sha256)
 
     def load(self):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import List, Optional
 
 import typer
 
@@ -46,7 +45,14 @@ def source_info(episodes) -> dict:
 def _open_many(src: Path, opts: SourceOptions, runner, skip_bad: bool):
     """A directory or glob of files as one source: (Episodes, one SourceRef per used file); bad files named."""
     from fasttok.errors import FasttokError
-    from fasttok.multisource import FileScan, check_files, combined_episodes, expand, refuse, scan_file
+    from fasttok.multisource import (
+        FileScan,
+        check_files,
+        combined_episodes,
+        expand,
+        refuse,
+        scan_file,
+    )
     from fasttok.parallel.tasks import SourceRef
     from fasttok_cli.source_options import check_sources, report_source
 
@@ -105,11 +111,11 @@ def _measure_all(sources, opts, horizons, tok, tokenizer, norm_spec, stride, rob
         for h, steps in zip(horizons, steps_per_horizon):
             with console.progress() as bar:
                 task = bar.add_task(f"{src.name} @ {h.text}", total=episodes.n_episodes)
-                meta = dict(normalization=norm_text, stride=stride, source=str(src), horizon=h.text,
-                            fps=episodes.fps, fps_source=episodes.fps_source, dim_names=episodes.dim_names,
-                            robot_units=robot_units)
+                meta = {"normalization": norm_text, "stride": stride, "source": str(src), "horizon": h.text,
+                        "fps": episodes.fps, "fps_source": episodes.fps_source, "dim_names": episodes.dim_names,
+                        "robot_units": robot_units}
                 if refs is None:
-                    res = token_stats(tok, episodes, steps, norm=norm, on_episode=lambda _n: bar.advance(task),
+                    res = token_stats(tok, episodes, steps, norm=norm, on_episode=lambda _n, t=task: bar.advance(t),
                                       **meta)
                 else:
                     from fasttok.parallel.tasks import parallel_stats
@@ -117,7 +123,7 @@ def _measure_all(sources, opts, horizons, tok, tokenizer, norm_spec, stride, rob
 
                     part = parallel_stats(tok, refs, steps, norm=norm, stride=stride, robot_units=robot_units,
                                           runner=runner,
-                                          on_done=lambda i, p: bar.advance(task, p.lengths.n_episodes))
+                                          on_done=lambda _i, p, t=task: bar.advance(t, p.lengths.n_episodes))
                     res = finish_stats(tok, part, steps, **meta)
             res.source_info = source_info(episodes)
             if res.clipped_share > 0.05:  # q01/q99 clip about 2 % by construction
@@ -139,7 +145,7 @@ def register(app: typer.Typer) -> None:
     @app.command("stats")
     @source_options()
     def stats_cmd(
-        sources: List[Path] = typer.Argument(
+        sources: list[Path] = typer.Argument(
             ..., help="One or more sources: LeRobot dir, MCAP, ROS bag, .npz/.npy/.parquet; or a directory or "
                       "quoted glob ('logs/*.mcap') of files of one format, aggregated as one source."),
         horizon: str = typer.Option("400ms", "--horizon", "-H", help="Chunk length(s), comma-separated: 200ms,400ms,1s or 6steps."),
@@ -147,9 +153,9 @@ def register(app: typer.Typer) -> None:
         stride: int = typer.Option(1, "--stride", help="Steps between consecutive windows (1: every full window)."),
         norm_stats: str = typer.Option("auto", "--norm-stats", help=NORM_HELP),
         opts: SourceOptions = SOURCE,
-        budget: Optional[int] = typer.Option(None, "--B", help="Mark this token budget on the plot and report its coverage."),
+        budget: int | None = typer.Option(None, "--B", help="Mark this token budget on the plot and report its coverage."),
         robot_units: bool = typer.Option(False, "--robot-units", help="Also report MSE per dim in robot units."),
-        plot: Optional[Path] = typer.Option(
+        plot: Path | None = typer.Option(
             None, "--plot",
             help="Write a histogram of token lengths (p99 and B marked): .png, .svg or .pdf by the extension; "
             "replaces only a plot fasttok wrote.",
@@ -161,7 +167,7 @@ def register(app: typer.Typer) -> None:
                  "any output."),
         workers: int = WORKERS_OPTION,
         engine: str = ENGINE_OPTION,
-        address: Optional[str] = ADDRESS_OPTION,
+        address: str | None = ADDRESS_OPTION,
         json_out: bool = typer.Option(False, "--json", help="JSON on stdout: {\"format\": 1, \"results\": [...]}, one result per source and horizon (docs/json.md)."),
     ) -> None:
         """How many tokens a chunk takes, how much B must cover, and what the tokenizer loses.
@@ -173,7 +179,7 @@ def register(app: typer.Typer) -> None:
         share of chunks ≤ B tokens), reconstruction MSE on normalized actions
         (overall, per dim) and max |error|, compression H·d/mean tokens, decode
         failures and clipped values. Progress and warnings go to stderr."""
-        from fasttok_cli.source_options import check_sources, open_cli_source
+        from fasttok_cli.source_options import check_sources
 
         if stride < 1:  # token_stats checks it too, but only once a source is read
             raise InputError(f"--stride must be ≥ 1, got {stride}")
