@@ -53,7 +53,7 @@ PUBLISHER_OPTION = typer.Option(
     help="ROS1 bags: read only this publisher's messages on the topic (callerid; stderr lists them when several).")
 
 WORKERS_OPTION = typer.Option(
-    1, "--workers", "-j", min=1,
+    1, "--workers", "-j",
     help="Processes (local engine) or shards (ray) to measure the episodes in; results are identical for any "
          "number. Default 1: extra workers pay off on sources of more than ~100k chunks.")
 ENGINE_OPTION = typer.Option(
