@@ -2,7 +2,7 @@
 
 Writes a synthetic 8-d, 15 Hz log as an .npz (one array per episode), then runs
 the same code path as ``fasttok stats`` (reader → exact quantile stats →
-windows at stride 1 → encode → decode → errors) and prints chunks/s and the
+windows at stride 1 → encode → errors from the quantized coefficients) and prints chunks/s and the
 peak resident memory (ru_maxrss) next to the size of the action data, so a
 bounded-memory pipeline shows as a ratio well below the data size times the
 windowing factor.

@@ -12,9 +12,12 @@ from typing import Any
 from fasttok.errors import InputError
 
 DEFAULT_WORKERS = 1
-"""``--workers`` default: one process. Each extra worker costs a process start (≈1–2 s: numpy, scipy,
-tokenizers) and reads the source again to find its shard, so it pays only on sources of more than
-≈100k chunks; ``--workers 2`` on 2 cores then takes ≈0.6× the time (``benchmarks/workers.py``)."""
+"""``--workers`` default: one process. One process already spreads the BPE encode over the cores
+(``tokenizers``' own thread pool); workers add the rest (windows, DCT, error sums) at the cost of a
+process start per worker (forkserver, modules preloaded: ≈0.3 s) and of each worker reopening its
+source. On this shared 2-core machine the measuring phase took 0.58× the one-process time in one run
+and more than 1× in others (load 3–9 from other work), so the default stays 1; ``benchmarks/workers.py``
+prints the ratio for your machine."""
 
 ENGINES = ("local", "ray")
 
