@@ -8,6 +8,10 @@ import numpy as np
 import pytest
 from conftest import LEROBOT_V3, smooth_episodes
 
+from fasttok.errors import HorizonError
+from fasttok.horizon import parse_horizon
+from fasttok.parallel import Engine, run_tasks
+
 
 @pytest.fixture()
 def npz(tmp_path):
@@ -32,6 +36,11 @@ def test_ray_gives_the_local_numbers(run_cli, npz):
     try:
         on_ray = _run(run_cli, npz, LEROBOT_V3, "--engine", "ray", "--workers", "3")
         assert ray.is_initialized()  # the test's instance is left running
+        with pytest.raises(HorizonError) as got:  # a task's error comes back as the same one-line error
+            run_tasks([(parse_horizon, ("400ms",)), (parse_horizon, ("four",))], Engine("ray", 2))
+        with pytest.raises(HorizonError) as direct:
+            parse_horizon("four")
+        assert str(got.value) == str(direct.value)
     finally:
         ray.shutdown()
     assert on_ray.pop("engine") == {"name": "ray", "workers": 3}
