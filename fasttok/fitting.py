@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Callable, Iterable, Literal
 
 import numpy as np
 
@@ -162,7 +161,7 @@ def train_tokenizer(
         "stopped_early": tok.vocab_size < vocab_size,
         "n_train_episodes": train_eps.count(),
         "n_held_out_episodes": val_eps.count() if val_eps is not None else 0,
-        "n_train_chunks_used": len(sample.chunks),
+        "n_train_chunks_used": int(len(sample.chunks)),
         "n_train_windows": int(sample.n_windows),
         "seed": seed,
     }

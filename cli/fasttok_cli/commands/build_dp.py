@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Optional
 
 import typer
 from rich.markup import escape
 
-from fasttok.constraints.tables import CONSTRAINTS_DIR
 from fasttok.outputs import check_output
+from fasttok.constraints.tables import CONSTRAINTS_DIR
 from fasttok_cli import console
 from fasttok_cli.common import ADDRESS_OPTION, ENGINE_OPTION, WORKERS_OPTION, check_fps
 from fasttok_cli.source_params import SOURCE, SourceOptions, source_options
@@ -44,34 +45,34 @@ def register(app: typer.Typer) -> None:
     @source_options(help={"fps": "Control rate in Hz (for seconds horizons and the default period)."})
     def build_dp_cmd(
         output: Path = typer.Option(..., "-o", "--output", "--out", help="Output directory (replaced atomically)."),
-        B: int | None = typer.Option(None, "--B", help="Token budget B (max tokens per chunk)."),
-        auto_B: float | None = typer.Option(
+        B: Optional[int] = typer.Option(None, "--B", help="Token budget B (max tokens per chunk)."),
+        auto_B: Optional[float] = typer.Option(
             None, "--auto-B", help="Pick the smallest B covering this share of real chunks (needs --coverage), e.g. 0.99."
         ),
-        latency_profile: Path | None = typer.Option(
+        latency_profile: Optional[Path] = typer.Option(
             None, "--latency-profile", help="JSON: token count → worst end-to-end decode latency (ms)."
         ),
         tokenizer: str = typer.Option("fast-plus", "--tokenizer", help="'fast-plus' or a tokenizer directory."),
-        horizon: str | None = typer.Option(
+        horizon: Optional[str] = typer.Option(
             None, "--horizon", help="Chunk length m: 400ms, 0.4s, 6steps (default: the tokenizer's time_horizon)."
         ),
-        steps: int | None = typer.Option(None, "--steps", help="Chunk length m in steps (same as --horizon Nsteps)."),
-        action_dim: int | None = typer.Option(
+        steps: Optional[int] = typer.Option(None, "--steps", help="Chunk length m in steps (same as --horizon Nsteps)."),
+        action_dim: Optional[int] = typer.Option(
             None, "--action-dim", help="Action dimension d (default: the tokenizer's action_dim, else the source's)."
         ),
         mode: str = typer.Option("exact", "--mode", help="Default decoding mode: exact or capacity."),
-        coverage: Path | None = typer.Option(
+        coverage: Optional[Path] = typer.Option(
             None, "--coverage", help="Data source: report the share of real chunks encoded in ≤ B tokens."
         ),
         opts: SourceOptions = SOURCE,
         stride: int = typer.Option(1, "--stride", help="Window stride for coverage chunks (steps)."),
-        control_period: str | None = typer.Option(
+        control_period: Optional[str] = typer.Option(
             None, "--control-period", help="Control period Δt, e.g. 66.7ms (default 1/fps)."
         ),
         external_latency: str = typer.Option("0ms", "--external-latency", help="External latency ε (network, sensors), e.g. 9ms."),
         workers: int = WORKERS_OPTION,
         engine: str = ENGINE_OPTION,
-        address: str | None = ADDRESS_OPTION,
+        address: Optional[str] = ADDRESS_OPTION,
         json_out: bool = typer.Option(False, "--json", help="One JSON object on stdout (fields: docs/json.md)."),
     ) -> None:
         from fasttok.constraints import BudgetRequest, build_tables, resolve_budget

@@ -3,23 +3,17 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Optional
 
 import typer
 
+from fasttok.outputs import check_output
 from fasttok.errors import InputError
+from fasttok.tokenizer import TOKENIZER_DIR
 from fasttok.fitting import train_tokenizer
 from fasttok.horizon import parse_horizon
-from fasttok.outputs import check_output
-from fasttok.tokenizer import TOKENIZER_DIR
 from fasttok_cli import console
-from fasttok_cli.common import (
-    ADDRESS_OPTION,
-    ENGINE_OPTION,
-    HORIZON_HELP,
-    WORKERS_OPTION,
-    resolve_steps,
-    stats_table,
-)
+from fasttok_cli.common import ADDRESS_OPTION, ENGINE_OPTION, HORIZON_HELP, WORKERS_OPTION, resolve_steps, stats_table
 from fasttok_cli.source_params import SOURCE, SourceOptions, source_options
 
 
@@ -49,14 +43,14 @@ def register(app: typer.Typer) -> None:
         min_frequency: int = typer.Option(2, "--min-frequency", help="BPE merges need at least this many occurrences."),
         max_train_chunks: int = typer.Option(200_000, "--max-train-chunks", help="Subsample (seeded) to at most this many chunks."),
         opts: SourceOptions = SOURCE,
-        export_norm_stats: str | None = typer.Option(
+        export_norm_stats: Optional[str] = typer.Option(
             None, "--export-norm-stats", metavar="FORMAT",
             help="openpi: DIR/norm_stats.json also carries openpi's block {\"norm_stats\": {\"actions\": "
             "{mean, std, q01, q99}}}, so openpi's normalize.load(DIR) reads the same file (it ignores fasttok's keys).",
         ),
         workers: int = WORKERS_OPTION,
         engine: str = ENGINE_OPTION,
-        address: str | None = ADDRESS_OPTION,
+        address: Optional[str] = ADDRESS_OPTION,
         json_out: bool = typer.Option(
             False, "--json",
             help="JSON on stdout: the summary, with results [train, held_out] (docs/json.md).",
