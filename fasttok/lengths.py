@@ -123,6 +123,20 @@ class LengthPass:
     def n_chunks(self) -> int:
         return self.histogram.n_chunks
 
+    def merge(self, other: "LengthPass") -> None:
+        """Add another pass's counts (a disjoint set of episodes) into this one: counts and histograms add."""
+        if other.action_dim is not None:
+            if self.action_dim is None:
+                self.action_dim = other.action_dim
+            elif other.action_dim != self.action_dim:
+                raise InputError(f"episodes have varying action dimension ({self.action_dim} and {other.action_dim})")
+        a, b = self.histogram.counts, other.histogram.counts
+        size = max(a.size, b.size)
+        self.histogram.counts = np.pad(a, (0, size - a.size)) + np.pad(b, (0, size - b.size))
+        for name in ("n_episodes", "n_short_episodes", "n_values", "normalization_clipped",
+                     "nonfinite_chunks_dropped", "clamped_coefficients"):
+            setattr(self, name, getattr(self, name) + getattr(other, name))
+
 
 def measure_lengths(
     tok,

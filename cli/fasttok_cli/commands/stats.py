@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import List, Optional
 
 import typer
 
@@ -12,7 +11,15 @@ from fasttok.horizon import parse_horizon_list
 from fasttok.normstats import check_norm_spec, norm_stats_from_spec, resolve_norm_stats
 from fasttok.stats import token_stats
 from fasttok_cli import console
-from fasttok_cli.common import TOKENIZER_HELP, horizon_to_steps, load_tokenizer, stats_table
+from fasttok_cli.common import (
+    ADDRESS_OPTION,
+    ENGINE_OPTION,
+    TOKENIZER_HELP,
+    WORKERS_OPTION,
+    horizon_to_steps,
+    load_tokenizer,
+    stats_table,
+)
 from fasttok_cli.source_params import SOURCE, SourceOptions, source_options
 
 NORM_HELP = (
@@ -22,28 +29,142 @@ NORM_HELP = (
     "or a LeRobot meta/stats.json (detected by content; the entry/feature of --key, openpi's 'actions' for the "
     "default), or a directory holding norm_stats.json or meta/stats.json."
 )
+
+
 def source_info(episodes) -> dict:
     """How a source was read, for --json: format, and for logs topic, field, message type and rates."""
-    return episodes.source_info()
+    info = episodes.source_info()
+    if "files" in episodes.metadata:  # a directory or glob read as one source (fasttok.multisource)
+        info["files"] = episodes.metadata["files"]
+    return info
+
+
+def _open_many(src: Path, opts: SourceOptions, runner, skip_bad: bool):
+    """A directory or glob of files as one source: (Episodes, one SourceRef per used file); bad files named."""
+    from fasttok.errors import FasttokError
+    from fasttok.multisource import (
+        FileScan,
+        check_files,
+        combined_episodes,
+        expand,
+        refuse,
+        scan_file,
+    )
+    from fasttok.parallel.tasks import SourceRef
+    from fasttok_cli.source_options import check_sources, report_source
+
+    files = expand(src)
+    read = opts.read_options()
+    early: dict[Path, str] = {}
+    for f in files:  # the options must apply to each file's format; magic bytes
+        try:
+            check_sources([f], opts)
+        except FasttokError as exc:
+            early[f] = str(exc)
+    todo = [f for f in files if f not in early]
+    with console.progress() as bar:
+        task = bar.add_task(f"scanning {len(todo)} file(s) of {src}", total=len(todo))
+        scanned = runner.run([(scan_file, (str(f), read)) for f in todo], on_done=lambda *_: bar.advance(task))
+    by_path = {Path(s.path): s for s in scanned}
+    scans = [by_path[f] if f in by_path else FileScan(str(f), error=early[f]) for f in files]
+    many, lines = check_files(str(src), scans)
+    for line in lines:
+        console.warn(("skipped " if skip_bad else "") + line)
+    refuse(many, skip_bad=skip_bad)
+    episodes = combined_episodes(many, read)
+    console.info(f"{src}: {len(many.used)} file(s) used, {len(many.skipped)} skipped")
+    report_source(episodes)
+    return episodes, [SourceRef(s.path, read) for s in many.used]
+
+
+def _measure_all(sources, opts, horizons, tok, tokenizer, norm_spec, stride, robot_units, run_on, runner,
+                 results: list, labels: list, skip_bad: bool = False) -> None:
+    """Measure every source at every horizon into ``results``/``labels`` (warnings on stderr)."""
+    from fasttok.multisource import is_many
+    from fasttok_cli.source_options import open_cli_source
+
+    for src in sources:
+        if is_many(src):
+            episodes, refs = _open_many(src, opts, runner, skip_bad)
+        else:
+            episodes = open_cli_source(src, opts)
+            refs = None
+            if run_on.name != "local" or run_on.workers > 1:
+                from fasttok.parallel.tasks import shard_refs
+
+                refs = shard_refs(src, opts.read_options(), episodes.count(), run_on)
+        if run_on.name == "local" and run_on.workers <= 1:
+            refs = None
+        steps_per_horizon = [horizon_to_steps(h, episodes.fps) for h in horizons]  # fail fast, before any work
+        run_pass = None
+        if refs is not None:
+            from fasttok.parallel.tasks import pass_runner
+
+            run_pass = pass_runner(refs, runner)
+        choice = resolve_norm_stats(norm_spec, episodes=episodes, tokenizer_stats=tok.norm_stats,
+                                    tokenizer_name=tokenizer, run_pass=run_pass)
+        norm, norm_text = choice.stats, choice.text
+        console.info(f"{src}: normalization from {norm_text}")
+        for h, steps in zip(horizons, steps_per_horizon):
+            with console.progress() as bar:
+                task = bar.add_task(f"{src.name} @ {h.text}", total=episodes.n_episodes)
+                meta = {"normalization": norm_text, "stride": stride, "source": str(src), "horizon": h.text,
+                        "fps": episodes.fps, "fps_source": episodes.fps_source, "dim_names": episodes.dim_names,
+                        "robot_units": robot_units}
+                if refs is None:
+                    res = token_stats(tok, episodes, steps, norm=norm, on_episode=lambda _n, t=task: bar.advance(t),
+                                      **meta)
+                else:
+                    from fasttok.parallel.tasks import parallel_stats
+                    from fasttok.stats import finish_stats
+
+                    part = parallel_stats(tok, refs, steps, norm=norm, stride=stride, robot_units=robot_units,
+                                          runner=runner,
+                                          on_done=lambda _i, p, t=task: bar.advance(t, p.lengths.n_episodes))
+                    res = finish_stats(tok, part, steps, **meta)
+            res.source_info = source_info(episodes)
+            if res.clipped_share > 0.05:  # q01/q99 clip about 2 % by construction
+                console.warn(
+                    f"{src} @ {h.text}: normalization clipped {res.clipped_share:.1%} of the action values "
+                    f"to [-1, 1] ({res.clipped['normalization']} values; {norm_text})"
+                )
+            if res.n_short_episodes:
+                console.warn(f"{src} @ {h.text}: {res.n_short_episodes} episode(s) shorter than {steps} steps were skipped")
+            if res.n_chunks == 0:
+                console.warn(f"{src} @ {h.text}: no full chunk of {steps} steps (its result has n_chunks 0)")
+            if res.nonfinite_chunks_dropped:
+                console.warn(f"{src}: dropped {res.nonfinite_chunks_dropped} chunk(s) holding NaN/inf")
+            results.append(res)
+            labels.append(f"{src.name} @ {h.text}")
 
 
 def register(app: typer.Typer) -> None:
     @app.command("stats")
     @source_options()
     def stats_cmd(
-        sources: List[Path] = typer.Argument(..., help="One or more sources: LeRobot dir, MCAP, ROS bag, .npz/.npy/.parquet."),
+        sources: list[Path] = typer.Argument(
+            ..., help="One or more sources: LeRobot dir, MCAP, ROS bag, .npz/.npy/.parquet; or a directory or "
+                      "quoted glob ('logs/*.mcap') of files of one format, aggregated as one source."),
         horizon: str = typer.Option("400ms", "--horizon", "-H", help="Chunk length(s), comma-separated: 200ms,400ms,1s or 6steps."),
         tokenizer: str = typer.Option("fast-plus", "--tokenizer", "-t", help=TOKENIZER_HELP),
         stride: int = typer.Option(1, "--stride", help="Steps between consecutive windows (1: every full window)."),
         norm_stats: str = typer.Option("auto", "--norm-stats", help=NORM_HELP),
         opts: SourceOptions = SOURCE,
-        budget: Optional[int] = typer.Option(None, "--B", help="Mark this token budget on the plot and report its coverage."),
+        budget: int | None = typer.Option(None, "--B", help="Mark this token budget on the plot and report its coverage."),
         robot_units: bool = typer.Option(False, "--robot-units", help="Also report MSE per dim in robot units."),
-        plot: Optional[Path] = typer.Option(
+        plot: Path | None = typer.Option(
             None, "--plot",
             help="Write a histogram of token lengths (p99 and B marked): .png, .svg or .pdf by the extension; "
             "replaces only a plot fasttok wrote.",
         ),
+        skip_bad: bool = typer.Option(
+            False, "--skip-bad",
+            help="A directory or glob of files: skip (and count) the files that cannot be read or differ in "
+                 "action dimension, format or rate, each named on stderr; without it they stop the run before "
+                 "any output."),
+        workers: int = WORKERS_OPTION,
+        engine: str = ENGINE_OPTION,
+        address: str | None = ADDRESS_OPTION,
         json_out: bool = typer.Option(False, "--json", help="JSON on stdout: {\"format\": 1, \"results\": [...]}, one result per source and horizon (docs/json.md)."),
     ) -> None:
         """How many tokens a chunk takes, how much B must cover, and what the tokenizer loses.
@@ -55,7 +176,7 @@ def register(app: typer.Typer) -> None:
         share of chunks ≤ B tokens), reconstruction MSE on normalized actions
         (overall, per dim) and max |error|, compression H·d/mean tokens, decode
         failures and clipped values. Progress and warnings go to stderr."""
-        from fasttok_cli.source_options import check_sources, open_cli_source
+        from fasttok_cli.source_options import check_sources
 
         if stride < 1:  # token_stats checks it too, but only once a source is read
             raise InputError(f"--stride must be ≥ 1, got {stride}")
@@ -67,43 +188,26 @@ def register(app: typer.Typer) -> None:
 
             plot_format(plot)
             check_output(plot, "--plot", file=PLOT_FILE)
+        from fasttok.parallel import Engine, check_engine
+
+        run_on = check_engine(engine, workers, address)
         horizons = parse_horizon_list(horizon)
         read = SourceOptions(key=opts.key, dims=opts.dims).read_options()  # the keys and dims a stats file is for
         norm_spec = norm_stats_from_spec(norm_stats, read.keys, read.dims) or norm_stats
-        check_sources(sources, opts)
+        from fasttok.multisource import expand, is_many
+
+        many = [src for src in sources if is_many(src)]
+        for src in many:  # before any work: each path, glob or directory
+            expand(src)
+        check_sources([src for src in sources if src not in many], opts)
         tok = load_tokenizer(tokenizer)
         check_norm_spec(norm_spec, tok.norm_stats, tokenizer)
         results, labels = [], []
-        for src in sources:
-            episodes = open_cli_source(src, opts)
-            steps_per_horizon = [horizon_to_steps(h, episodes.fps) for h in horizons]  # fail fast, before any work
-            choice = resolve_norm_stats(norm_spec, episodes=episodes, tokenizer_stats=tok.norm_stats,
-                                        tokenizer_name=tokenizer)
-            norm, norm_text = choice.stats, choice.text
-            console.info(f"{src}: normalization from {norm_text}")
-            for h, steps in zip(horizons, steps_per_horizon):
-                with console.progress() as bar:
-                    task = bar.add_task(f"{src.name} @ {h.text}", total=episodes.n_episodes)
-                    res = token_stats(
-                        tok, episodes, steps, norm=norm, normalization=norm_text, stride=stride,
-                        source=str(src), horizon=h.text, fps=episodes.fps, fps_source=episodes.fps_source,
-                        dim_names=episodes.dim_names, robot_units=robot_units,
-                        on_episode=lambda _n: bar.advance(task),  # noqa: B023 (called within this iteration)
-                    )
-                res.source_info = source_info(episodes)
-                if res.clipped_share > 0.05:  # q01/q99 clip about 2 % by construction
-                    console.warn(
-                        f"{src} @ {h.text}: normalization clipped {res.clipped_share:.1%} of the action values "
-                        f"to [-1, 1] ({res.clipped['normalization']} values; {norm_text})"
-                    )
-                if res.n_short_episodes:
-                    console.warn(f"{src} @ {h.text}: {res.n_short_episodes} episode(s) shorter than {steps} steps were skipped")
-                if res.n_chunks == 0:
-                    console.warn(f"{src} @ {h.text}: no full chunk of {steps} steps (its result has n_chunks 0)")
-                if res.nonfinite_chunks_dropped:
-                    console.warn(f"{src}: dropped {res.nonfinite_chunks_dropped} chunk(s) holding NaN/inf")
-                results.append(res)
-                labels.append(f"{src.name} @ {h.text}")
+        from fasttok.parallel import Runner
+
+        with Runner(run_on) as runner:
+            _measure_all(sources, opts, horizons, tok, tokenizer, norm_spec, stride, robot_units, run_on, runner,
+                         results, labels, skip_bad)
         if not any(r.n_chunks for r in results):
             raise InputError(
                 f"no source has a full chunk at {horizon}", hint="use a shorter --horizon"
@@ -122,7 +226,7 @@ def register(app: typer.Typer) -> None:
                 if budget is not None:
                     d["coverage_of_B"] = {"B": budget, "share": r.coverage(budget)}
                 dicts.append(d)
-            console.emit_results(dicts)
+            console.emit_results(dicts, **({} if run_on == Engine() else {"engine": run_on.describe()}))
             return
         console.print_table(stats_table(results, labels, title=f"token statistics with {tokenizer}"))
         if budget is not None:

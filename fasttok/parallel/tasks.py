@@ -1,0 +1,169 @@
+"""The per-shard tasks: picklable references to a source and a tokenizer, reopened in the worker.
+
+What crosses a process boundary: :class:`SourceRef` (path + ReadOptions +
+episode positions), :class:`TokenizerRef` (the tokenizer's JSON and config,
+loaded once per process), the :class:`~fasttok.normalize.NormStats` and plain
+numbers; what comes back: a :class:`~fasttok.stats.StatsPartial` (or a
+coverage partial), merged in the caller.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from fasttok.parallel.engine import Engine, Runner, Task, shard_positions
+
+_TOKENIZERS: dict[str, Any] = {}
+
+
+@dataclass(frozen=True)
+class TokenizerRef:
+    """A tokenizer by value (its tokenizer.json text and processor config), rebuilt once per worker process."""
+
+    tokenizer_json: str
+    config: dict
+    sha256: str
+
+    @classmethod
+    def of(cls, tok) -> TokenizerRef:
+        return cls(tok.tokenizer_json, dict(tok.config), tok.sha256)
+
+    def load(self):
+        tok = _TOKENIZERS.get(self.sha256 + repr(sorted(self.config.items())))
+        if tok is None:
+            from fasttok.tokenizer import FastTokenizer
+
+            tok = FastTokenizer(self.tokenizer_json, self.config, sha256=self.sha256)
+            _TOKENIZERS[self.sha256 + repr(sorted(self.config.items()))] = tok
+        return tok
+
+
+@dataclass(frozen=True)
+class SourceRef:
+    """A source to reopen in a worker: ``path``, its ReadOptions, and the episode positions of this shard
+    (None: all of them)."""
+
+    path: str
+    options: Any
+    positions: tuple[int, ...] | None = None
+
+    def open(self):
+        from fasttok.readers import open_source
+
+        episodes = open_source(Path(self.path), self.options)
+        if self.positions is not None:
+            episodes = episodes.subset(list(self.positions), "shard")
+        return episodes
+
+
+def shard_refs(path: str | Path, options: Any, n_episodes: int, engine: Engine) -> list[SourceRef]:
+    """One :class:`SourceRef` per worker (contiguous episode positions), or the whole source for one worker."""
+    if engine.name == "local" and engine.workers <= 1:
+        return [SourceRef(str(path), options)]
+    return [SourceRef(str(path), options, tuple(p)) for p in shard_positions(n_episodes, engine.workers)]
+
+
+def stats_task(ref: SourceRef, tok: TokenizerRef, horizon_steps: int, norm: Any, stride: int,
+               robot_units: bool):
+    """Measure one shard (a :class:`~fasttok.stats.StatsPartial`)."""
+    from fasttok.stats import measure_stats
+
+    return measure_stats(tok.load(), ref.open(), horizon_steps, norm=norm, stride=stride, robot_units=robot_units)
+
+
+def parallel_stats(tok, refs: Sequence[SourceRef], horizon_steps: int, *, norm: Any, stride: int = 1,
+                   robot_units: bool = False, runner: Runner | None = None,
+                   on_done: Callable[[int, Any], None] | None = None):
+    """:func:`~fasttok.stats.measure_stats` over the shards ``refs``, run by ``runner``, merged in shard order."""
+    tref = TokenizerRef.of(tok)
+    tasks: list[Task] = [(stats_task, (ref, tref, int(horizon_steps), norm, int(stride), bool(robot_units)))
+                         for ref in refs]
+    from fasttok.lengths import LengthPass
+    from fasttok.stats import StatsPartial
+
+    total = StatsPartial(LengthPass())
+    for part in (runner or Runner()).run(tasks, on_done):
+        total.merge(part)
+    return total
+
+
+def coverage_task(ref: SourceRef, tok: TokenizerRef, horizon_steps: int, action_dim: int, norm: Any,
+                  stride: int):
+    """Token lengths of one shard (a :class:`~fasttok.constraints.coverage.CoverageReport`, sequences kept)."""
+    from fasttok.constraints.coverage import token_lengths
+
+    return token_lengths(tok.load(), ref.open(), horizon_steps, action_dim=action_dim, norm_stats=norm,
+                         stride=stride, keep_sequences=True)
+
+
+def parallel_coverage(tok, refs: Sequence[SourceRef], horizon_steps: int, action_dim: int, *, norm: Any,
+                      norm_source: str, stride: int = 1, runner: Runner | None = None):
+    """:func:`~fasttok.constraints.coverage.token_lengths` over the shards, merged in shard order.
+
+    Histograms and counts add; the per-chunk lengths and sequences are
+    concatenated in shard order, which is the episodes' order (contiguous
+    shards), so the report equals the one-process report.
+    """
+    import numpy as np
+
+    from fasttok.constraints.coverage import CoverageReport
+    from fasttok.lengths import LengthHistogram, LengthPass
+
+    tref = TokenizerRef.of(tok)
+    tasks: list[Task] = [(coverage_task, (ref, tref, int(horizon_steps), int(action_dim), norm, int(stride)))
+                         for ref in refs]
+    parts = (runner or Runner()).run(tasks)
+    hist = LengthPass()
+    for p in parts:
+        hist.merge(LengthPass(histogram=LengthHistogram(p.histogram.counts)))
+    return CoverageReport(
+        n_chunks=sum(p.n_chunks for p in parts), horizon_steps=int(horizon_steps), action_dim=int(action_dim),
+        histogram=hist.histogram,
+        clamped_coefficients=sum(p.clamped_coefficients for p in parts),
+        normalization_clipped=sum(p.normalization_clipped for p in parts),
+        capacity_mismatches=sum(p.capacity_mismatches for p in parts),
+        nonfinite_chunks_dropped=sum(p.nonfinite_chunks_dropped for p in parts),
+        norm_source=norm_source,
+        lengths=np.concatenate([p.lengths for p in parts]) if parts else np.zeros(0, np.int64),
+        sequences=[s for p in parts for s in p.sequences],
+    )
+
+
+def quantile_pass_task(ref: SourceRef, gather: list, refine: list, bins: int):
+    """One streamed-quantile pass over one shard (see :func:`fasttok.normalize.quantile_pass`)."""
+    from fasttok.normalize import quantile_pass
+
+    return quantile_pass(ref.open(), gather, refine, bins)
+
+
+def pass_runner(refs: Sequence[SourceRef], runner: Runner) -> Callable:
+    """A ``run_pass`` for :func:`fasttok.normalize.streamed_quantiles`: each pass mapped over ``refs``, merged exactly."""
+    from fasttok.normalize import merge_pass_results
+
+    def run_pass(gather: list, refine: list, bins: int):
+        return merge_pass_results(runner.run([(quantile_pass_task, (ref, gather, refine, bins)) for ref in refs]))
+
+    return run_pass
+
+
+def stats_evaluator(path: str | Path, options: Any, runner: Runner, n_shards: int) -> Callable:
+    """A drop-in for :func:`~fasttok.stats.token_stats` over episodes of the source at ``path`` (or a subset of
+    them, such as train's split): the episodes' positions are cut into ``n_shards`` shards measured by
+    ``runner`` and merged exactly, so the result equals ``token_stats``'s."""
+    from fasttok.stats import finish_stats
+
+    def evaluate(tok, episodes, horizon_steps: int, *, norm, stride: int = 1, robot_units: bool = False,
+                 **meta: Any):
+        meta.pop("on_episode", None)
+        chosen = episodes.selected if episodes.selected is not None else range(episodes.count())
+        chosen = [int(p) for p in chosen]
+        refs = [SourceRef(str(path), options, tuple(chosen[i] for i in shard))
+                for shard in shard_positions(len(chosen), n_shards)]
+        part = parallel_stats(tok, refs, horizon_steps, norm=norm, stride=stride, robot_units=robot_units,
+                              runner=runner)
+        return finish_stats(tok, part, horizon_steps, stride=stride, robot_units=robot_units, **meta)
+
+    return evaluate

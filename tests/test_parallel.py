@@ -1,0 +1,117 @@
+"""--workers: the same JSON for any number of worker processes (floats included), and the engine options."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import LEROBOT_V3, smooth_episodes
+
+from fasttok.parallel import shard_positions
+
+
+def _npz(path, seed: int, nan: bool = False):
+    eps = smooth_episodes(np.random.default_rng(seed), 23, 5, lo=4, hi=90)
+    if nan:
+        eps[3][7, 2] = np.nan  # a dropped chunk, counted
+    np.savez(path, actions=np.concatenate(eps), episode_ends=np.cumsum([len(e) for e in eps]), fps=np.array(10.0))
+    return path
+
+
+def test_shards_are_contiguous_and_cover_every_position():
+    assert shard_positions(7, 3) == [[0, 1], [2, 3, 4], [5, 6]]
+    assert shard_positions(2, 5) == [[0], [1]]
+    assert shard_positions(0, 3) == []
+
+
+def test_stats_json_is_identical_for_1_2_and_3_workers(run_cli, tmp_path):
+    sources = [_npz(tmp_path / "a.npz", 0), _npz(tmp_path / "b.npz", 1, nan=True), LEROBOT_V3]
+    outs = {}
+    for w in (1, 2, 3):
+        code, out, err = run_cli("stats", *sources, "--horizon", "300ms,1s", "--robot-units", "--json",
+                                 "--workers", w)
+        assert code == 0, err
+        outs[w] = json.loads(out)
+        assert outs[w].pop("engine", None) == (None if w == 1 else {"name": "local", "workers": w})
+    assert len(outs[1]["results"]) == 6 and outs[1]["results"][1]["nonfinite_chunks_dropped"] == 0
+    assert outs[1]["results"][2]["nonfinite_chunks_dropped"] > 0
+    assert outs[1] == outs[2] == outs[3]  # every float bit for bit
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--workers", "0"), "--workers"),
+    (("--address", "auto"), "--address applies to --engine ray only"),
+    (("--engine", "spark"), "unknown --engine 'spark'"),
+])
+def test_bad_engine_options_are_one_line_errors(run_cli, tmp_path, args, message):
+    code, out, err = run_cli("stats", _npz(tmp_path / "a.npz", 0), *args)
+    assert code == 2 and message in err and out == ""
+
+
+def test_build_dp_coverage_is_identical_for_1_and_2_workers(run_cli, tmp_path):
+    src = _npz(tmp_path / "a.npz", 2, nan=True)
+    outs = []
+    for w in (1, 2):
+        code, out, err = run_cli("build-dp", "-o", tmp_path / f"dp{w}", "--auto-B", "0.99", "--horizon", "500ms",
+                                 "--coverage", src, "--json", "--workers", w)
+        assert code == 0, err
+        res = json.loads(out)
+        for key in ("build_time_s", "output", "engine"):
+            res.pop(key, None)
+        outs.append(res)
+    assert outs[0]["coverage"]["n_chunks"] > 0 and outs[0]["coverage"]["nonfinite_chunks_dropped"] > 0
+    assert outs[0] == outs[1]
+
+
+def test_streamed_quantile_passes_mapped_over_worker_shards_are_exact(tmp_path):
+    from fasttok.normalize import compute_norm_stats
+    from fasttok.parallel import Engine, Runner
+    from fasttok.parallel.tasks import pass_runner, shard_refs
+    from fasttok.readers import ReadOptions, open_source
+
+    rng = np.random.default_rng(5)
+    eps = [rng.standard_normal((int(rng.integers(500, 1500)), 3)) for _ in range(12)]
+    eps[4][10, 1] = 1e9  # an outlier: refinement passes, not one gather
+    path = tmp_path / "q.npz"
+    np.savez(path, actions=np.concatenate(eps), episode_ends=np.cumsum([len(e) for e in eps]), fps=np.array(10.0))
+    source = open_source(path)
+    ref = compute_norm_stats(source, in_memory_limit=1000, gather_limit=2000)
+    engine = Engine("local", 2)
+    with Runner(engine) as runner:
+        run_pass = pass_runner(shard_refs(path, ReadOptions(), source.count(), engine), runner)
+        par = compute_norm_stats(source, in_memory_limit=1000, gather_limit=2000, run_pass=run_pass)
+    allv = np.concatenate(eps)
+    np.testing.assert_array_equal(par.q01, np.quantile(allv, 0.01, axis=0))
+    np.testing.assert_array_equal(par.q99, ref.q99)
+
+
+def test_train_evaluation_in_workers_gives_the_same_json(run_cli, tmp_path):
+    src = _npz(tmp_path / "a.npz", 3)
+    outs = []
+    for w in (1, 2):
+        code, out, err = run_cli("train", src, "--horizon", "500ms", "--vocab-size", "300", "-o", tmp_path / f"t{w}",
+                                 "--json", "--workers", w)
+        assert code == 0, err
+        res = json.loads(out)
+        res.pop("output")
+        res.pop("engine", None)
+        outs.append(res)
+    assert [r["split"] for r in outs[0]["results"]] == ["train", "held_out"]
+    assert outs[0] == outs[1]
+
+
+def test_an_error_in_a_worker_comes_back_as_the_same_one_line_error():
+    import pickle
+
+    from fasttok.errors import HorizonError, MissingExtraError
+    from fasttok.horizon import parse_horizon
+    from fasttok.parallel import Engine, run_tasks
+
+    err = pickle.loads(pickle.dumps(MissingExtraError("ray", "ray")))
+    assert type(err) is MissingExtraError and str(err) == str(MissingExtraError("ray", "ray"))
+    with pytest.raises(HorizonError) as got:
+        run_tasks([(parse_horizon, ("400ms",)), (parse_horizon, ("four",))], Engine("local", 2))
+    with pytest.raises(HorizonError) as direct:
+        parse_horizon("four")
+    assert str(got.value) == str(direct.value)
