@@ -48,7 +48,7 @@ except ImportError as exc:  # pragma: no cover - depends on the environment
     raise MissingExtraError("policy", "jax") from exc
 
 from fasttok.policy import constraints_jax as cj
-from fasttok.policy.model import decode_step, init_decode_cache, prefill
+from fasttok.policy.model import decode_step, init_decode_cache, output_head, prefill, unstack_layers
 
 
 @dataclass(frozen=True)
@@ -116,7 +116,9 @@ def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state,
     n_fast = support.shape[0]
     S = n_fast + 1
     terminators = terminators.astype(jnp.int32)
+    params = unstack_layers(params)  # per-layer weights sliced once per call, not on every step (no-op if done)
     last, prefix = prefill(params, cfg, tokens, ar_mask, valid, state)
+    head = output_head(params, cfg, jnp.concatenate([support, terminators]))  # only the ids a step can emit
     chunk = jnp.zeros((b, N), jnp.int32)
     sup0 = support_logits(jnp.broadcast_to(last[:, None, :], (b, N, last.shape[-1])), support, terminators[chunk])
     cache = init_decode_cache(cfg, batch=b, n=N, max_new=spec.max_new)
@@ -124,12 +126,13 @@ def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state,
     score = jnp.zeros((b, N), jnp.float32)
     if spec.beam:  # all beams start equal: only the first may expand at the first step
         score = jnp.where(jnp.arange(N)[None, :] == 0, 0.0, -jnp.inf) * jnp.ones((b, 1), jnp.float32)
+    uniforms = 1.0 - jax.random.uniform(key, (spec.max_new, b, N))  # (0, 1], drawn once for the whole loop
     k_grid = jnp.arange(K)[None, None, :]
     j_grid = jnp.arange(B)[None, None, None, :]
     carry = dict(
         t=jnp.int32(0), sup=sup0, cache=cache, dec=dec, chunk=chunk, done=jnp.zeros((b, N), bool),
         valid=jnp.zeros((b, N, K), bool), clen=jnp.zeros((b, N, K), jnp.int32),
-        fast=jnp.full((b, N, K, B), -1, jnp.int32), score=score, ntok=jnp.zeros((b, N), jnp.int32), key=key,
+        fast=jnp.full((b, N, K, B), -1, jnp.int32), score=score, ntok=jnp.zeros((b, N), jnp.int32),
     )
 
     def cond(c):
@@ -140,7 +143,6 @@ def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state,
         mask = support_mask(tables, dec, n_fast, B).reshape(b, N, S)
         masked = jnp.where(mask, c["sup"], -jnp.inf)
         logp = jax.nn.log_softmax(masked, axis=-1)
-        key = c["key"]
         if spec.beam:
             stay = jnp.where(jnp.arange(S) == n_fast, 0.0, -jnp.inf)
             cand = jnp.where(done[..., None], stay, logp)
@@ -156,9 +158,11 @@ def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state,
         else:
             if spec.temperature == 0.0:
                 choice = jnp.argmax(masked, axis=-1).astype(jnp.int32)
-            else:
-                key, sub = jax.random.split(key)
-                choice = jax.random.categorical(sub, masked / spec.temperature, axis=-1).astype(jnp.int32)
+            else:  # inverse-CDF sampling: one uniform per row (Gumbel-max would draw b·N·S numbers per step)
+                p = jax.nn.softmax(masked / spec.temperature, axis=-1)
+                cdf = jnp.cumsum(p, axis=-1)
+                u = uniforms[c["t"]] * cdf[..., -1]  # (b, N), in (0, total]: lands on an id with p > 0
+                choice = jnp.minimum(jnp.sum(cdf < u[..., None], axis=-1), S - 1).astype(jnp.int32)
             step_lp = jnp.take_along_axis(logp, choice[..., None], axis=-1)[..., 0]
             score = c["score"] + jnp.where(done, 0.0, step_lp)
             valid_k, clen, fast, ntok, cache = c["valid"], c["clen"], c["fast"], c["ntok"], c["cache"]
@@ -188,13 +192,14 @@ def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state,
 
         def run_step(args):
             cache_in, _ = args
-            lg, cache_out = decode_step(params, cfg, prefix, cache_in, tok, t)
-            return cache_out, support_logits(lg, support, terminators[chunk])
+            lg, cache_out = decode_step(params, cfg, prefix, cache_in, tok, t, head)  # (b, N, n_fast + K)
+            term = jnp.take_along_axis(lg[..., n_fast:], chunk[..., None], axis=-1)
+            return cache_out, jnp.concatenate([lg[..., :n_fast], term], axis=-1)
 
         skip = jnp.all(done) & (t + 1 >= min_steps)  # nothing left to feed (profiling may ask for more steps)
         cache, sup = jax.lax.cond(skip, lambda a: a, run_step, (cache, c["sup"]))
         return dict(t=t + 1, sup=sup, cache=cache, dec=dec, chunk=chunk, done=done, valid=valid_k, clen=clen,
-                    fast=fast, score=score, ntok=ntok, key=key)
+                    fast=fast, score=score, ntok=ntok)
 
     c = jax.lax.while_loop(cond, body, carry)
     all_valid = jnp.all(c["valid"], axis=-1)

@@ -5,6 +5,7 @@ hashable)::
 
     params = init_params(cfg, jax.random.key(0))
     logits = forward(params, cfg, tokens, ar_mask, valid, state)        # training, (B, T, V)
+    params = unstack_layers(params)                                      # for decoding (same values)
     last, prefix = prefill(params, cfg, tokens, ar_mask, valid, state)   # once per prompt
     cache = init_decode_cache(cfg, batch=B, n=N, max_new=B_tokens)
     logits, cache = decode_step(params, cfg, prefix, cache, tok, step)   # tok (B, N): one token per trajectory
@@ -114,7 +115,28 @@ def _rms(x, scale, eps: float = 1e-6):
 
 
 def _layer(params: Params, i: int, dt) -> dict[str, Any]:
-    return {k: params["layers"][k][i].astype(dt) for k in _LAYER_KEYS}
+    layers = params["layers"]
+    if isinstance(layers, (list, tuple)):  # unstacked (see unstack_layers)
+        return {k: layers[i][k].astype(dt) for k in _LAYER_KEYS}
+    return {k: layers[k][i].astype(dt) for k in _LAYER_KEYS}
+
+
+def unstack_layers(params: Params) -> Params:
+    """The same parameters with ``layers`` as a tuple of per-layer dicts instead of stacked (L, …) arrays.
+
+    Every function here accepts both. Training keeps the stacked form (one
+    array per weight, easy to shard and save); decoding should use this one:
+    inside a jitted decode loop XLA copies a slice of a stacked weight on
+    every step, which measured about 2x the cost of a ``small`` decode step
+    on a CPU.
+    """
+    layers = params["layers"]
+    if isinstance(layers, (list, tuple)):
+        return params
+    n = next(iter(layers.values())).shape[0]
+    out = dict(params)
+    out["layers"] = tuple({k: layers[k][i] for k in _LAYER_KEYS} for i in range(n))
+    return out
 
 
 def _qkv(lp, x, cfg: ModelConfig):
@@ -132,12 +154,24 @@ def _mlp_out(lp, x, attn):
     return x + jax.nn.gelu(h) @ lp["w2"] + lp["b2"]
 
 
-def _logits(params: Params, cfg: ModelConfig, x):
+def output_head(params: Params, cfg: ModelConfig, ids=None):
+    """(D, V') output projection for the model ids ``ids`` (V' = len(ids)), or for the whole vocabulary.
+
+    Decoders that only ever sample a few ids (the action block and the
+    terminators) gather these columns once per call and pass them to
+    :func:`decode_step` as ``head``, instead of computing every logit and
+    gathering on every step.
+    """
+    w = params["embed"].T if cfg.tie_embeddings else params["head"]
+    return w if ids is None else jnp.take(w, jnp.asarray(ids, jnp.int32), axis=1)
+
+
+def _logits(params: Params, cfg: ModelConfig, x, head=None):
     """Final norm and the output projection (tied to the embeddings unless configured otherwise) → float32."""
     dt = x.dtype
     h = _rms(x, params["ln_f"])
-    w = params["embed"].astype(dt).T if cfg.tie_embeddings else params["head"].astype(dt)
-    return (h @ w).astype(jnp.float32)
+    w = output_head(params, cfg) if head is None else head
+    return (h @ w.astype(dt)).astype(jnp.float32)
 
 
 def _embed(params: Params, cfg: ModelConfig, tokens, positions, state, dt, *, prompt: bool = True):
@@ -211,13 +245,14 @@ def init_decode_cache(cfg: ModelConfig, batch: int, n: int, max_new: int) -> Dec
     return DecodeCache(z, z)
 
 
-def decode_step(params: Params, cfg: ModelConfig, prefix: PrefixCache, cache: DecodeCache, tokens, step):
+def decode_step(params: Params, cfg: ModelConfig, prefix: PrefixCache, cache: DecodeCache, tokens, step, head=None):
     """Feed one token per trajectory: tokens int32 (B, N) at decode index ``step`` (int32 scalar, 0-based).
 
     The token's position is ``prefix.length + step``; it attends to every
     valid prompt token (broadcast over N, never copied) and to the decoded
     tokens 0…step of its own trajectory. Returns (logits float32 (B, N, V),
-    the cache with index ``step`` written).
+    the cache with index ``step`` written); with ``head`` (D, V') from
+    :func:`output_head`, the logits of those V' ids only.
     """
     dt = _compute_dtype(cfg)
     tokens = tokens.astype(jnp.int32)
@@ -243,5 +278,5 @@ def decode_step(params: Params, cfg: ModelConfig, prefix: PrefixCache, cache: De
         P = kp.shape[1]
         attn = jnp.einsum("bnhp,bphd->bnhd", w[..., :P], vp) + jnp.einsum("bnhj,bnjhd->bnhd", w[..., P:], cv[i])
         x = _mlp_out(lp, x, attn)
-    return _logits(params, cfg, x), DecodeCache(ck, cv)
+    return _logits(params, cfg, x, head), DecodeCache(ck, cv)
 

@@ -39,6 +39,7 @@ except ImportError as exc:  # pragma: no cover - depends on the environment
 
 from fasttok.policy.decode import DecodeSpec, decode
 from fasttok.policy.masks import check_mode, device_tables, support_ids
+from fasttok.policy.model import unstack_layers
 from fasttok.policy.prompt import deployment_prefix
 
 
@@ -76,7 +77,7 @@ class Policy:
         self.tables = bundle.tables if tables is None else tables
         self.cfg = bundle.model_config
         self.vocab, self.spec, self.tokenizer = bundle.vocab, bundle.spec, bundle.tokenizer
-        self.params = jax.device_put(bundle.params)
+        self.params = jax.device_put(unstack_layers(bundle.params))  # per-layer arrays: no slice copies per step
         self.id_map = self.vocab.id_map
         self._support = jnp.asarray(support_ids(self.id_map, self.tables.vocab_size))
         self._devs = {self.constraint_mode: device_tables(self.tables, self.constraint_mode)}  # device tables per mode
