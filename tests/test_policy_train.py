@@ -36,7 +36,7 @@ def write_demo_npz(path: Path, n_episodes: int = 3, T: int = 20, tasks=("push th
 
 def tiny(data: Path, out: Path, **kw):
     base = dict(data=str(data), out=str(out), horizon="4steps", steps=30, batch_size=8, checkpoint_every=10,
-                noise_mode="none")
+                noise_mode="none", length_buckets=1)  # one compiled shape keeps the tests fast
     base.update(kw)
     return train_config("tiny", **base)
 
@@ -190,7 +190,7 @@ import jax
 from fasttok.policy.config import train_config
 from fasttok.policy.train import prepare, make_train_step, data_mesh, shard_batch, batch_arrays, init_state
 from fasttok.policy.optimizer import make_optimizer
-cfg = train_config("tiny", data=sys.argv[1], out="unused", horizon="4steps", batch_size=8, steps=4)
+cfg = train_config("tiny", data=sys.argv[1], out="unused", horizon="4steps", batch_size=8, steps=4, length_buckets=1)
 prep = prepare(cfg)
 mesh = data_mesh()
 opt = make_optimizer(cfg.learning_rate, 4)
@@ -218,3 +218,21 @@ def test_two_device_mesh_gives_the_loss_of_one(demo):
     assert one["devices"] == 1 and two["devices"] == 2
     # same global batch, same updates: equal up to float32 summation order
     np.testing.assert_allclose(two["losses"], one["losses"], rtol=1e-5)
+
+
+def test_sampling_is_deterministic_and_buckets_cover_every_window(fast_plus):
+    from fasttok.policy.data import build_training_data
+    from conftest import LEROBOT_V3
+    from fasttok.readers import open_source
+
+    data = build_training_data(open_source(LEROBOT_V3), fast_plus, "realfast", 8)
+    groups = data.buckets()
+    lengths = data.seq_lengths()
+    assert len(groups) >= 2 and groups[-1][0] == data.spec.max_len(data.vocab)
+    assert sorted(np.concatenate([m for _, m in groups]).tolist()) == list(range(data.n_windows))
+    for L, members in groups:
+        assert lengths[members].max() <= L
+    a, b = data.sample(7, 32, seed=3), data.sample(7, 32, seed=3)
+    assert np.array_equal(a.seqs.tokens, b.seqs.tokens) and np.array_equal(a.seqs.loss_mask, b.seqs.loss_mask)
+    assert a.seqs.tokens.shape[1] in {L for L, _ in groups}
+    assert not np.array_equal(a.seqs.tokens, data.sample(8, 32, seed=3).seqs.tokens)

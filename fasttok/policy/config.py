@@ -155,7 +155,8 @@ class TrainConfig:
     Run: ``out`` (RUN dir), ``init`` (a RUN to fine-tune from), ``resume``,
     ``tables`` (build-dp tables to copy; None: built at the end covering
     ``coverage`` of the training chunks), ``log_every``/``checkpoint_every``
-    (steps), ``seed``, ``name`` (the preset).
+    (steps), ``length_buckets`` (sequence-length groups, each one compiled shape; 1: pad all to the longest),
+    ``seed``, ``name`` (the preset).
     """
 
     data: str = ""
@@ -191,6 +192,7 @@ class TrainConfig:
     resume: bool = False
     tables: str | None = None
     coverage: float = 0.99
+    length_buckets: int = 3
     log_every: int = 5
     checkpoint_every: int = 200
     seed: int = 0

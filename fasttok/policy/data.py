@@ -95,6 +95,9 @@ class TrainingData:
     n_episodes: int = 0
     action_norm_source: str = "tokenizer"
     report: dict = field(default_factory=dict)
+    length_buckets: int = 3
+    _lengths: np.ndarray | None = field(default=None, init=False, repr=False)
+    _buckets: list | None = field(default=None, init=False, repr=False)
 
     @property
     def n_windows(self) -> int:
@@ -112,17 +115,53 @@ class TrainingData:
         """(N · n_chunks,) token count of every clean chunk."""
         return np.array([len(c) for ids in self.chunk_ids for c in ids], dtype=np.int64)
 
+    def seq_lengths(self) -> np.ndarray:
+        """(N,) tokens of each window's clean training sequence (cached)."""
+        if self._lengths is None:
+            from fasttok.policy.prompt import training_sequence
+
+            out = np.empty(self.n_windows, dtype=np.int64)
+            for i in range(self.n_windows):
+                t = self.task_texts[self.window_task[i]]
+                out[i] = len(training_sequence(self.vocab, self.spec, t, None if self.states is None else self.states[i],
+                                               self.chunk_ids[i])[0])
+            self._lengths = out
+        return self._lengths
+
+    def buckets(self) -> list[tuple[int, np.ndarray]]:
+        """[(padded length, window indices)]: windows grouped by sequence length (cuts at the 50th and 90th
+        percentile, lengths rounded up to a multiple of 8, the last = the spec's max_len), empty groups dropped."""
+        if self._buckets is None:
+            lengths = self.seq_lengths()
+            full = self.spec.max_len(self.vocab)
+            if self.length_buckets <= 1:
+                cuts = [full]
+            else:
+                qs = np.linspace(0.5, 0.9, self.length_buckets - 1)
+                cuts = sorted({min(full, int(-(-np.quantile(lengths, q) // 8) * 8)) for q in qs} | {full})
+            out, lo = [], 0
+            for c in cuts:
+                members = np.flatnonzero((lengths > lo) & (lengths <= c))
+                if len(members):
+                    out.append((int(c), members))
+                lo = c
+            self._buckets = out
+        return self._buckets
+
     def batch(self, indices: Sequence[int], rng: np.random.Generator | None = None, length: int | None = None) -> Batch:
-        """The prompts of windows ``indices``; ``rng`` draws the prefix perturbation (None: clean)."""
+        """The prompts of windows ``indices`` padded to ``length`` (default: the spec's max_len); ``rng`` draws the
+        prefix perturbation (None: clean). A perturbed prefix that would not fit (B or ``length``) stays clean."""
         idx = np.asarray(indices, dtype=np.int64)
         chunks = [list(self.chunk_ids[i]) for i in idx]
         perturbed = np.zeros(len(idx), dtype=bool)
+        limit = length or self.spec.max_len(self.vocab)
         if rng is not None and self.noise.active and self.spec.template == "realfast":
             perturbed = rng.random(len(idx)) < self.noise.prob
             if perturbed.any():
                 noisy = self._noisy_prefix_ids(idx[perturbed], rng)
+                lengths = self.seq_lengths()
                 for j, ids in zip(np.flatnonzero(perturbed), noisy):
-                    if ids is None:  # longer than B: keep the clean prefix
+                    if ids is None or lengths[idx[j]] - len(chunks[j][0]) + len(ids) > limit:
                         perturbed[j] = False
                     else:
                         chunks[j][0] = ids
@@ -135,9 +174,19 @@ class TrainingData:
         return Batch(seqs, states, int(perturbed.sum()))
 
     def sample(self, step: int, batch_size: int, seed: int = 0) -> Batch:
-        """The batch of training step ``step``: windows drawn with replacement from ``(seed, step)`` (deterministic)."""
+        """The batch of training step ``step``, deterministic in ``(seed, step)``.
+
+        Length bucketing: a step draws one bucket of :meth:`buckets` (with probability ∝ its size), then its
+        windows with replacement from that bucket, padded to the bucket's length; every window is drawn with the
+        same probability overall, and padding shrinks from the longest sequence to the bucket's (a few compiled
+        shapes instead of one).
+        """
         rng = np.random.default_rng([int(seed), int(step)])
-        return self.batch(rng.integers(0, self.n_windows, size=batch_size), rng)
+        groups = self.buckets()
+        sizes = np.array([len(m) for _, m in groups], dtype=np.float64)
+        b = int(rng.choice(len(groups), p=sizes / sizes.sum())) if len(groups) > 1 else 0
+        length, members = groups[b]
+        return self.batch(members[rng.integers(0, len(members), size=batch_size)], rng, length=length)
 
     def _noisy_prefix_ids(self, idx: np.ndarray, rng: np.random.Generator) -> list[list[int] | None]:
         import scipy.fft

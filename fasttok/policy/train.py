@@ -206,6 +206,7 @@ def prepare(config: TrainConfig) -> Prepared:
         state_stats=None if bundle is None else bundle.state_stats, noise=noise,
         max_task_tokens=None if bundle is None else bundle.spec.max_task_tokens,
     )
+    data.length_buckets = config.length_buckets
     vocab, spec = data.vocab, data.spec
     need = spec.max_len(vocab)
     dtype = "bfloat16" if config.bf16 else "float32"

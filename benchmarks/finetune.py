@@ -1,0 +1,141 @@
+"""Benchmark ``fasttok finetune``: wall time of a ``small`` run on ~150 Meta-World-like episodes, and prefix noise.
+
+Run: ``.venv/bin/python benchmarks/finetune.py [--episodes 150] [--steps N] [--config small]``
+
+1. Builds a demonstration set of ``--episodes`` episodes from the committed
+   Meta-World LeRobot fixture (30 expert episodes, 3 tasks, 39-D state, 4-D
+   action at 80 Hz): each copy adds small noise to actions and states, so the
+   set has the fixture's lengths and statistics.
+2. Runs the training ``main`` (realfast, m = 8, table build included) for the
+   preset's default steps (or ``--steps``) and prints wall time, the CPU time
+   of this process, the phases (setup, first step = compilation, steady
+   steps, tables + bundle) and the projected wall time of the default steps,
+   which must stay under 600 s on the 2-core CPU.
+3. With ``--noise-ab``: the prefix-robustness check without a simulator: the
+   same model trained with and without prefix perturbation, then the
+   teacher-forced loss on the ``Next Action:`` chunk given a clean prefix and
+   given a perturbed one (ratio perturbed/clean: lower is more robust).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from fasttok.readers import open_source  # noqa: E402
+
+FIXTURE = ROOT / "tests" / "fixtures" / "metaworld-lerobot-v3"
+
+
+def demo_set(n_episodes: int, path: Path, seed: int = 0) -> Path:
+    """An npz of ``n_episodes`` noisy copies of the fixture's episodes (actions, states, tasks, fps)."""
+    rng = np.random.default_rng(seed)
+    recs = list(open_source(FIXTURE).iter_records())
+    acts, states, tasks, ends, total = [], [], [], [], 0
+    for i in range(n_episodes):
+        r = recs[i % len(recs)]
+        acts.append(r.actions + rng.normal(0, 0.02, r.actions.shape))
+        states.append(r.states + rng.normal(0, 0.002, r.states.shape))
+        tasks.append(r.task)
+        total += len(r.actions)
+        ends.append(total)
+    np.savez(path, actions=np.concatenate(acts), states=np.concatenate(states), episode_ends=np.array(ends),
+             tasks=np.array(tasks), fps=np.float64(80.0))
+    return path
+
+
+def cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def time_run(args) -> None:
+    from fasttok.policy.config import train_config
+    from fasttok.policy.train import main
+
+    tmp = Path(tempfile.mkdtemp(prefix="fasttok-bench-"))
+    data = demo_set(args.episodes, tmp / "demo.npz")
+    cfg = train_config(args.config, data=str(data), out=str(tmp / "run"), horizon="8steps", steps=args.steps)
+    marks: dict[str, float] = {}
+    t0, c0 = time.perf_counter(), cpu_s()
+
+    def on_progress(p):
+        now = time.perf_counter()
+        marks.setdefault("first_log", now)
+        if p.stage == "tables":
+            marks["train_end"] = now
+
+    res = main(cfg, on_progress=on_progress)
+    wall, cpu = time.perf_counter() - t0, cpu_s() - c0
+    steps = res.steps
+    setup_and_compile = res.metrics[0]["elapsed_s"] if res.metrics else float("nan")
+    steady = (marks["train_end"] - marks["first_log"]) / max(steps - res.metrics[0]["step"], 1)
+    tail = wall - (marks["train_end"] - t0)
+    default = cfg.default_steps
+    projected = setup_and_compile + steady * (default - res.metrics[0]["step"]) + tail
+    print(f"config {cfg.name}: {res.n_params:,} parameters, {res.n_windows} windows from {args.episodes} episodes, "
+          f"batch {cfg.batch_size}, B = {res.B}")
+    print(f"{steps} steps: wall {wall:.1f} s (process CPU {cpu:.1f} s on {os.cpu_count()} cores), "
+          f"final loss {res.final_loss:.4f}, {res.tokens_per_s:,.0f} tokens/s")
+    print(f"phases: setup + compile + first {res.metrics[0]['step']} steps {setup_and_compile:.1f} s, "
+          f"{steady * 1e3:.1f} ms/step after, tables + bundle {tail:.1f} s")
+    print(f"projected wall time of the default {default} steps: {projected:.0f} s "
+          f"(ratio to the 600 s budget: {projected / 600:.2f})")
+
+
+def noise_ab(args) -> None:
+    import jax
+    import jax.numpy as jnp
+
+    from fasttok.policy.config import train_config
+    from fasttok.policy.data import PrefixNoise
+    from fasttok.policy.train import loss_fn, main, prepare
+    from fasttok.policy.checkpoints import load_bundle
+
+    tmp = Path(tempfile.mkdtemp(prefix="fasttok-bench-"))
+    data = demo_set(args.episodes, tmp / "demo.npz")
+    results = {}
+    for mode in ("none", "dct"):
+        cfg = train_config(args.config, data=str(data), out=str(tmp / mode), horizon="8steps", steps=args.steps,
+                           noise_mode=mode)
+        main(cfg)
+        b = load_bundle(tmp / mode)
+        prep = prepare(cfg)
+        td = prep.data
+        idx = np.random.default_rng(1).integers(0, td.n_windows, 256)
+        clean = td.batch(idx)
+        td.noise = PrefixNoise(prob=1.0, std=args.eval_std)
+        noisy = td.batch(idx, np.random.default_rng(2))
+        params = jax.tree_util.tree_map(jnp.asarray, b.params)
+        out = []
+        for batch in (clean, noisy):
+            seqs = batch.seqs
+            mask = seqs.loss_mask & (np.cumsum(seqs.tokens == td.vocab.next_action_id, axis=1) > 0)
+            arrays = {"tokens": seqs.tokens, "ar_mask": seqs.ar_mask, "valid": seqs.valid, "loss_mask": mask,
+                      "state": batch.states}
+            loss, _ = loss_fn(params, b.model_config, {k: jnp.asarray(v) for k, v in arrays.items()})
+            out.append(float(loss))
+        results[mode] = out
+        print(f"prefix noise {mode:>4}: next-chunk loss with a clean prefix {out[0]:.4f}, "
+              f"with a perturbed prefix (std {args.eval_std}) {out[1]:.4f}, ratio {out[1] / out[0]:.2f}")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--episodes", type=int, default=150)
+    ap.add_argument("--steps", type=int, default=None)
+    ap.add_argument("--config", default="small")
+    ap.add_argument("--noise-ab", action="store_true")
+    ap.add_argument("--eval-std", type=float, default=0.1)
+    a = ap.parse_args()
+    noise_ab(a) if a.noise_ab else time_run(a)

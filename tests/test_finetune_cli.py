@@ -1,0 +1,126 @@
+"""``fasttok finetune``: a tiny run end to end, and bad inputs that exit 2 with one line."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("jax")
+
+from conftest import LEROBOT_V3  # noqa: E402
+from fasttok_cli.app import main  # noqa: E402
+from test_policy_train import write_demo_npz  # noqa: E402
+
+TINY = ["--config", "tiny", "--horizon", "4steps", "--batch-size", "8"]
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory) -> Path:
+    return write_demo_npz(tmp_path_factory.mktemp("cli") / "demo.npz")
+
+
+@pytest.fixture(scope="module")
+def cli_run(demo, tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli_runs") / "run"
+    rc = main(["finetune", str(demo), "-o", str(out), *TINY, "--steps", "12", "--json"])
+    assert rc == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def other_tokenizer(tmp_path_factory) -> Path:
+    """FAST+ with a reformatted tokenizer.json: the same BPE, another sha256."""
+    from fasttok.tokenizer import bundled_path
+
+    d = tmp_path_factory.mktemp("tok") / "other"
+    shutil.copytree(bundled_path(), d)
+    tj = d / "tokenizer.json"
+    tj.write_text(json.dumps(json.loads(tj.read_text()), indent=1))
+    return d
+
+
+def _one_line_error(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    lines = [line for line in err if line.startswith("fasttok: error:")]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+def test_finetune_writes_a_complete_bundle(cli_run, capsys):
+    names = {p.name for p in cli_run.iterdir()}
+    assert {"policy.json", "vocab.json", "tokenizer", "norm_stats.json", "params", "constraints", "metrics.jsonl",
+            "loss.png", "checkpoints"} <= names
+    policy = json.loads((cli_run / "policy.json").read_text())
+    assert policy["template"] == "realfast" and policy["horizon_steps"] == 4 and policy["window_steps"] == 8
+    assert policy["action_dim"] == 2 and policy["state_dim"] == 3 and policy["fps"] == 20.0
+    assert policy["tables"]["B"] >= 1 and "99%" in policy["tables"]["source"]
+    metrics = [json.loads(s) for s in (cli_run / "metrics.jsonl").read_text().splitlines()]
+    assert [m["step"] for m in metrics] == [5, 10, 12]
+    norm = json.loads((cli_run / "norm_stats.json").read_text())
+    assert len(norm["actions"]["q01"]) == 2 and len(norm["states"]["q99"]) == 3
+
+
+def test_source_without_states_or_tasks_is_refused(tmp_path, capsys):
+    p = tmp_path / "bare.npz"
+    np.savez(p, actions=np.random.rand(40, 2), episode_ends=np.array([20, 40]), tasks=np.array(["a", "b"]))
+    assert main(["finetune", str(p), "-o", str(tmp_path / "r"), *TINY]) == 2
+    line = _one_line_error(capsys)
+    assert "no per-step states" in line and "--no-state" in line
+    np.savez(p, actions=np.random.rand(40, 2), states=np.random.rand(40, 3), episode_ends=np.array([20, 40]))
+    assert main(["finetune", str(p), "-o", str(tmp_path / "r"), *TINY]) == 2
+    line = _one_line_error(capsys)
+    assert "no task instructions" in line and "--no-task" in line
+    assert not (tmp_path / "r").exists()
+
+
+def test_tables_for_another_m_or_d_are_refused(demo, tmp_path, capsys, fast_plus):
+    from fasttok.constraints import build_tables
+
+    for m, d in ((5, 2), (4, 3)):
+        tdir = tmp_path / f"t{m}{d}"
+        build_tables(fast_plus, B=40, horizon_steps=m, action_dim=d).save(tdir)
+        assert main(["finetune", str(demo), "-o", str(tmp_path / "r"), *TINY, "--tables", str(tdir)]) == 2
+        line = _one_line_error(capsys)
+        assert f"m = {m} steps and d = {d}" in line and "m = 4 and d = 2" in line
+
+
+def test_another_tokenizer_is_refused_by_resume_and_init(cli_run, demo, other_tokenizer, tmp_path, capsys):
+    assert main(["finetune", str(demo), "-o", str(cli_run), *TINY, "--steps", "12", "--resume",
+                 "--tokenizer", str(other_tokenizer)]) == 2
+    assert "tokenizer" in _one_line_error(capsys)
+    assert main(["finetune", str(demo), "-o", str(tmp_path / "ft"), *TINY, "--init", str(cli_run),
+                 "--tokenizer", str(other_tokenizer)]) == 2
+    assert "tokenizer sha256" in _one_line_error(capsys)
+    assert (cli_run / "policy.json").is_file()  # a refused resume leaves the run as it was
+
+
+def test_bad_options_exit_2(demo, tmp_path, capsys):
+    assert main(["finetune", str(demo), "-o", str(tmp_path / "r"), *TINY, "--template", "slow"]) == 2
+    assert "template" in _one_line_error(capsys)
+    assert main(["finetune", str(demo), "-o", str(tmp_path / "r"), *TINY, "--prefix-noise", "loud"]) == 2
+    assert "prefix noise" in _one_line_error(capsys)
+    assert main(["finetune", str(demo), "-o", str(tmp_path / "r"), *TINY, "--resume"]) == 2
+    assert "holds no checkpoints" in _one_line_error(capsys)
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    assert main(["finetune", str(demo), "-o", str(foreign), *TINY]) == 2
+    assert "refusing to replace" in _one_line_error(capsys)
+
+
+def test_lerobot_fixture_prepares_states_tasks_and_the_model():
+    from fasttok.policy.config import train_config
+    from fasttok.policy.train import prepare
+
+    prep = prepare(train_config("tiny", data=str(LEROBOT_V3), out="unused"))
+    d = prep.data
+    assert d.action_dim == 4 and d.state_dim == 39 and prep.horizon_steps == 8 and d.fps == 80.0
+    assert {"pick", "place", "push", "reach"} <= set(d.vocab.words)
+    assert d.windows.shape[1] == 16 and d.states.shape == (d.n_windows, 39)
+    assert prep.model_config.vocab_size == d.vocab.size and prep.model_config.state_dim == 39
+    assert prep.model_config.max_len >= d.spec.max_len(d.vocab)
+    assert sum(len(m) for _, m in d.buckets()) == d.n_windows
