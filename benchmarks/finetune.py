@@ -10,7 +10,9 @@ Run: ``.venv/bin/python benchmarks/finetune.py [--episodes 150] [--steps N] [--c
    preset's default steps (or ``--steps``) and prints wall time, the CPU time
    of this process, the phases (setup, first step = compilation, steady
    steps, tables + bundle) and the projected wall time of the default steps,
-   which must stay under 600 s on the 2-core CPU.
+   which must stay under 600 s on the 2-core CPU, and the process CPU time
+   projected the same way (wall time on an idle machine is at most that: XLA
+   spreads a step over both cores; under load the wall time is inflated).
 3. With ``--noise-ab``: the prefix-robustness check without a simulator: the
    same model trained with and without prefix perturbation, then the
    teacher-forced loss on the ``Next Action:`` chunk given a clean prefix and
@@ -72,8 +74,10 @@ def time_run(args) -> None:
     def on_progress(p):
         now = time.perf_counter()
         marks.setdefault("first_log", now)
+        marks.setdefault("first_log_cpu", cpu_s())
         if p.stage == "tables":
             marks["train_end"] = now
+            marks["train_end_cpu"] = cpu_s()
 
     res = main(cfg, on_progress=on_progress)
     wall, cpu = time.perf_counter() - t0, cpu_s() - c0
@@ -83,6 +87,9 @@ def time_run(args) -> None:
     tail = wall - (marks["train_end"] - t0)
     default = cfg.default_steps
     projected = setup_and_compile + steady * (default - res.metrics[0]["step"]) + tail
+    steady_cpu = (marks["train_end_cpu"] - marks["first_log_cpu"]) / max(steps - res.metrics[0]["step"], 1)
+    other_cpu = cpu - steady_cpu * (steps - res.metrics[0]["step"])
+    projected_cpu = other_cpu + steady_cpu * (default - res.metrics[0]["step"])
     print(f"config {cfg.name}: {res.n_params:,} parameters, {res.n_windows} windows from {args.episodes} episodes, "
           f"batch {cfg.batch_size}, B = {res.B}")
     print(f"{steps} steps: wall {wall:.1f} s (process CPU {cpu:.1f} s on {os.cpu_count()} cores), "
@@ -90,7 +97,9 @@ def time_run(args) -> None:
     print(f"phases: setup + compile + first {res.metrics[0]['step']} steps {setup_and_compile:.1f} s, "
           f"{steady * 1e3:.1f} ms/step after, tables + bundle {tail:.1f} s")
     print(f"projected wall time of the default {default} steps: {projected:.0f} s "
-          f"(ratio to the 600 s budget: {projected / 600:.2f})")
+          f"(ratio to the 600 s budget: {projected / 600:.2f}; inflated when other processes share the CPU)")
+    print(f"steady {steady_cpu:.3f} CPU-s/step; the default {default} steps take {projected_cpu:.0f} CPU-s "
+          f"in all (an upper bound of the wall time on an idle machine; ratio to 600 s: {projected_cpu / 600:.2f})")
 
 
 def noise_ab(args) -> None:
