@@ -236,3 +236,20 @@ def test_sampling_is_deterministic_and_buckets_cover_every_window(fast_plus):
     assert np.array_equal(a.seqs.tokens, b.seqs.tokens) and np.array_equal(a.seqs.loss_mask, b.seqs.loss_mask)
     assert a.seqs.tokens.shape[1] in {L for L, _ in groups}
     assert not np.array_equal(a.seqs.tokens, data.sample(8, 32, seed=3).seqs.tokens)
+
+
+def test_state_formats_and_state_free_policies_prepare(demo, tmp_path):
+    from fasttok.policy.train import prepare
+
+    bins = prepare(tiny(demo, tmp_path / "x", state_format="bins"))
+    v = bins.data.vocab
+    assert v.n_state_slots == 0 and bins.model_config.state_dim == 0 and not bins.model_config.uses_state_projection
+    row = bins.data.batch([0]).seqs.tokens[0]
+    assert ((row >= v.state_bin_base) & (row < v.state_slot_base)).sum() == 3  # one bin token per state dim
+    slots = prepare(tiny(demo, tmp_path / "x", bf16=True))
+    assert slots.model_config.uses_state_projection and slots.model_config.dtype == "bfloat16"
+    bare = tmp_path / "bare.npz"
+    np.savez(bare, actions=np.random.rand(40, 2), episode_ends=np.array([20, 40]))
+    free = prepare(tiny(bare, tmp_path / "y", allow_no_state=True, allow_no_task=True))
+    assert free.data.states is None and free.model_config.state_dim == 0 and free.data.vocab.words == ()
+    assert free.data.sample(0, 4).states is None
