@@ -155,7 +155,8 @@ class TrainConfig:
     Run: ``out`` (RUN dir), ``init`` (a RUN to fine-tune from), ``resume``,
     ``tables`` (build-dp tables to copy; None: built at the end covering
     ``coverage`` of the training chunks), ``log_every``/``checkpoint_every``
-    (steps), ``seed``, ``name`` (the preset).
+    (steps), ``length_buckets`` (sequence-length groups, each one compiled shape; 1: pad all to the longest),
+    ``seed``, ``name`` (the preset).
     """
 
     data: str = ""
@@ -191,6 +192,7 @@ class TrainConfig:
     resume: bool = False
     tables: str | None = None
     coverage: float = 0.99
+    length_buckets: int = 3
     log_every: int = 5
     checkpoint_every: int = 200
     seed: int = 0
@@ -248,7 +250,7 @@ class TrainConfig:
 TRAIN_CONFIGS: dict[str, TrainConfig] = {
     "tiny": TrainConfig(model="tiny", default_steps=60, batch_size=16, base_lr=1e-2, finetune_lr=3e-3,
                         checkpoint_every=20, name="tiny"),
-    "small": TrainConfig(model="small", default_steps=2000, batch_size=64, base_lr=1e-3, finetune_lr=3e-4, name="small"),
+    "small": TrainConfig(model="small", default_steps=900, batch_size=64, base_lr=3e-3, finetune_lr=1e-3, name="small"),
     "base": TrainConfig(model="base", default_steps=20000, batch_size=256, base_lr=5e-4, finetune_lr=1e-4,
                         checkpoint_every=1000, name="base"),
     "large": TrainConfig(model="large", default_steps=50000, batch_size=512, base_lr=3e-4, finetune_lr=5e-5,
