@@ -14,13 +14,15 @@ from fasttok.policy import constraints_jax as cj  # noqa: E402
 from fasttok.tokenizer import FastTokenizer  # noqa: E402
 
 
+@pytest.mark.parametrize("row_masks", [True, False])
 @pytest.mark.parametrize("mode", ["exact", "capacity"])
 @pytest.mark.parametrize("which", ["fast-plus", "scale100"])
-def test_jax_matches_numpy_on_random_walks(mode, which):
+def test_jax_matches_numpy_on_random_walks(mode, which, row_masks):
     tok = FastTokenizer.load("fast-plus") if which == "fast-plus" else trained_tokenizer(100, 1)
     m, d, B = (6, 4, 16) if which == "fast-plus" else (4, 3, 12)
     tables = build_tables(tok, B=B, horizon_steps=m, action_dim=d, mode=mode)
-    dev = cj.DeviceTables.from_tables(tables)
+    dev = cj.DeviceTables.from_tables(tables, row_masks=row_masks)  # the row lookup and the per-token gather agree
+    assert (dev.need is not None) == row_masks
     allowed = jax.jit(cj.allowed_mask)
     advance = jax.jit(cj.advance)
     complete = jax.jit(cj.is_complete)

@@ -42,22 +42,35 @@ class DeviceTables:
 
     Arrays: ``C_v`` (V,) int32, ``T_DP`` (B+1, C+1) bool, ``next_t`` (S, V)
     int32 (automaton state after token v from state s), ``finish`` (B+1, S,
-    C+1) bool. State 0 is idle.
+    C+1) bool. State 0 is idle. ``need`` (optional): the fewest tokens still
+    needed after each token, (S, C+2, V) int16 in exact mode (indexed by
+    automaton state and capacity used) or (C+2, V) in capacity mode, B+1 for
+    "impossible" (``ConstraintTables._need_exact``/``_need_capacity``); with
+    it the mask is one row gather and a compare per trajectory instead of a
+    gather per (trajectory, token) — the same answer.
     """
 
-    def __init__(self, C_v, T_DP, next_t, finish, *, exact: bool, B: int, C: int) -> None:
-        self.C_v, self.T_DP, self.next_t, self.finish = C_v, T_DP, next_t, finish
+    def __init__(self, C_v, T_DP, next_t, finish, need=None, *, exact: bool, B: int, C: int) -> None:
+        self.C_v, self.T_DP, self.next_t, self.finish, self.need = C_v, T_DP, next_t, finish, need
         self.exact, self.B, self.C = bool(exact), int(B), int(C)
 
     @classmethod
-    def from_tables(cls, tables, mode: str | None = None) -> "DeviceTables":
-        """Copy a :class:`fasttok.constraints.ConstraintTables` to the default device."""
+    def from_tables(cls, tables, mode: str | None = None, *, row_masks: bool = True) -> "DeviceTables":
+        """Copy a :class:`fasttok.constraints.ConstraintTables` to the default device.
+
+        ``row_masks`` (default) also copies the ``need`` table, which makes
+        :func:`allowed_mask` a row lookup (S·(C+2)·V int16 on the device).
+        """
         mode = mode or tables.mode
+        need = None
+        if row_masks:
+            need = jnp.asarray(tables._need_exact() if mode == "exact" else tables._need_capacity(), dtype=jnp.int16)
         return cls(
             jnp.asarray(tables.C_v, dtype=jnp.int32),
             jnp.asarray(tables.T_DP, dtype=jnp.bool_),
             jnp.asarray(tables.next_state.T, dtype=jnp.int32),
             jnp.asarray(tables.finish, dtype=jnp.bool_),
+            need,
             exact=(mode == "exact"),
             B=tables.B,
             C=tables.C,
@@ -68,7 +81,7 @@ class DeviceTables:
         return int(self.C_v.shape[0])
 
     def tree_flatten(self):
-        return (self.C_v, self.T_DP, self.next_t, self.finish), (self.exact, self.B, self.C)
+        return (self.C_v, self.T_DP, self.next_t, self.finish, self.need), (self.exact, self.B, self.C)
 
     @classmethod
     def tree_unflatten(cls, aux, children):
@@ -92,6 +105,13 @@ def is_complete(tables: DeviceTables, state: DecodeState):
 
 def allowed_mask(tables: DeviceTables, state: DecodeState):
     """(n, V) bool: ids each row may emit next (EOS excluded); see ``ConstraintTables.allowed``."""
+    if tables.need is not None:
+        used = jnp.clip(state.used, 0, tables.C + 1)
+        need = tables.need[state.auto, used] if tables.exact else tables.need[used]  # (n, V): one row per trajectory
+        ok = need.astype(jnp.int32) <= (tables.B - 1 - state.step)[:, None]
+        if tables.exact:
+            ok = ok & ~is_complete(tables, state)[:, None]
+        return ok
     rem_after = (tables.C - state.used)[:, None] - tables.C_v[None, :]
     r = jnp.clip(rem_after, 0, tables.C)
     left = jnp.clip(tables.B - state.step - 1, 0, tables.B)[:, None]
