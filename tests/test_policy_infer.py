@@ -125,3 +125,25 @@ def test_policy_bench_bad_inputs_exit_2(run, run_cli, tmp_path):
     assert code == 2 and "not a policy run" in err
     code, _, err = run_cli("policy-bench", path, "--n", "0,4")
     assert code == 2 and "--n" in err
+
+
+def test_fast_template_bins_state_and_state_free_runs_decode_valid_chunks(tmp_path):
+    """Barely trained runs of the other prompt variants: exact constraints still give valid chunks."""
+    from fasttok.policy.train import main
+
+    data = write_demo_npz(tmp_path / "d.npz", n_episodes=2, T=12)
+    main(tiny(data, tmp_path / "fast", template="fast", state_format="bins", steps=3, checkpoint_every=3))
+    fast = Policy.load(tmp_path / "fast", n_samples=2, temperature=1.0)
+    assert (fast.template, fast.horizon_steps, fast.state_dim) == ("fast", 4, 3)
+    out = fast.infer(np.zeros(3), "reach")
+    assert out.valid and out.actions.shape == (4, 2) and out.next_actions is None
+    with pytest.raises(InputError, match="prefix"):
+        fast.infer(np.zeros(3), "reach", prefix=out.actions)
+    bare = tmp_path / "bare.npz"
+    np.savez(bare, actions=np.random.default_rng(0).uniform(-1, 1, (40, 2)), episode_ends=np.array([20, 40]))
+    main(tiny(bare, tmp_path / "free", steps=3, checkpoint_every=3, allow_no_state=True, allow_no_task=True))
+    free = Policy.load(tmp_path / "free")
+    assert free.state_dim == 0
+    start = free.infer(None, None)
+    out = free.infer(None, "an instruction never seen", prefix=start.next_actions)  # unseen words → UNK
+    assert start.valid and out.valid and out.actions.shape == (4, 2)
