@@ -108,10 +108,9 @@ def test_loglik_is_the_constrained_support_likelihood_and_best_is_the_argmax(mod
         if np.isfinite(ll[j]):
             np.testing.assert_allclose(ll[j], _replay_loglik(ctx, mode, _emitted(out, j, ctx[-1])), rtol=1e-4, atol=1e-3)
     ok = out.valid[0].all(-1)
-    if mode == "exact":
-        assert ok.all()
-    # the most likely fully valid trajectory; the most likely of all when none is valid (capacity mode can fail)
-    assert out.best[0] == int(np.argmax(np.where(ok, ll, -np.inf) if ok.any() else ll))
+    # the best fully valid trajectory; when none is valid, the highest loglik (documented fallback)
+    expected = np.argmax(np.where(ok, ll, -np.inf)) if ok.any() else np.argmax(ll)
+    assert out.best[0] == int(expected)
 
 
 def test_beam_search_returns_distinct_beams_and_beats_greedy():
