@@ -10,7 +10,8 @@ import numpy as np
 from fasttok.chunks import normalized_windows
 from fasttok.episodes import Episodes
 from fasttok.errors import InputError
-from fasttok.normalize import NormStats, compute_norm_stats
+from fasttok.normalize import NormStats
+from fasttok.normstats import resolve_norm_stats
 from fasttok.stats import TokenStats, token_stats
 from fasttok.tokenizer import FastTokenizer
 
@@ -118,7 +119,7 @@ def train_tokenizer(
     else:
         train_eps, val_eps = episodes, None
     say(f"normalization stats ({norm_mode}, exact) on {train_eps.count()} training episodes")
-    norm = compute_norm_stats(train_eps, norm_mode, names=episodes.dim_names, source=episodes.source)
+    norm = resolve_norm_stats("source", episodes=episodes, fit_on=train_eps, mode=norm_mode).stats
     sample = sample_chunks(train_eps, horizon_steps, norm, stride=stride, max_chunks=max_train_chunks, seed=seed)
     say(f"training the BPE on {len(sample.chunks)} chunks of {horizon_steps} steps")
     tok = FastTokenizer.fit(
@@ -144,7 +145,7 @@ def train_tokenizer(
     val_stats = None
     if val_eps is not None:
         say("evaluating on held-out episodes")
-        val_stats = token_stats(tok, val_eps, horizon_steps, norm=norm, source=f"{episodes.source} [val]", **common)
+        val_stats = token_stats(tok, val_eps, horizon_steps, norm=norm, source=f"{episodes.source} [held_out]", **common)
     info = {
         "alphabet_size": int(tok.max_token - tok.min_coefficient + 1),
         "first_code_point": int(tok.min_coefficient - tok.min_token),
@@ -154,7 +155,7 @@ def train_tokenizer(
         "requested_vocab_size": int(vocab_size),
         "stopped_early": tok.vocab_size < vocab_size,
         "n_train_episodes": train_eps.count(),
-        "n_val_episodes": val_eps.count() if val_eps is not None else 0,
+        "n_held_out_episodes": val_eps.count() if val_eps is not None else 0,
         "n_train_chunks_used": int(len(sample.chunks)),
         "n_train_windows": int(sample.n_windows),
         "seed": seed,

@@ -43,7 +43,7 @@ def test_decode_flags_crafted_bad_sequences(fast_plus):
     good = tok.encode(x)[0]
     lead = _id_of_bytes(tok, b"\xc5")  # a lone lead byte of a 2-byte character
     cont = _id_of_bytes(tok, b"\x80")  # a lone continuation byte
-    ascii_id = _id_of_bytes(tok, b"!")  # '!' = code 33 → q = -321, far outside [-35, 35] at H=6
+    ascii_id = _id_of_bytes(tok, b"!")  # '!' = code 33 → q = -321, far outside [-24, 24] at H=6
     seqs = [
         good,  # valid
         good[:-1],  # truncated
@@ -72,9 +72,8 @@ def test_decode_needs_shape(fast_plus):
 
 def test_encode_counts_and_clamps_out_of_range(fast_plus):
     x = np.full((2, 6, 4), 0.0)
-    x[0, :, 0] = 5.0  # not normalized: DC coefficient far above √(2H)
-    ids = fast_plus.encode(x)
-    rep = fast_plus.last_encode_report
+    x[0, :, 0] = 5.0  # not normalized: DC coefficient far above √H
+    ids, rep = fast_plus.encode_with_report(x)
     assert rep.above_max == 1 and rep.clamped_chunks == 1
     assert fast_plus.decode(ids, horizon=6, action_dim=4).valid.all()
     with pytest.raises(InputError, match="outside the tokenizer's range"):
@@ -184,8 +183,8 @@ def test_existing_path_wins_over_bundled_name(tmp_path, monkeypatch):
 
 
 def test_coef_range_rules(fast_plus):
-    assert fast_plus.coef_range(6) == (-35, 35)  # round(10·√12) = 35
-    assert fast_plus.coef_range(50) == (-100, 100)
+    assert fast_plus.coef_range(6) == (-24, 24)  # round(10·√6) = round(24.49) = 24
+    assert fast_plus.coef_range(50) == (-71, 71)  # round(10·√50) = round(70.71)
     tok = FastTokenizer.fit(smooth_chunks(np.random.default_rng(0), 200, 4, 2), vocab_size=300)
     assert tok.coef_range(4) == tok.coef_range(100) == (tok.min_coefficient, tok.max_token)
     assert tok.min_token < tok.min_coefficient  # characters start in a block of letters

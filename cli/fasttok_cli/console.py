@@ -50,10 +50,22 @@ def warn(message: str) -> None:
     err.print(f"[yellow]warning:[/yellow] {message}")
 
 
-def emit_json(obj: Any) -> None:
-    """Print one JSON document on stdout, nothing else."""
-    sys.stdout.write(json.dumps(obj, indent=2, default=_json_default) + "\n")
+JSON_FORMAT = 1
+"""Version of every ``--json`` document (fields in docs/json.md); bumped when a field changes or goes."""
+
+
+def emit_json(obj: dict[str, Any]) -> None:
+    """Print one JSON object on stdout, nothing else; ``format`` (:data:`JSON_FORMAT`) comes first."""
+    if "format" in obj:
+        raise ValueError("'format' is the --json version key; name the field otherwise")
+    doc = {"format": JSON_FORMAT, **obj}
+    sys.stdout.write(json.dumps(doc, indent=2, default=_json_default) + "\n")
     sys.stdout.flush()
+
+
+def emit_results(results: list[dict[str, Any]], **context: Any) -> None:
+    """A command that can report several results: ``{"format", **context, "results": [...]}``, even for one."""
+    emit_json({**context, "results": results})
 
 
 def _json_default(value: Any) -> Any:
@@ -68,6 +80,24 @@ def _json_default(value: Any) -> Any:
     if hasattr(value, "to_dict"):
         return value.to_dict()
     raise TypeError(f"not JSON serializable: {type(value).__name__}")
+
+
+def print_table(table: Any) -> None:
+    """Print a rich table on stdout without ever truncating a cell.
+
+    On a terminal the table fits the window and long cells wrap (the
+    commands' columns fold instead of ending in "…"). Anywhere else (a pipe,
+    a file) it is rendered at its natural width, whatever COLUMNS says, so
+    every number survives intact for the next program.
+    """
+    if out.is_terminal:
+        out.print(table)
+        return
+    from rich.measure import Measurement
+
+    wide = Console(no_color=True, highlight=False, width=1_000_000)
+    width = Measurement.get(wide, wide.options, table).maximum
+    Console(no_color=True, highlight=False, width=max(width, 1)).print(table)
 
 
 def progress(transient: bool = True):

@@ -1,28 +1,31 @@
 """Open a data source from the common CLI options (shared by convert, stats, train, build-dp).
 
-Use in a command::
+Use in a command (its source options declared by :func:`fasttok_cli.source_params.source_options`)::
 
-    from fasttok_cli.source_options import open_cli_source
+    from fasttok_cli.source_options import check_sources, open_cli_source
 
-    episodes = open_cli_source(
-        source, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict, gap_factor=gap_factor
-    )
+    check_sources(sources, opts)          # every path and option, before any is read
+    episodes = open_cli_source(source, opts)
 
 Signatures::
 
-    read_options(*, key: str = "action", dims: str | None = None, topic: str | None = None,
-                 field: str | None = None, fps: float | None = None, strict: bool = False,
-                 gap_factor: float = 5.0) -> ReadOptions
-    open_cli_source(source: Path, *, key: str = "action", dims: str | None = None,
-                    topic: str | None = None, field: str | None = None, fps: float | None = None,
-                    strict: bool = False, gap_factor: float = 5.0, announce: bool = True) -> Episodes
+    check_sources(sources: list[Path], options: SourceOptions | None = None, **values) -> None
+    open_cli_source(source: Path, options: SourceOptions | None = None, *, announce: bool = True,
+                    **values) -> Episodes
+    read_options(**values) -> ReadOptions
 
+``values``: the option values by keyword instead of a :class:`SourceOptions`
+(``key="action"``, ``dims=None``, ``topic=``, ``field=``, ``fps=``, ``strict=``,
+``gap_factor=5.0``, ``skip_bad_messages=``, ``publisher=``, ``joints=``; None means the default).
 ``key`` is comma-separated (``--key action,observation.state`` concatenates);
 ``dims`` is ``fasttok_cli.options.parse_dims`` syntax (``0:7,8``). With
 ``announce`` the source summary goes to stderr (hidden by -q); so does the
 count of episode splits at time gaps and, for an auto-detected log topic,
 ``metadata["topic_ranking"]`` (at -v only when ``--topic`` chose it; -v also
 prints the rate facts). The source's warnings always print.
+Options that do not apply to a source's format (:data:`APPLIES_TO`: ``--key``
+on a log, ``--topic``/``--field``/``--gap-factor`` on an array file or dataset)
+are refused, for every source, before the first is read.
 Errors are :class:`fasttok.errors.FasttokError` (the app prints one line, exit 2).
 """
 
@@ -34,40 +37,106 @@ from typing import Any
 from rich.markup import escape
 
 from fasttok.episodes import Episodes
-from fasttok.errors import InputError
-from fasttok.readers import ReadOptions, open_source
+from fasttok.errors import InputError, SourceError
+from fasttok.readers import ReadOptions, find_reader, open_source
 from fasttok_cli import console
-from fasttok_cli.options import parse_dims
+from fasttok_cli.source_params import SourceOptions
+
+# The one rule for options that do not apply to a source's format: refused (exit 2), never ignored.
+# --dims, --fps and --strict apply to every format; these apply only to the formats listed.
+APPLIES_TO = {
+    "--key": ("lerobot", "npz", "parquet"),
+    "--topic": ("mcap", "rosbag"),
+    "--field": ("mcap", "rosbag"),
+    "--gap-factor": ("mcap", "rosbag"),
+    "--skip-bad-messages": ("mcap", "rosbag"),
+    "--joints": ("mcap", "rosbag"),
+    "--publisher": ("rosbag",),  # ROS1 only: the rosbag reader refuses it on a rosbag2, which names no publisher
+}
+_PARAM_NAMES = {"--key": "key", "--topic": "topic", "--field": "field", "--gap-factor": "gap_factor",
+                "--skip-bad-messages": "skip_bad_messages", "--joints": "joints", "--publisher": "publisher"}
+# What a single-file source starts with (its magic bytes), checked before any source is read, so an
+# empty, cut or foreign third file fails at once instead of after the first two were processed.
+_MAGIC = {
+    ".npy": (b"\x93NUMPY",),
+    ".npz": (b"PK\x03\x04", b"PK\x05\x06"),  # a zip; PK\x05\x06 is an empty one
+    ".mcap": (b"\x89MCAP",),
+    ".parquet": (b"PAR1",),
+    ".bag": (b"#ROSBAG",),
+}
+_DEFAULTS = {"--key": "action", "--topic": None, "--field": None, "--gap-factor": 5.0,
+             "--skip-bad-messages": False, "--joints": None, "--publisher": None}
 
 
-def read_options(
-    *,
-    key: str = "action",
-    dims: str | None = None,
-    topic: str | None = None,
-    field: str | None = None,
-    fps: float | None = None,
-    strict: bool = False,
-    gap_factor: float = 5.0,
-) -> ReadOptions:
-    """:class:`ReadOptions` from the CLI's option strings."""
-    keys = tuple(k.strip() for k in str(key or "action").split(",") if k.strip())
-    if not keys:
-        raise InputError(f"--key '{key}' names no feature", hint="e.g. --key action or --key action,observation.state")
-    if fps is not None and fps <= 0:
-        raise InputError(f"--fps must be positive, got {fps}")
-    if gap_factor <= 1.0:
-        raise InputError(f"--gap-factor must be > 1, got {gap_factor}")
-    parsed = parse_dims(dims)
-    return ReadOptions(
-        keys=keys,
-        dims=tuple(parsed) if parsed is not None else None,
-        topic=topic,
-        field=field,
-        fps=fps,
-        strict=strict,
-        gap_factor=gap_factor,
-    )
+def read_options(**values: Any) -> ReadOptions:
+    """:class:`ReadOptions` from the CLI's option strings (``key=``, ``dims=``, … as in :class:`SourceOptions`)."""
+    return _legacy(values).read_options()
+
+
+def _legacy(values: dict[str, Any]) -> SourceOptions:
+    """A :class:`SourceOptions` from values by keyword (None: the default)."""
+    return SourceOptions(**{k: v for k, v in values.items() if v is not None})
+
+
+def given_options(**values: Any) -> list[str]:
+    """The format-specific options (``--key``, ``--topic``, ``--field``, ``--gap-factor``) the user gave.
+
+    Inside a command, "given" means typed on the command line (even ``--key
+    action``); outside one, a value other than the default. ``values`` are
+    keyed by parameter name (``key=``, ``gap_factor=``).
+    """
+    try:
+        from typer._click.globals import get_current_context  # type: ignore[import-not-found]
+    except ImportError:  # pragma: no cover - older typer uses the click package
+        from click import get_current_context
+    ctx = get_current_context(silent=True)
+    given = []
+    for flag, name in _PARAM_NAMES.items():
+        if name not in values:
+            continue
+        where = ctx.get_parameter_source(name) if ctx is not None else None
+        if where is not None:
+            if where.name != "DEFAULT":
+                given.append(flag)
+        elif values[name] != _DEFAULTS[flag]:
+            given.append(flag)
+    return given
+
+
+def check_sources(sources: list[Path] | tuple[Path, ...], options: SourceOptions | None = None, **values: Any) -> None:
+    """Validate every source and the source options before any is read (one line, exit 2).
+
+    Each path must exist and be of a supported format, and every
+    format-specific option given must apply to each source's format (see
+    :data:`APPLIES_TO`); the option values themselves are parsed too.
+    ``options``: the command's :class:`SourceOptions` (or, as before, its
+    values by keyword: ``key=``, ``dims=``, ``topic=``, …).
+    """
+    opts = options if options is not None else _legacy(values)
+    opts.read_options()
+    given = opts.given_flags()
+    for src in sources:
+        spec = find_reader(Path(src))
+        _check_magic(Path(src))
+        for flag in given:
+            if spec.name not in APPLIES_TO[flag]:
+                raise InputError(
+                    f"{flag} does not apply to {src} ({spec.name}): it is read by "
+                    f"{', '.join(APPLIES_TO[flag])} sources only",
+                    hint=f"drop {flag}" + (", or run the sources one at a time" if len(sources) > 1 else ""),
+                )
+
+
+def _check_magic(path: Path) -> None:
+    """Refuse (SourceError naming the file) a single-file source that is empty or lacks its format's magic bytes."""
+    magics = _MAGIC.get(path.suffix.lower())
+    if magics is None or not path.is_file():
+        return
+    with open(path, "rb") as f:
+        head = f.read(max(len(m) for m in magics))
+    if not any(head.startswith(m) for m in magics):
+        what = "is empty (0 bytes)" if not head else f"does not start like a {path.suffix} file"
+        raise SourceError(f"{path} {what}", hint="the file is cut or not what its name says; copy or write it again")
 
 
 def describe(episodes: Episodes) -> str:
@@ -121,10 +190,12 @@ def rate_line(episodes: Episodes) -> str | None:
     if rate.get("count_rate_hz") is not None:
         parts.append(f"count/span {rate['count_rate_hz']:.6g} Hz")
     fps = episodes.fps
-    if rate.get("snapped"):
+    if rate.get("snapped") and rate.get("snapped_to") == "integer":
+        parts.append(f"snapped to the nearest integer rate {fps:g} Hz (not a standard rate)" if fps is not None else "snapped")
+    elif rate.get("snapped"):
         parts.append(f"snapped to the standard rate {fps:g} Hz" if fps is not None else "snapped")
     else:
-        parts.append("not snapped (no standard rate within 2%)")
+        parts.append("not snapped (no standard or integer rate within 2%)")
     stamps = episodes.metadata.get("timestamps")
     return f"rate ({stamps}): " + ", ".join(parts) if stamps else "rate: " + ", ".join(parts)
 
@@ -157,20 +228,14 @@ def report_source(episodes: Episodes, announce: bool = True) -> None:
         console.warn(escape(line))
 
 
-def open_cli_source(
-    source: Path,
-    *,
-    key: str = "action",
-    dims: str | None = None,
-    topic: str | None = None,
-    field: str | None = None,
-    fps: float | None = None,
-    strict: bool = False,
-    gap_factor: float = 5.0,
-    announce: bool = True,
-) -> Episodes:
-    """Open ``source`` with the common CLI options and report it on stderr; see the module docstring."""
-    options = read_options(key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict, gap_factor=gap_factor)
-    episodes = open_source(Path(source), options)
+def open_cli_source(source: Path, options: SourceOptions | None = None, *, announce: bool = True,
+                    **values: Any) -> Episodes:
+    """Open ``source`` with the source options and report it on stderr; see the module docstring.
+
+    ``options``: the command's :class:`SourceOptions` (or its values by keyword, as before).
+    """
+    opts = options if options is not None else _legacy(values)
+    check_sources([source], opts)
+    episodes = open_source(Path(source), opts.read_options())
     report_source(episodes, announce=announce)
     return episodes

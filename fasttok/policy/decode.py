@@ -178,7 +178,7 @@ def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state,
         clen = jnp.where(ending[..., None] & here, step[..., None], clen)
         adv = _flat(active & ~is_term)
         if tables is None:
-            dec = cj.DecodeState(dec.step + adv.astype(jnp.int32), dec.used, dec.auto)
+            dec = dec._replace(step=dec.step + adv.astype(jnp.int32))
         else:
             dec = cj.advance(tables, dec, _flat(choice), adv)
         tok = to_model_ids(choice, support, terminators[chunk])  # the terminator of the chunk that ends

@@ -3,7 +3,8 @@
 One module per format, one registry. A reader module registers a
 :class:`ReaderSpec` with ``register``; :func:`open_source` picks the first
 spec whose ``sniff(path)`` accepts the path. Options every reader takes are
-in :class:`ReadOptions`; a reader ignores options that do not apply to it.
+in :class:`ReadOptions`; a reader ignores options that do not apply to it
+(the CLI refuses such options before reading: ``fasttok_cli.source_options``).
 """
 
 from __future__ import annotations
@@ -27,6 +28,12 @@ class ReadOptions:
     (``points[0].velocities``) for logs. ``fps``: override of the control rate
     (Hz). ``strict``: refuse NaN/inf instead of counting and dropping.
     ``gap_factor``: split episodes at time gaps above this × the median period.
+    ``skip_bad_messages``: logs: drop and count messages that cannot be read
+    like the first (other joint names, another length, a JointTrajectory
+    without points) instead of refusing the log at the first one.
+    ``publisher``: ROS1 bags: read only this publisher's messages (``callerid``).
+    ``joints``: logs whose messages name their values (JointState): read these
+    joints in this order (the others are left out) instead of the first message's.
     ``state_key``: the per-step state feature/array (LeRobot default
     ``observation.state`` when the dataset has it, npz default ``states``);
     read by :meth:`Episodes.iter_records`, never part of the actions.
@@ -39,6 +46,9 @@ class ReadOptions:
     fps: float | None = None
     strict: bool = False
     gap_factor: float = 5.0
+    skip_bad_messages: bool = False
+    publisher: str | None = None
+    joints: tuple[str, ...] | None = None
     state_key: str | None = None
 
 
@@ -87,13 +97,19 @@ def open_source(path: str | Path, options: ReadOptions | None = None, **kwargs) 
     """
     options = options or ReadOptions(**kwargs)
     p = Path(path)
+    episodes = find_reader(p).open(p, options)
+    if options.fps is not None:
+        episodes = episodes.with_fps(options.fps)
+    return episodes
+
+
+def find_reader(path: str | Path) -> ReaderSpec:
+    """The reader that accepts ``path`` (cheap: sniffing reads no data); SourceError when none does."""
+    p = Path(path)
     if not p.exists():
         raise SourceError(f"source not found: {p}")
     for spec in readers():
         if spec.sniff(p):
-            episodes = spec.open(p, options)
-            if options.fps is not None:
-                episodes = episodes.with_fps(options.fps)
-            return episodes
+            return spec
     kinds = ", ".join(s.description or s.name for s in readers())
     raise SourceError(f"{p} is not a recognized source", hint=f"supported: {kinds}")

@@ -10,7 +10,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from fasttok_cli import console
-from fasttok_cli.common import TOKENIZER_HELP, load_tokenizer
+from fasttok_cli.common import TOKENIZER_HELP, load_tokenizer, require_positive
 
 
 def tokenizer_info(tok, horizon_steps: int | None) -> dict:
@@ -20,15 +20,16 @@ def tokenizer_info(tok, horizon_steps: int | None) -> dict:
     hist = np.bincount(cv)
     info = tok.describe()
     h = horizon_steps if horizon_steps is not None else tok.time_horizon
+    info["horizon_steps"] = h
     if tok.max_token is not None:
         info["coef_range"] = list(tok.coef_range())
         info["coef_range_rule"] = "[max(min_token, min_coefficient), max_token] from processor_config.json"
     elif h is not None:
         info["coef_range"] = list(tok.coef_range(h))
-        info["coef_range_rule"] = f"|q| <= round(scale*sqrt(2H)) at H={h}, and q >= min_token"
+        info["coef_range_rule"] = f"|q| <= round(scale*sqrt(H)) at H={h}, and q >= min_token"
     else:
         info["coef_range"] = None
-        info["coef_range_rule"] = "depends on the horizon H: |q| <= round(scale*sqrt(2H)), q >= min_token (pass --horizon-steps)"
+        info["coef_range_rule"] = "depends on the horizon H: |q| <= round(scale*sqrt(H)), q >= min_token (pass --horizon-steps)"
         info["coef_range_examples"] = {str(x): list(tok.coef_range(x)) for x in (4, 6, 10, 15, 20, 50)}
     info["dead_ids"] = dead.tolist()
     info["C_v_histogram"] = {str(k): int(v) for k, v in enumerate(hist) if v}
@@ -43,13 +44,15 @@ def register(app: typer.Typer) -> None:
         horizon_steps: Optional[int] = typer.Option(
             None, "--horizon-steps", help="Horizon H in steps for the coefficient range (FAST+ has none of its own)."
         ),
-        json_out: bool = typer.Option(False, "--json", help="One JSON object on stdout."),
+        json_out: bool = typer.Option(False, "--json", help="One JSON object on stdout (fields: docs/json.md)."),
     ) -> None:
-        """Show what a tokenizer is: hash, scale, range, vocab, dead ids, C_v.
+        """Show what a tokenizer is: hash, scale, range, vocab, dead ids, C_v, BPE engine.
 
         Shows a tokenizer's sha256, scale, min_token, coefficient range, vocab size,
-        dead ids and the histogram of C_v (coefficients each id contributes: its bytes
-        that are not UTF-8 continuation bytes)."""
+        dead ids, the histogram of C_v (coefficients each id contributes: its bytes
+        that are not UTF-8 continuation bytes) and the BPE engine it encodes with
+        (tiktoken where it gives the same ids as HF tokenizers, else HF, with why)."""
+        require_positive("--horizon-steps", horizon_steps, hint="the horizon H in control steps, e.g. --horizon-steps 10")
         tok = load_tokenizer(tokenizer)
         info = tokenizer_info(tok, horizon_steps)
         if json_out:
@@ -65,5 +68,6 @@ def register(app: typer.Typer) -> None:
             t.add_row("", escape(", ".join(f"H={k}: {v}" for k, v in info["coef_range_examples"].items())))
         t.add_row("dead ids", f"{len(info['dead_ids'])}" + (f": {info['dead_ids'][:20]}" if info["dead_ids"] else ""))
         t.add_row("norm stats", "yes" if info["has_norm_stats"] else "no")
+        t.add_row("BPE engine", info["engine"] + (escape(f"  ({info['engine_reason']})") if info["engine_reason"] else ""))
         t.add_row("C_v histogram", ", ".join(f"{k}: {v}" for k, v in info["C_v_histogram"].items()))
-        console.out.print(t)
+        console.print_table(t)

@@ -9,82 +9,48 @@ import typer
 
 from fasttok.errors import InputError
 from fasttok.horizon import parse_horizon_list
-from fasttok.normalize import NormStats, compute_norm_stats
+from fasttok.normstats import check_norm_spec, norm_stats_from_spec, resolve_norm_stats
 from fasttok.stats import token_stats
 from fasttok_cli import console
-from fasttok_cli.common import (
-    DIMS_OPTION,
-    FIELD_OPTION,
-    FPS_HELP,
-    GAP_FACTOR_OPTION,
-    KEY_OPTION,
-    STRICT_OPTION,
-    TOKENIZER_HELP,
-    TOPIC_OPTION,
-    load_tokenizer,
-    stats_table,
-)
+from fasttok_cli.common import TOKENIZER_HELP, horizon_to_steps, load_tokenizer, stats_table
+from fasttok_cli.source_params import SOURCE, SourceOptions, source_options
 
 NORM_HELP = (
     "Normalization: auto (the tokenizer's norm_stats.json if it has one, else exact quantiles of SOURCE), "
     "tokenizer, source (exact q01/q99 of SOURCE), dataset (a LeRobot meta/stats.json — per-episode-aggregated "
-    "quantiles, which can differ a lot from the global ones), or a norm_stats.json path."
+    "quantiles, which can differ a lot from the global ones), or a FILE: fasttok's or openpi's norm_stats.json "
+    "or a LeRobot meta/stats.json (detected by content; the entry/feature of --key, openpi's 'actions' for the "
+    "default), or a directory holding norm_stats.json or meta/stats.json."
 )
-
-
 def source_info(episodes) -> dict:
     """How a source was read, for --json: format, and for logs topic, field, message type and rates."""
     meta = episodes.metadata
     info = {"format": episodes.format, "fps_source": episodes.fps_source}
-    for key in ("topic", "msgtype", "field", "timestamps", "splits_at_gaps", "rate", "codebase_version", "keys"):
+    for key in ("topic", "msgtype", "field", "timestamps", "splits_at_gaps", "rate", "codebase_version", "keys",
+                "skipped_messages", "duplicates_dropped", "interleaved", "publishers", "publisher"):
         if key in meta:
             info[key] = meta[key]
     return info
 
 
-def choose_norm(spec: str, tok, episodes) -> tuple[NormStats, str]:
-    """The normalization for one source, and a sentence saying which it is."""
-    if spec == "auto":
-        spec = "tokenizer" if tok.norm_stats is not None else "source"
-    if spec == "tokenizer":
-        if tok.norm_stats is None:
-            raise InputError("the tokenizer has no norm_stats.json", hint="use --norm-stats source")
-        return tok.norm_stats, "the tokenizer's norm_stats.json"
-    if spec == "source":
-        return (
-            compute_norm_stats(episodes, names=episodes.dim_names, source=episodes.source),
-            "quantile q01/q99 computed exactly from the source",
-        )
-    if spec == "dataset":
-        st = episodes.metadata.get("lerobot_stats")
-        if not st:
-            raise InputError("--norm-stats dataset needs a LeRobot dataset with meta/stats.json for this key")
-        return NormStats.from_lerobot_stats(st, episodes.dim_names), "the dataset's meta/stats.json q01/q99"
-    path = Path(spec)
-    if not path.is_file():
-        raise InputError(f"--norm-stats '{spec}' is neither auto/tokenizer/source/dataset nor a file")
-    return NormStats.load(path), f"{path}"
-
-
 def register(app: typer.Typer) -> None:
     @app.command("stats")
+    @source_options()
     def stats_cmd(
         sources: List[Path] = typer.Argument(..., help="One or more sources: LeRobot dir, MCAP, ROS bag, .npz/.npy/.parquet."),
         horizon: str = typer.Option("400ms", "--horizon", "-H", help="Chunk length(s), comma-separated: 200ms,400ms,1s or 6steps."),
         tokenizer: str = typer.Option("fast-plus", "--tokenizer", "-t", help=TOKENIZER_HELP),
         stride: int = typer.Option(1, "--stride", help="Steps between consecutive windows (1: every full window)."),
         norm_stats: str = typer.Option("auto", "--norm-stats", help=NORM_HELP),
-        fps: Optional[float] = typer.Option(None, "--fps", help=FPS_HELP),
-        key: str = KEY_OPTION,
-        dims: Optional[str] = DIMS_OPTION,
-        topic: Optional[str] = TOPIC_OPTION,
-        field: Optional[str] = FIELD_OPTION,
-        gap_factor: float = GAP_FACTOR_OPTION,
-        strict: bool = STRICT_OPTION,
+        opts: SourceOptions = SOURCE,
         budget: Optional[int] = typer.Option(None, "--B", help="Mark this token budget on the plot and report its coverage."),
         robot_units: bool = typer.Option(False, "--robot-units", help="Also report MSE per dim in robot units."),
-        plot: Optional[Path] = typer.Option(None, "--plot", help="Write a PNG histogram of token lengths (p99 and B marked)."),
-        json_out: bool = typer.Option(False, "--json", help="JSON on stdout: one object, or {\"results\": [...]} for several."),
+        plot: Optional[Path] = typer.Option(
+            None, "--plot",
+            help="Write a histogram of token lengths (p99 and B marked): .png, .svg or .pdf by the extension; "
+            "replaces only a plot fasttok wrote.",
+        ),
+        json_out: bool = typer.Option(False, "--json", help="JSON on stdout: {\"format\": 1, \"results\": [...]}, one result per source and horizon (docs/json.md)."),
     ) -> None:
         """How many tokens a chunk takes, how much B must cover, and what the tokenizer loses.
 
@@ -95,20 +61,31 @@ def register(app: typer.Typer) -> None:
         share of chunks ≤ B tokens), reconstruction MSE on normalized actions
         (overall, per dim) and max |error|, compression H·d/mean tokens, decode
         failures and clipped values. Progress and warnings go to stderr."""
-        from fasttok_cli.source_options import open_cli_source
+        from fasttok_cli.source_options import check_sources, open_cli_source
 
-        if stride < 1:
+        if stride < 1:  # token_stats checks it too, but only once a source is read
             raise InputError(f"--stride must be ≥ 1, got {stride}")
         if budget is not None and budget < 1:
             raise InputError(f"--B must be ≥ 1, got {budget}")
-        tok = load_tokenizer(tokenizer)
+        if plot is not None:  # before any work: the plot's format and location
+            from fasttok.outputs import check_output
+            from fasttok.plots import PLOT_FILE, plot_format
+
+            plot_format(plot)
+            check_output(plot, "--plot", file=PLOT_FILE)
         horizons = parse_horizon_list(horizon)
+        read = SourceOptions(key=opts.key, dims=opts.dims).read_options()  # the keys and dims a stats file is for
+        norm_spec = norm_stats_from_spec(norm_stats, read.keys, read.dims) or norm_stats
+        check_sources(sources, opts)
+        tok = load_tokenizer(tokenizer)
+        check_norm_spec(norm_spec, tok.norm_stats, tokenizer)
         results, labels = [], []
         for src in sources:
-            episodes = open_cli_source(src, key=key, dims=dims, topic=topic, field=field, fps=fps, strict=strict,
-                                       gap_factor=gap_factor)
-            steps_per_horizon = [h.to_steps(episodes.fps) for h in horizons]  # fail fast, before any work
-            norm, norm_text = choose_norm(norm_stats, tok, episodes)
+            episodes = open_cli_source(src, opts)
+            steps_per_horizon = [horizon_to_steps(h, episodes.fps) for h in horizons]  # fail fast, before any work
+            choice = resolve_norm_stats(norm_spec, episodes=episodes, tokenizer_stats=tok.norm_stats,
+                                        tokenizer_name=tokenizer)
+            norm, norm_text = choice.stats, choice.text
             console.info(f"{src}: normalization from {norm_text}")
             for h, steps in zip(horizons, steps_per_horizon):
                 with console.progress() as bar:
@@ -146,13 +123,13 @@ def register(app: typer.Typer) -> None:
             console.info(f"wrote {plot}")
         if json_out:
             dicts = []
-            for r in results:
-                d = r.to_dict()
+            for r, label in zip(results, labels):
+                d = {"label": label, **r.to_dict()}
                 if budget is not None:
                     d["coverage_of_B"] = {"B": budget, "share": r.coverage(budget)}
                 dicts.append(d)
-            console.emit_json(dicts[0] if len(dicts) == 1 else {"results": dicts})
+            console.emit_results(dicts)
             return
-        console.out.print(stats_table(results, labels, title=f"token statistics with {tokenizer}"))
+        console.print_table(stats_table(results, labels, title=f"token statistics with {tokenizer}"))
         if budget is not None:
             console.out.print(", ".join(f"{l}: B={budget} covers {r.coverage(budget):.2%}" for l, r in zip(labels, results)))
