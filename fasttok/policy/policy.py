@@ -243,8 +243,16 @@ class Policy:
         if self._last is not None and self._last[0].shape == prefix.shape and np.array_equal(self._last[0], prefix):
             return list(self._last[1])
         norm, _ = self.bundle.action_stats.normalize(prefix)
-        ids = self.tokenizer.encode(norm[None])[0]
+        q = self.tokenizer.quantize(norm[None])  # (1, m, d) DCT coefficients
+        ids = self.tokenizer.encode_quantized(q)[0]
+        k = q.shape[1]
+        while len(ids) > self._prefix_budget and k > 1:
+            # longer than any chunk the policy saw (e.g. a queue mixing two chunks, or noisy executed actions):
+            # drop the highest DCT frequencies until it fits, the prefix's low-frequency content stays
+            k -= 1
+            q[:, k:, :] = 0
+            ids = self.tokenizer.encode_quantized(q)[0]
         if len(ids) > self._prefix_budget:
-            raise InputError(f"the queued actions encode to {len(ids)} tokens, more than this policy's budget of "
-                             f"{self._prefix_budget}", hint="pass actions the policy produced (its own chunks)")
+            raise InputError(f"the queued actions encode to {len(ids)} tokens even at their lowest frequency, more "
+                             f"than this policy's budget of {self._prefix_budget}")
         return list(ids)
