@@ -26,7 +26,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
 from fasttok.artifacts import DirectoryKind, check_header, load_json_object, provenance, read_json_or_none, write_json_atomic
 from fasttok.errors import ArtifactError, MissingExtraError

@@ -134,8 +134,20 @@ def batch_arrays(b: Batch) -> dict[str, np.ndarray]:
 
 
 def shard_batch(arrays: dict[str, np.ndarray], mesh: Mesh) -> dict[str, Any]:
+    """The global batch split along its rows over the mesh's ``data`` axis.
+
+    Multi-host (``jax.process_count() > 1``): every process builds the same
+    global batch (it is a function of seed and step) and contributes its own
+    contiguous share of the rows (devices ordered by process, as
+    ``jax.devices()`` lists them). Only the single-host path is tested here.
+    """
     sharding = NamedSharding(mesh, PartitionSpec("data"))
-    return {k: jax.device_put(v, sharding) for k, v in arrays.items()}
+    n_proc = jax.process_count()
+    if n_proc == 1:
+        return {k: jax.device_put(v, sharding) for k, v in arrays.items()}
+    pid = jax.process_index()
+    return {k: jax.make_array_from_process_local_data(sharding, np.array_split(v, n_proc)[pid], v.shape)
+            for k, v in arrays.items()}
 
 
 # ---------------------------------------------------------------------- setup

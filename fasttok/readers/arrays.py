@@ -57,11 +57,11 @@ import numpy as np
 from fasttok.episodes import EpisodeRecord, Episodes
 from fasttok.errors import SourceError
 from fasttok.readers import ReaderSpec, ReadOptions, register
+from fasttok.readers.npz_extras import npz_states, npz_tasks
 
 NPZ_RESERVED = {"fps", "dim_names", "episode_ends", "actions", "action"}
 DEFAULT_KEYS = ("action",)
 NPZ_CACHE_BYTES = 256 << 20  # cache a decompressed .npz actions array up to this size (float64 bytes)
-NPZ_TASK_KEYS = ("tasks", "task")
 
 
 # ---------------------------------------------------------------- helpers
@@ -250,46 +250,6 @@ def _cached_loader(path: Path, key: str, shape: tuple[int, ...]):
     return load
 
 
-def _npz_tasks(path: Path, headers: dict, labels: list) -> tuple[dict | None, list[str]]:
-    """Task text per episode id from a string ``tasks``/``task`` array, and warnings."""
-    for key in NPZ_TASK_KEYS:
-        if key not in headers or headers[key][1].kind not in "US":
-            continue
-        texts = [str(x) for x in _load_npz_value(path, key).reshape(-1)]
-        if len(texts) == len(labels):
-            return dict(zip(labels, texts)), []
-        if len(texts) == 1:
-            return {label: texts[0] for label in labels}, []
-        return None, [f"{path}: '{key}' holds {len(texts)} string(s) for {len(labels)} episode(s); not used as tasks"]
-    return None, []
-
-
-def _npz_states(path: Path, headers: dict, options: ReadOptions, actions_key: str | None, total: int):
-    """(state key, state dim names, cached loader) of the per-step states array, or (None, None, None)."""
-    key = options.state_key
-    if key is not None and key not in headers:
-        raise SourceError(f"{path}: --state-key {key} not found",
-                          hint=f"arrays in the file: {', '.join(sorted(headers, key=natural_key))}")
-    if key is None:
-        key = "states" if "states" in headers and actions_key is not None else None
-    if key is None:
-        return None, None, None
-    if actions_key is None:
-        raise SourceError(f"{path}: states need the actions + episode_ends layout", hint="store actions, states and episode_ends")
-    shape, dtype = headers[key]
-    if len(shape) == 1:
-        shape = (shape[0], 1)
-    if len(shape) != 2 or shape[0] != total or not _is_numeric(dtype):
-        raise SourceError(f"{path}: '{key}' has shape {headers[key][0]}, expected ({total}, s) numbers (one row per action step)",
-                          hint="store one state row per step, aligned with actions")
-    load = _cached_loader(path, key, shape)
-
-    def loader() -> np.ndarray:
-        return load().reshape(shape)
-
-    return key, tuple(f"{key}[{i}]" for i in range(shape[1])), loader
-
-
 def _open_npz(path: Path, options: ReadOptions) -> Episodes:
     headers = _npz_headers(path)
     keys = tuple(options.keys) if options.keys else DEFAULT_KEYS
@@ -376,7 +336,7 @@ def _open_npz(path: Path, options: ReadOptions) -> Episodes:
                     yield a if idx is None else a[:, idx]
 
     _refuse_empty(path, lengths)
-    state_key, state_names, state_loader = _npz_states(path, headers, options, actions_key, int(sum(lengths)))
+    state_key, state_names, state_loader = npz_states(path, headers, options, actions_key, int(sum(lengths)))
     fps = _npz_fps(path, headers)
     names = _npz_names(path, headers, d) or [f"a{i}" for i in range(d)]
     idx, names = select_dims(options.dims, d, names, str(path))
@@ -387,7 +347,7 @@ def _open_npz(path: Path, options: ReadOptions) -> Episodes:
     extra_arrays = sorted(k for k in headers if k not in NPZ_RESERVED and k not in labels and k != actions_key)
     if extra_arrays:
         metadata["npz_extra_arrays"] = extra_arrays
-    tasks, task_warnings = _npz_tasks(path, headers, list(labels))
+    tasks, task_warnings = npz_tasks(path, headers, list(labels))
     if tasks is not None:
         metadata["tasks"] = tasks
     task_tuple = None if tasks is None else tuple(tasks[label] for label in labels)
