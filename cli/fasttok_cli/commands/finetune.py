@@ -72,8 +72,9 @@ def register(app: typer.Typer) -> None:
         """Train the bundled JAX policy on demonstrations (states, actions, instructions) and write a RUN bundle.
 
         RUN holds policy.json, vocab.json, tokenizer/, norm_stats.json, params/ (EMA weights),
-        constraints/, metrics.jsonl, loss.png and checkpoints/ (for --resume). Uses every local
-        device (data-parallel); see the README for multi-host."""
+        constraints/, metrics.jsonl, loss.png and checkpoints/ (for --resume; Ctrl-C saves one).
+        An earlier run in -o is replaced unless --resume continues it; any other directory is
+        refused. Uses every local device (data-parallel); see the README for multi-host."""
         from fasttok.errors import InputError
         from fasttok.policy.config import train_config
         from fasttok_cli.source_options import read_options
