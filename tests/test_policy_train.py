@@ -228,7 +228,9 @@ def test_sampling_is_deterministic_and_buckets_cover_every_window(fast_plus):
     data = build_training_data(open_source(LEROBOT_V3), fast_plus, "realfast", 8)
     groups = data.buckets()
     lengths = data.seq_lengths()
-    assert len(groups) >= 2 and groups[-1][0] == data.spec.max_len(data.vocab)
+    assert len(groups) >= 2 and lengths.max() + 4 <= groups[-1][0] <= data.spec.max_len(data.vocab)
+    # the prompt layout leaves the deployment prefix headroom over the longest training chunk
+    assert data.spec.max_chunk_tokens > data.report["max_chunk_tokens_train"]
     assert sorted(np.concatenate([m for _, m in groups]).tolist()) == list(range(data.n_windows))
     for L, members in groups:
         assert lengths[members].max() <= L

@@ -130,10 +130,11 @@ class TrainingData:
 
     def buckets(self) -> list[tuple[int, np.ndarray]]:
         """[(padded length, window indices)]: windows grouped by sequence length (cuts at the 50th and 90th
-        percentile, lengths rounded up to a multiple of 8, the last = the spec's max_len), empty groups dropped."""
+        percentile, lengths rounded up to a multiple of 8; the last holds the longest sequence + 4 tokens
+        for perturbed prefixes, at most the spec's max_len), empty groups dropped."""
         if self._buckets is None:
             lengths = self.seq_lengths()
-            full = self.spec.max_len(self.vocab)
+            full = min(self.spec.max_len(self.vocab), int(-(-(lengths.max() + 4) // 8) * 8))
             if self.length_buckets <= 1:
                 cuts = [full]
             else:
@@ -314,6 +315,10 @@ def build_training_data(
     clamped = int(getattr(tokenizer.last_encode_report, "clamped", 0))
     chunk_ids = [tuple(parts) for parts in zip(*encoded)]
     max_chunk = max(len(c) for ids in chunk_ids for c in ids)
+    # B of the prompt: at deployment the prefix is a window of queued actions that may straddle two decoded
+    # chunks and re-encode longer than any training chunk, so the layout leaves headroom (1.5× + 2 tokens);
+    # training sequences are padded only to their own length buckets (see TrainingData.buckets).
+    budget = int(np.ceil(1.5 * max_chunk)) + 2
 
     tasks_for_vocab = [t for t in task_texts if t]
     if max_task_tokens is None:  # the longest training instruction, at most 16 words (longer ones are cut)
@@ -331,14 +336,15 @@ def build_training_data(
         state_format=state_format,  # type: ignore[arg-type]
         state_dim=0 if states is None else int(states.shape[1]),
         max_task_tokens=max_task_tokens,
-        max_chunk_tokens=int(max_chunk),
+        max_chunk_tokens=budget,
     )
     report = {
         "n_windows": int(len(windows)),
         "normalization_clipped": int(clipped),
         "clamped_coefficients": clamped,
         "nonfinite_rows_dropped": dropped_rows,
-        "max_chunk_tokens": int(max_chunk),
+        "max_chunk_tokens_train": int(max_chunk),
+        "max_chunk_tokens": budget,
     }
     return TrainingData(
         vocab=vocab, spec=spec, tokenizer=tokenizer, windows=windows, states=states,
