@@ -75,10 +75,13 @@ def test_infer_contract_best_of_n_and_beam(run):
     assert b.valid and b.loglik == pytest.approx(b.logliks.max()) and b.loglik >= greedy.loglik - 1e-4
     free = Policy.load(path, constraint_mode="none").infer(state, task, prefix=first)
     assert free.actions.shape == (4, 2)
-    # a queue no chunk looked like (noisy actions): longer than the budget, its high frequencies are dropped
+    # a queue no chunk looked like (noisy actions) longer than the prefix budget: its high frequencies are dropped
     noisy = first + np.random.default_rng(0).normal(0, 2.0, first.shape)
     stats = p4.bundle.action_stats
-    assert len(p4.tokenizer.encode(stats.normalize(noisy)[0][None])[0]) > p4._prefix_budget
+    n_noisy = len(p4.tokenizer.encode(stats.normalize(noisy)[0][None])[0])
+    p4._prefix_budget = min(p4._prefix_budget, n_noisy - 1)  # (a budget this prefix exceeds)
+    ids = p4._encode_prefix(noisy)
+    assert len(ids) <= p4._prefix_budget
     out = p4.infer(state, task, prefix=noisy)
     assert out.valid and out.actions.shape == (4, 2)
 
