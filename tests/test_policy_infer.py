@@ -75,6 +75,15 @@ def test_infer_contract_best_of_n_and_beam(run):
     assert b.valid and b.loglik == pytest.approx(b.logliks.max()) and b.loglik >= greedy.loglik - 1e-4
     free = Policy.load(path, constraint_mode="none").infer(state, task, prefix=first)
     assert free.actions.shape == (4, 2)
+    # a queue no chunk looked like (noisy actions) longer than the prefix budget: its high frequencies are dropped
+    noisy = first + np.random.default_rng(0).normal(0, 2.0, first.shape)
+    stats = p4.bundle.action_stats
+    n_noisy = len(p4.tokenizer.encode(stats.normalize(noisy)[0][None])[0])
+    p4._prefix_budget = min(p4._prefix_budget, n_noisy - 1)  # (a budget this prefix exceeds)
+    ids = p4._encode_prefix(noisy)
+    assert len(ids) <= p4._prefix_budget
+    out = p4.infer(state, task, prefix=noisy)
+    assert out.valid and out.actions.shape == (4, 2)
 
 
 def test_bad_inputs_are_refused(run, tmp_path):
@@ -125,3 +134,25 @@ def test_policy_bench_bad_inputs_exit_2(run, run_cli, tmp_path):
     assert code == 2 and "not a policy run" in err
     code, _, err = run_cli("policy-bench", path, "--n", "0,4")
     assert code == 2 and "--n" in err
+
+
+def test_fast_template_bins_state_and_state_free_runs_decode_valid_chunks(tmp_path):
+    """Barely trained runs of the other prompt variants: exact constraints still give valid chunks."""
+    from fasttok.policy.train import main
+
+    data = write_demo_npz(tmp_path / "d.npz", n_episodes=2, T=12)
+    main(tiny(data, tmp_path / "fast", template="fast", state_format="bins", steps=3, checkpoint_every=3))
+    fast = Policy.load(tmp_path / "fast", n_samples=2, temperature=1.0)
+    assert (fast.template, fast.horizon_steps, fast.state_dim) == ("fast", 4, 3)
+    out = fast.infer(np.zeros(3), "reach")
+    assert out.valid and out.actions.shape == (4, 2) and out.next_actions is None
+    with pytest.raises(InputError, match="prefix"):
+        fast.infer(np.zeros(3), "reach", prefix=out.actions)
+    bare = tmp_path / "bare.npz"
+    np.savez(bare, actions=np.random.default_rng(0).uniform(-1, 1, (40, 2)), episode_ends=np.array([20, 40]))
+    main(tiny(bare, tmp_path / "free", steps=3, checkpoint_every=3, allow_no_state=True, allow_no_task=True))
+    free = Policy.load(tmp_path / "free")
+    assert free.state_dim == 0
+    start = free.infer(None, None)
+    out = free.infer(None, "an instruction never seen", prefix=start.next_actions)  # unseen words → UNK
+    assert start.valid and out.valid and out.actions.shape == (4, 2)

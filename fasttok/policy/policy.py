@@ -39,6 +39,7 @@ except ImportError as exc:  # pragma: no cover - depends on the environment
 
 from fasttok.policy.decode import DecodeSpec, decode
 from fasttok.policy.masks import check_mode, device_tables, support_ids
+from fasttok.policy.model import unstack_layers
 from fasttok.policy.prompt import deployment_prefix
 
 
@@ -76,7 +77,7 @@ class Policy:
         self.tables = bundle.tables if tables is None else tables
         self.cfg = bundle.model_config
         self.vocab, self.spec, self.tokenizer = bundle.vocab, bundle.spec, bundle.tokenizer
-        self.params = jax.device_put(bundle.params)
+        self.params = jax.device_put(unstack_layers(bundle.params))  # per-layer arrays: no slice copies per step
         self.id_map = self.vocab.id_map
         self._support = jnp.asarray(support_ids(self.id_map, self.tables.vocab_size))
         self._devs = {self.constraint_mode: device_tables(self.tables, self.constraint_mode)}  # device tables per mode
@@ -242,8 +243,16 @@ class Policy:
         if self._last is not None and self._last[0].shape == prefix.shape and np.array_equal(self._last[0], prefix):
             return list(self._last[1])
         norm, _ = self.bundle.action_stats.normalize(prefix)
-        ids = self.tokenizer.encode(norm[None])[0]
+        q = self.tokenizer.quantize(norm[None])  # (1, m, d) DCT coefficients
+        ids = self.tokenizer.encode_quantized(q)[0]
+        k = q.shape[1]
+        while len(ids) > self._prefix_budget and k > 1:
+            # longer than any chunk the policy saw (e.g. a queue mixing two chunks, or noisy executed actions):
+            # drop the highest DCT frequencies until it fits, the prefix's low-frequency content stays
+            k -= 1
+            q[:, k:, :] = 0
+            ids = self.tokenizer.encode_quantized(q)[0]
         if len(ids) > self._prefix_budget:
-            raise InputError(f"the queued actions encode to {len(ids)} tokens, more than this policy's budget of "
-                             f"{self._prefix_budget}", hint="pass actions the policy produced (its own chunks)")
+            raise InputError(f"the queued actions encode to {len(ids)} tokens even at their lowest frequency, more "
+                             f"than this policy's budget of {self._prefix_budget}")
         return list(ids)
