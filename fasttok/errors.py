@@ -26,7 +26,7 @@ class FasttokError(Exception):
         return self.message
 
 
-def _rebuild(cls: type, message: str, hint: str | None) -> "FasttokError":
+def _rebuild(cls: "type[FasttokError]", message: str, hint: str | None) -> "FasttokError":
     exc = cls.__new__(cls)
     Exception.__init__(exc, message)
     exc.message, exc.hint = message, hint

@@ -115,6 +115,7 @@ def register(app: typer.Typer) -> None:
                 from fasttok.parallel.tasks import parallel_coverage, shard_refs
 
                 choice = resolve_norm_stats("auto", episodes=episodes, tokenizer_stats=tok.norm_stats)
+                assert coverage is not None  # the resolver measures only with --coverage
                 refs = shard_refs(coverage, opts.read_options(), episodes.count(), run_on)
                 rep = parallel_coverage(tok, refs, m, d, norm=choice.stats, stride=stride, runner=runner,
                                         norm_source="source (exact quantiles)" if choice.kind == "source"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -112,15 +113,19 @@ def _measure_all(sources, opts, horizons, tok, tokenizer, norm_spec, stride, rob
                         "fps": episodes.fps, "fps_source": episodes.fps_source, "dim_names": episodes.dim_names,
                         "robot_units": robot_units}
                 if refs is None:
-                    res = token_stats(tok, episodes, steps, norm=norm, on_episode=lambda _n, t=task: bar.advance(t),
-                                      **meta)
+                    def advance_one(_n: int, t: Any = task) -> None:
+                        bar.advance(t)
+
+                    res = token_stats(tok, episodes, steps, norm=norm, on_episode=advance_one, **meta)
                 else:
                     from fasttok.parallel.tasks import parallel_stats
                     from fasttok.stats import finish_stats
 
+                    def advance_part(_i: int, p: Any, t: Any = task) -> None:
+                        bar.advance(t, p.lengths.n_episodes)
+
                     part = parallel_stats(tok, refs, steps, norm=norm, stride=stride, robot_units=robot_units,
-                                          runner=runner,
-                                          on_done=lambda _i, p, t=task: bar.advance(t, p.lengths.n_episodes))
+                                          runner=runner, on_done=advance_part)
                     res = finish_stats(tok, part, steps, **meta)
             res.source_info = source_info(episodes)
             if res.clipped_share > 0.05:  # q01/q99 clip about 2 % by construction
@@ -202,7 +207,8 @@ def register(app: typer.Typer) -> None:
         check_sources([src for src in sources if src not in many], opts)
         tok = load_tokenizer(tokenizer)
         check_norm_spec(norm_spec, tok.norm_stats, tokenizer)
-        results, labels = [], []
+        results: list[Any] = []
+        labels: list[str] = []
         from fasttok.parallel import Runner
 
         with Runner(run_on) as runner:
