@@ -10,6 +10,13 @@ heavy at import time; each submodule imports JAX itself and raises
   transformer and its KV cache.
 * :mod:`fasttok.policy.masks`, :mod:`fasttok.policy.decode`: constrained
   multi-trajectory decoding.
+* :mod:`fasttok.policy.vocab`, :mod:`fasttok.policy.prompt`, :mod:`fasttok.policy.data`
+  (numpy only): the vocabulary and id maps, the fast/realfast templates and
+  their masks, episodes → tokenized training windows with prefix perturbation.
+* :mod:`fasttok.policy.optimizer`, :mod:`fasttok.policy.train`,
+  :mod:`fasttok.policy.checkpoints`, :mod:`fasttok.policy.finish`: the training
+  recipe, ``main(TrainConfig)`` data-parallel over a device mesh, orbax
+  checkpoints and the run bundle (``load_bundle``).
 * :mod:`fasttok.policy.policy`: ``Policy`` (also ``from fasttok.policy import
   Policy``, imported on first use), the one deployment entry.
 """
