@@ -206,6 +206,17 @@ def test_v21_missing_episode_file(tmp_path):
         open_source(tmp_path / "ds")
 
 
+def test_v21_damaged_episodes_meta_names_the_line(tmp_path):
+    _, eps = _episodes(n=3)
+    write_lerobot_v21(eps, tmp_path / "ds")
+    meta = tmp_path / "ds" / "meta" / "episodes.jsonl"
+    lines = meta.read_text().splitlines()
+    lines[1] = lines[1][:-3]  # line 2 cut short
+    meta.write_text("\n".join(lines) + "\n")
+    with pytest.raises(SourceError, match=r"episodes\.jsonl \(line 2\)"):
+        open_source(tmp_path / "ds")
+
+
 def test_v21_varying_dimension(tmp_path):
     _, eps = _episodes(n=3, d=3)
     root = tmp_path / "ds"

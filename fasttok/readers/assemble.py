@@ -105,7 +105,7 @@ def collect(
                 hint="pick another --field",
             ) from None
         log_ns[j] = t
-        if header_sp is not None:
+        if header_sp is not None and stamp is not None:
             try:
                 header[j] = stamp(msg)
             except Exception:  # noqa: BLE001 - a missing stamp just disables header timing
@@ -177,7 +177,7 @@ def episodes_from_arrays(
                           hint="pick another --topic")
     log_ns = np.asarray(log_ns, dtype=np.int64)
     by_header = header_ns is not None and len(header_ns) == len(log_ns) and bool(np.all(header_ns > 0))
-    dups = resent_duplicates(values, header_ns if by_header else log_ns)
+    dups = resent_duplicates(values, header_ns if by_header and header_ns is not None else log_ns)
     keep: np.ndarray | None = None
     if len(dups):
         keep = np.setdiff1d(np.arange(len(values), dtype=np.int64), dups)

@@ -70,9 +70,13 @@ def _stamp_getter(sample: Any) -> Callable[[Any], int] | None:
             for s_key, ns_key in (("sec", "nanosec"), ("secs", "nsecs"), ("seconds", "nanos")):
                 if s_key in sn and ns_key in sn:
                     if isinstance(sample, dict):
-                        return lambda m, a=s_key, b=ns_key: int(m["header"]["stamp"][a]) * 1_000_000_000 + int(
-                            m["header"]["stamp"][b]
-                        )
+
+                        def header_ns_dict(m: Any, a: str = s_key, b: str = ns_key) -> int:
+                            st = m["header"]["stamp"]
+                            return int(st[a]) * 1_000_000_000 + int(st[b])
+
+                        return header_ns_dict
+
                     def header_ns(m: Any, a: str = s_key, b: str = ns_key) -> int:
                         st = m.header.stamp
                         return getattr(st, a) * 1_000_000_000 + getattr(st, b)
@@ -89,7 +93,11 @@ def _stamp_getter(sample: Any) -> Callable[[Any], int] | None:
                 g = operator.attrgetter(f"{key}.sec", f"{key}.nanosec")
                 return lambda m: (lambda s: int(s[0]) * 1_000_000_000 + int(s[1]))(g(m))
             if isinstance(sample, dict) and _is_number(value):
-                return lambda m, k=key: int(round(float(m[k]) * 1e9))
+
+                def seconds_ns(m: Any, k: str = key) -> int:
+                    return int(round(float(m[k]) * 1e9))
+
+                return seconds_ns
     return None
 
 
@@ -235,8 +243,8 @@ def _plain_extractor(sample: Any, t: str, field_path: str | None) -> Extractor:
         base = "twist." if t.endswith("Stamped") else ""
         paths = [f"{base}{part}.{ax}" for part in ("linear", "angular") for ax in "xyz"]
         if isinstance(sample, dict):
-            leaves = [_Leaf(tuple(("k", p) for p in path.split(".")), False, 1) for path in paths]
-            fn = _leaves_fn(leaves)
+            twist_leaves = [_Leaf(tuple(("k", p) for p in path.split(".")), False, 1) for path in paths]
+            fn = _leaves_fn(twist_leaves)
         else:
             fn = operator.attrgetter(*paths)
         return Extractor(fn, 6, [p[len(base):] for p in paths], f"{base}linear+angular", _stamp_getter(sample))

@@ -82,9 +82,11 @@ def _read_json(path: Path) -> Any:
 
 def _read_jsonl(path: Path) -> list[dict[str, Any]]:
     rows = []
+    n = 0  # lines read so far; the error names the line (0: the file could not be opened)
     try:
         with open(path) as fh:
-            for n, line in enumerate(fh, 1):
+            for line in fh:
+                n += 1
                 line = line.strip()
                 if line:
                     rows.append(json.loads(line))
@@ -383,7 +385,7 @@ def open_lerobot(path: Path, options: ReadOptions) -> Episodes:
     stats, stats_source = _dataset_stats(root, keys, idx)
 
     def factory() -> Iterator[np.ndarray]:
-        for label, a in raw_runs():
+        for _label, a in raw_runs():
             yield a if idx is None else a[:, idx]
 
     # tasks: the episodes meta first, else task_index -> tasks table

@@ -107,9 +107,9 @@ def make_decoder(schema: Any, message_encoding: str) -> Callable[[bytes], Any]:
     if enc == "json":
         return json.loads
     if enc == "protobuf":
-        from mcap_protobuf.decoder import DecoderFactory
+        from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 
-        dec = DecoderFactory().decoder_for("protobuf", schema)
+        dec = ProtobufDecoderFactory().decoder_for("protobuf", schema)
         if dec is None:
             raise SourceError(f"cannot decode protobuf schema {getattr(schema, 'name', None)!r}")
         return dec

@@ -206,7 +206,7 @@ def _open_npz(path: Path, options: ReadOptions) -> Episodes:
                 yield a if idx is None else a[:, idx]
 
         lengths = (ends - starts).tolist()
-        labels = list(range(len(lengths)))
+        labels: list[int | str] = list(range(len(lengths)))
     elif actions_key is not None:
         # actions (or an explicitly chosen key) without episode_ends: one episode
         shape, _ = headers[actions_key]
@@ -241,7 +241,7 @@ def _open_npz(path: Path, options: ReadOptions) -> Episodes:
             raise SourceError(f"{path}: episodes have varying dimension ({detail})", hint="store episodes of one action dimension")
         d = next(iter(dims_seen))
         lengths = [headers[k][0][0] for k in ep_keys]
-        labels = ep_keys
+        labels = list(ep_keys)
 
         def factory() -> Iterator[np.ndarray]:
             with np.load(path, allow_pickle=False) as z:
@@ -264,6 +264,8 @@ def _open_npz(path: Path, options: ReadOptions) -> Episodes:
     tasks, task_warnings = _npz_tasks(path, headers, list(labels))
     task_tuple = None if tasks is None else tuple(tasks[label] for label in labels)
     bounds = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    # integer labels (positions) are the ids; array names are not, so their position is
+    episode_ids = tuple(lab if isinstance(lab, int) else n for n, lab in enumerate(labels))
 
     def records() -> Iterator[EpisodeRecord]:
         st = state_loader() if state_loader is not None else None
@@ -272,7 +274,7 @@ def _open_npz(path: Path, options: ReadOptions) -> Episodes:
                 actions=a,
                 states=None if st is None else st[bounds[n] : bounds[n + 1]],
                 task=None if task_tuple is None else task_tuple[n],
-                episode_id=labels[n] if isinstance(labels[n], int) else n,
+                episode_id=episode_ids[n],
             )
 
     if state_key is not None:
@@ -290,7 +292,7 @@ def _open_npz(path: Path, options: ReadOptions) -> Episodes:
         metadata=metadata,
         tasks=task_tuple,
         state_dim_names=state_names,
-        episode_ids=tuple(labels[n] if isinstance(labels[n], int) else n for n in range(len(labels))),
+        episode_ids=episode_ids,
         episode_labels=tuple(labels),
         record_factory=records,
     )

@@ -139,8 +139,8 @@ def _open_parquet(path: Path, options: ReadOptions) -> Episodes:
             hint=f"choose with --key among: {', '.join(available) or '(none)'}",
         )
     for f in files[1:]:
-        names = pq.read_schema(f).names
-        lacking = [k for k in keys if k not in names]
+        f_columns = pq.read_schema(f).names
+        lacking = [k for k in keys if k not in f_columns]
         if lacking:
             raise SourceError(f"{f} lacks column(s) {lacking} that {files[0].name} has", hint="all files must share the selected columns")
 

@@ -107,13 +107,13 @@ def publisher_summary(pub_index: np.ndarray, log_ns: np.ndarray, names: Sequence
     """
     idx = np.asarray(pub_index)
     t = np.asarray(log_ns, dtype=np.int64)
-    out = []
+    out: list[dict[str, Any]] = []
     for k, name in enumerate(names):
         tk = np.sort(t[idx == k])
         d = np.diff(tk)
         med = float(np.median(d)) if len(d) else 0.0
         out.append({"name": name, "n_messages": int(len(tk)), "rate_hz": (1e9 / med) if med > 0 else None})
-    out.sort(key=lambda r: (-r["n_messages"], r["name"]))
+    out.sort(key=lambda r: (-int(r["n_messages"]), str(r["name"])))
     return out
 
 

@@ -137,7 +137,7 @@ def rank_topics(infos: Iterable[TopicInfo]) -> list[dict[str, Any]]:
         score, reason = score_topic(info)
         rows.append({"topic": info.topic, "type": info.type, "score": score,
                      "n_messages": info.n_messages, "dims": info.dims, "reason": reason})
-    rows.sort(key=lambda r: (r["score"] is None, -(r["score"] or 0.0), r["topic"]))
+    rows.sort(key=lambda r: (r["score"] is None, -float(r["score"] or 0.0), str(r["topic"])))
     return rows
 
 
