@@ -32,6 +32,8 @@ import time
 
 import numpy as np
 
+from fasttok.testing.data import walk_chunks
+
 GROUPS = {
     "short": [(6, 8), (6, 7)],
     "long": [(50, 7), (50, 8)],
@@ -43,8 +45,7 @@ def distinct_data(rng, shapes, n_total):
     per = n_total // len(shapes) + 1
     out = []
     for h, d in shapes:
-        start = rng.uniform(-0.8, 0.8, (per, 1, d))
-        out.append(np.clip(start + np.cumsum(rng.normal(0, 0.1, (per, h, d)), axis=1), -1, 1))
+        out.append(walk_chunks(rng, per, h, d))
     return out
 
 

@@ -31,8 +31,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from fasttok.readers import open_source  # noqa: E402
-from fasttok.writers.mcap_writer import write_mcap_json, write_mcap_protobuf, write_mcap_ros2  # noqa: E402
-from fasttok.writers.rosbag_writer import LogMessage, write_rosbag1, write_rosbag2  # noqa: E402
+from fasttok.testing.mcap_writer import write_mcap_json, write_mcap_protobuf, write_mcap_ros2  # noqa: E402
+from fasttok.testing.rosbag_writer import LogMessage, write_rosbag1, write_rosbag2  # noqa: E402
 
 TOPIC = "/robot/cmd"
 

@@ -30,6 +30,7 @@ from fasttok.horizon import horizon_steps
 from fasttok.normalize import compute_norm_stats
 from fasttok.readers import open_source
 from fasttok.stats import token_stats
+from fasttok.testing.data import walk_episode
 from fasttok.tokenizer import FastTokenizer
 
 
@@ -39,7 +40,7 @@ def synth(path: Path, steps: int, d: int = 8, seed: int = 0) -> None:
     i = 0
     while left > 0:
         t = int(min(left, rng.integers(150, 600)))
-        x = np.cumsum(rng.normal(0, 0.05, (t, d)), axis=0)
+        x = walk_episode(rng, t, d, step=0.05)
         eps[f"episode_{i}"] = x
         left -= t
         i += 1
@@ -47,8 +48,8 @@ def synth(path: Path, steps: int, d: int = 8, seed: int = 0) -> None:
 
 
 def synth_mcap(path: Path, steps: int, d: int = 8, seed: int = 0) -> None:
-    from fasttok.writers.mcap_writer import write_mcap_ros2
-    from fasttok.writers.rosbag_writer import LogMessage
+    from fasttok.testing.mcap_writer import write_mcap_ros2
+    from fasttok.testing.rosbag_writer import LogMessage
 
     rng = np.random.default_rng(seed)
 

@@ -36,7 +36,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from fasttok.writers.rosbag_writer import LogMessage, sorted_by_time, write_rosbag1, write_rosbag2  # noqa: E402
+from fasttok.testing.rosbag_writer import LogMessage, sorted_by_time, write_rosbag1, write_rosbag2  # noqa: E402
 
 DT_S = 0.0125
 MAX_STEPS = 500
@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     from fasttok.episodes import from_arrays
-    from fasttok.writers.mcap_writer import write_mcap_json, write_mcap_protobuf, write_mcap_ros2
+    from fasttok.testing.mcap_writer import write_mcap_json, write_mcap_protobuf, write_mcap_ros2
 
     formats = [f.strip() for f in args.formats.split(",") if f.strip()]
     unknown = sorted(set(formats) - set(FORMATS))

@@ -6,29 +6,15 @@ from functools import lru_cache
 
 import numpy as np
 
+from fasttok.testing.data import sine_chunks
 from fasttok.tokenizer import FastTokenizer
-
-
-def smooth_chunks(rng: np.random.Generator, n: int, h: int, d: int, noise: float = 0.05) -> np.ndarray:
-    """(n, h, d) smooth random trajectories in [-1, 1] with a little noise."""
-    t = np.linspace(0.0, 1.0, h)[None, :, None]
-    freq = rng.uniform(0.2, 2.0, (n, 1, d))
-    phase = rng.uniform(0, 2 * np.pi, (n, 1, d))
-    amp = rng.uniform(0.1, 0.9, (n, 1, d))
-    x = amp * np.sin(2 * np.pi * freq * t + phase) + noise * rng.standard_normal((n, h, d))
-    return np.clip(x, -1.0, 1.0)
-
-
-def smooth_episodes(rng: np.random.Generator, n: int, length: int, d: int, noise: float = 0.05) -> list[np.ndarray]:
-    """n episodes (length, d) of smooth motion in robot units (not normalized)."""
-    return [3.0 * smooth_chunks(rng, 1, length, d, noise)[0] + 0.5 for _ in range(n)]
 
 
 @lru_cache(maxsize=None)
 def trained_tokenizer(scale: float, seed: int, alphabet: str = "bytelevel", vocab: int = 400, h: int = 8, d: int = 3) -> FastTokenizer:
     """A small tokenizer trained on random smooth chunks (cached per process)."""
     rng = np.random.default_rng(seed)
-    chunks = smooth_chunks(rng, 1500, h, d, noise=0.08)
+    chunks = sine_chunks(rng, 1500, h, d, noise=0.08)
     return FastTokenizer.fit(chunks, vocab_size=vocab, scale=scale, alphabet=alphabet)
 
 

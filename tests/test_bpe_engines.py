@@ -10,8 +10,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import smooth_chunks
 from fasttok.errors import InputError, TokenizerError
+from fasttok.testing.data import walk_chunks
 from fasttok.tokenizer import FastTokenizer
 from fasttok.tokenizer.engines import build_tiktoken, tiktoken_blockers
 from fasttok.tokenizer.vocab import bytes_to_unicode
@@ -23,7 +23,7 @@ CONFIG = {"scale": 10, "min_token": -10, "max_token": 10}
 def data_tok():
     """A trained tokenizer with the reference code start: digits, spaces and punctuation split its chunks."""
     rng = np.random.default_rng(21)
-    chunks = np.concatenate([smooth_chunks(rng, 1500, 6, 7), rng.uniform(-1, 1, (400, 6, 7))])
+    chunks = np.concatenate([walk_chunks(rng, 1500, 6, 7), rng.uniform(-1, 1, (400, 6, 7))])
     return FastTokenizer.fit(chunks, vocab_size=700, scale=10, code_start="data")
 
 
@@ -39,7 +39,7 @@ def test_ids_identical_hf_vs_tiktoken(fast_plus, data_tok, seed, h, d, kind):
     if kind == "random":
         x = rng.uniform(-1, 1, (40, h, d))
     elif kind == "smooth":
-        x = smooth_chunks(rng, 40, h, d, step=float(rng.uniform(0.01, 0.3)))
+        x = walk_chunks(rng, 40, h, d, step=float(rng.uniform(0.01, 0.3)))
     else:  # a robot holding still: constant chunks, many repeated
         x = np.repeat(rng.uniform(-1, 1, (8, 1, 1, d)), 5, axis=0).reshape(40, 1, d).repeat(h, axis=1)
     for tok in (fast_plus, data_tok):
@@ -147,7 +147,7 @@ def test_entry_the_merges_cannot_reach_falls_back_to_hf(tmp_path):
 
 
 def test_engine_choice_per_call_and_errors(fast_plus):
-    x = smooth_chunks(np.random.default_rng(3), 100, 6, 7)
+    x = walk_chunks(np.random.default_rng(3), 100, 6, 7)
     hf = FastTokenizer.load("fast-plus", engine="hf")
     assert hf.engine == "hf" and "asked for" in hf.engine_reason
     assert hf.encode(x) == hf.encode(x, engine="tiktoken") == fast_plus.encode(x, engine="hf")
@@ -160,7 +160,7 @@ def test_engine_choice_per_call_and_errors(fast_plus):
 
 def test_tiktoken_tokenizer_pickles(fast_plus):
     """Worker processes get the tokenizer by pickle: it must arrive on the same engine with the same ids."""
-    x = smooth_chunks(np.random.default_rng(4), 200, 10, 7)
+    x = walk_chunks(np.random.default_rng(4), 200, 10, 7)
     copy = pickle.loads(pickle.dumps(fast_plus))
     assert copy.engine == "tiktoken" and copy.encode(x) == fast_plus.encode(x, engine="hf")
 

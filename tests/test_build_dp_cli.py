@@ -7,15 +7,16 @@ import json
 import numpy as np
 import pytest
 
-from constraints_helpers import smooth_episodes, trained_tokenizer
+from constraints_helpers import trained_tokenizer
 from fasttok.constraints import ConstraintTables
 from fasttok.constraints.latency import LatencyProfile
+from fasttok.testing.data import scaled_sine_episodes
 from fasttok_cli.app import main
 
 
 def _npz(path, n=12, length=80, d=4, seed=0, fps=15.0):
     rng = np.random.default_rng(seed)
-    eps = smooth_episodes(rng, n, length, d, noise=0.02)
+    eps = scaled_sine_episodes(rng, n, length, d, noise=0.02)
     np.savez(path, fps=np.float64(fps), **{f"episode_{i}": e for i, e in enumerate(eps)})
     return path
 

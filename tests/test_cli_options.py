@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from conftest import LEROBOT_V3
-from fasttok.writers.mcap_writer import write_mcap_json
-from fasttok.writers.rosbag_writer import LogMessage
+from fasttok.testing.mcap_writer import write_mcap_json
+from fasttok.testing.rosbag_writer import LogMessage
 from fasttok_cli.app import COMMAND_MODULES
 
 

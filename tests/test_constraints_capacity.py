@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from constraints_helpers import smooth_chunks, trained_tokenizer
+from constraints_helpers import trained_tokenizer
 from fasttok.constraints import (
     InfeasibleBError,
     build_dp_table,
@@ -16,6 +16,7 @@ from fasttok.constraints import (
     min_tokens_capacity,
     token_bytes,
 )
+from fasttok.testing.data import sine_chunks
 from fasttok.tokenizer import FastTokenizer
 
 
@@ -87,7 +88,7 @@ def test_cv_sum_equals_hd_on_encodings(scale, seed, alphabet):
     cv = capacity_per_id(tok)
     rng = np.random.default_rng(seed + 10)
     for h, d in [(8, 3), (5, 3), (12, 3)]:
-        chunks = smooth_chunks(rng, 300, h, d, noise=0.1)
+        chunks = sine_chunks(rng, 300, h, d, noise=0.1)
         seqs = tok.encode(chunks)
         sums = np.array([cv[s].sum() for s in seqs])
         assert (sums == h * d).all()
@@ -96,7 +97,7 @@ def test_cv_sum_equals_hd_on_encodings(scale, seed, alphabet):
 def test_cv_sum_on_fast_plus_encodings(fast_plus):
     cv = capacity_per_id(fast_plus)
     rng = np.random.default_rng(3)
-    chunks = smooth_chunks(rng, 500, 6, 8, noise=0.2)
+    chunks = sine_chunks(rng, 500, 6, 8, noise=0.2)
     seqs = fast_plus.encode(chunks)
     assert all(int(cv[s].sum()) == 48 for s in seqs)
     # FAST+ at H = 6 uses 2-byte characters only: the wide alphabet the exact constraint is for

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from constraints_helpers import sample_sequences, smooth_chunks, trained_tokenizer
+from constraints_helpers import sample_sequences, trained_tokenizer
 from fasttok.constraints import ConstraintTables, Utf8RangeAutomaton, build_tables
 from fasttok.errors import ArtifactError, InputError
+from fasttok.testing.data import sine_chunks
 from fasttok.tokenizer import FastTokenizer
 
 POOL = [(10, 0, "bytelevel"), (100, 1, "bytelevel"), (100, 2, "reference"), (10, 3, "reference")]
@@ -76,7 +77,7 @@ def test_sampled_sequences_always_decode(scale, tok_seed, alphabet, m, d, slack,
     assert result.coefficients.min() >= lo and result.coefficients.max() <= hi
 
     # canonical encodings of data chunks of length <= B are admitted
-    chunks = smooth_chunks(rng, 200, m, d, noise=0.15)
+    chunks = sine_chunks(rng, 200, m, d, noise=0.15)
     enc = tok.encode(chunks)
     short = [s for s in enc if len(s) <= B]
     assert tables.admits(short).all()
@@ -98,7 +99,7 @@ def test_decodable_predicts_decode_exactly(which):
     if tables.manifest["code_point_range"][1] >= 0x80:  # multi-byte characters: the capacity-only rule fails
         assert result.valid.mean() < 1
     # with canonical encodings mixed in, both outcomes occur and the exact replay still predicts decode
-    enc = [s for s in tok.encode(smooth_chunks(rng, 200, 4, 3, noise=0.1)) if len(s) <= 14]
+    enc = [s for s in tok.encode(sine_chunks(rng, 200, 4, 3, noise=0.1)) if len(s) <= 14]
     mixed = seqs + enc
     mixed_valid = tok.decode(mixed, horizon=4, action_dim=3).valid
     assert mixed_valid.any() and mixed_valid[len(seqs):].all()
@@ -129,7 +130,7 @@ def test_exact_mask_semantics():
         if b and (0x80 <= b[0] <= 0xBF or b[0] < 0x80):
             assert not mask[0, i]
     # a complete row allows nothing (EOS forced); a row that used B tokens allows nothing
-    seq = tok.encode(smooth_chunks(np.random.default_rng(1), 1, 6, 8))[0]
+    seq = tok.encode(sine_chunks(np.random.default_rng(1), 1, 6, 8))[0]
     st_ = t.initial_state(1)
     for tid in seq:
         assert t.allowed(st_)[0, tid]

@@ -11,7 +11,7 @@ import pytest
 from fasttok.episodes import Episodes, from_arrays
 from fasttok.readers import open_source
 from fasttok.sourceinfo import RateEstimate, ReadCounts, SourceStats, TopicChoice
-from fasttok.writers.mcap_writer import write_mcap_ros2
+from fasttok.testing.mcap_writer import write_mcap_ros2
 from test_readers_by_name import _shuffled_log
 
 FIXTURE = Path(__file__).parent / "fixtures" / "metaworld-lerobot-v3"
@@ -70,7 +70,7 @@ def test_one_nonfinite_warning_for_logs_and_arrays(tmp_path: Path):
     """Every reader words kept NaN/inf the same way, from fasttok.readers.finite (logs per message, arrays per episode)."""
     import math
 
-    from fasttok.writers.rosbag_writer import LogMessage
+    from fasttok.testing.rosbag_writer import LogMessage
     from test_readers_mcap import make_log
 
     msgs = make_log(n_eps=1, distractors=False)

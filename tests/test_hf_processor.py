@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fasttok.testing.data import walk_chunks
 from fasttok.tokenizer import FastTokenizer
-from conftest import smooth_chunks
 
 LOADER = r"""
 import json, sys
@@ -74,7 +74,7 @@ def _bad_sequences(tok: FastTokenizer, good: list[list[int]], h: int, d: int) ->
 
 def _check(tok: FastTokenizer, directory: Path, shapes: list[tuple[int, int, int]], tmp_path: Path) -> None:
     rng = np.random.default_rng(11)
-    arrays = {f"chunks_{n}x{h}x{d}": smooth_chunks(rng, n, h, d, step=0.3) for n, h, d in shapes}
+    arrays = {f"chunks_{n}x{h}x{d}": walk_chunks(rng, n, h, d, step=0.3) for n, h, d in shapes}
     # values at the edges of [-1, 1] and beyond the trained range exercise clamping
     n, h, d = shapes[0]
     arrays[f"chunks_edge_{h}x{d}"] = rng.choice([-1.0, 1.0], size=(8, h, d))

@@ -76,8 +76,8 @@ def test_400ms_works_on_a_90_hz_log(run_cli, tmp_path):
 
     import numpy as np
 
-    from fasttok.writers.mcap_writer import write_mcap_json
-    from fasttok.writers.rosbag_writer import LogMessage
+    from fasttok.testing.mcap_writer import write_mcap_json
+    from fasttok.testing.rosbag_writer import LogMessage
 
     rng = np.random.default_rng(0)
     t0, period = 1_700_000_000_000_000_000, 1e9 / 90

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from constraints_helpers import smooth_chunks
 from fasttok.bytelevel import bytes_to_unicode
 from fasttok.errors import InputError
+from fasttok.testing.data import sine_chunks
 from fasttok.tokenizer import FastTokenizer
 
 LOST = 0x0A  # code 10 = q 0 with min_token −10: every chunk holding a zero coefficient
@@ -70,11 +70,11 @@ def test_lost_continuation_byte_is_caught_too(tmp_path):
 @pytest.mark.parametrize("alphabet", ["reference", "bytelevel"])
 def test_fit_always_includes_the_256_byte_symbols(alphabet):
     """The scale-60, m = 8, d = 3 case: with the reference alphabet 0.6 % of chunks used to lose a byte."""
-    tok = FastTokenizer.fit(smooth_chunks(np.random.default_rng(0), 1500, 8, 3, noise=0.08), vocab_size=400,
+    tok = FastTokenizer.fit(sine_chunks(np.random.default_rng(0), 1500, 8, 3, noise=0.08), vocab_size=400,
                             scale=60, alphabet=alphabet)
     vocab = tok.bpe.get_vocab()
     assert all(ch in vocab for ch in bytes_to_unicode().values())
-    x = smooth_chunks(np.random.default_rng(5), 20000, 8, 3, noise=0.15)
+    x = sine_chunks(np.random.default_rng(5), 20000, 8, 3, noise=0.15)
     ids, rep = tok.encode_with_report(x)  # would refuse a lost byte
     assert rep.lost_chunks == 0
     assert tok.decode(ids, horizon=8, action_dim=3).valid.all()

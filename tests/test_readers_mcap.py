@@ -13,8 +13,8 @@ import pytest
 
 from fasttok.errors import SourceError
 from fasttok.readers import open_source
-from fasttok.writers.mcap_writer import write_mcap_json, write_mcap_protobuf, write_mcap_ros2
-from fasttok.writers.rosbag_writer import LogMessage, sorted_by_time
+from fasttok.testing.mcap_writer import write_mcap_json, write_mcap_protobuf, write_mcap_ros2
+from fasttok.testing.rosbag_writer import LogMessage, sorted_by_time
 
 STEP_NS = 12_500_000  # 80 Hz
 T0 = 1_700_000_000_000_000_000

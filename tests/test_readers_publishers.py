@@ -17,8 +17,8 @@ import pytest
 from fasttok.errors import SourceError
 from fasttok.readers import open_source
 from fasttok.readers.streams import interleave_evidence, resent_duplicates
-from fasttok.writers.mcap_writer import write_mcap_ros2
-from fasttok.writers.rosbag_writer import LogMessage, sorted_by_time, write_rosbag1, write_rosbag2
+from fasttok.testing.mcap_writer import write_mcap_ros2
+from fasttok.testing.rosbag_writer import LogMessage, sorted_by_time, write_rosbag1, write_rosbag2
 from test_readers_mcap import T0, _header
 
 MS = 1_000_000

@@ -9,7 +9,7 @@ import pytest
 
 from fasttok.errors import SourceError
 from fasttok.readers import open_source
-from fasttok.writers.rosbag_writer import LogMessage, write_rosbag1, write_rosbag2
+from fasttok.testing.rosbag_writer import LogMessage, write_rosbag1, write_rosbag2
 from test_readers_mcap import T0, _header, expected_actions, make_log
 
 WRITERS = {

@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from conftest import smooth_chunks
 from fasttok.errors import InputError, TokenizerError
+from fasttok.testing.data import walk_chunks
 from fasttok.tokenizer import FastTokenizer
 
 
@@ -39,7 +39,7 @@ def _id_of_bytes(tok: FastTokenizer, raw: bytes) -> int:
 
 def test_decode_flags_crafted_bad_sequences(fast_plus):
     tok = fast_plus
-    x = smooth_chunks(np.random.default_rng(1), 1, 6, 4)
+    x = walk_chunks(np.random.default_rng(1), 1, 6, 4)
     good = tok.encode(x)[0]
     lead = _id_of_bytes(tok, b"\xc5")  # a lone lead byte of a 2-byte character
     cont = _id_of_bytes(tok, b"\x80")  # a lone continuation byte
@@ -131,7 +131,7 @@ def test_trailing_min_token_character_survives(fast_plus):
 
 def test_fit_is_deterministic_and_reports_shapes():
     rng = np.random.default_rng(5)
-    a, b = smooth_chunks(rng, 800, 6, 3), smooth_chunks(rng, 500, 10, 3)
+    a, b = walk_chunks(rng, 800, 6, 3), walk_chunks(rng, 500, 10, 3)
     t1 = FastTokenizer.fit([a, b], vocab_size=500)
     t2 = FastTokenizer.fit([a, b], vocab_size=500)
     assert t1.tokenizer_json == t2.tokenizer_json
@@ -145,7 +145,7 @@ def test_fit_is_deterministic_and_reports_shapes():
 
 def test_reference_alphabet_adds_dead_ids_and_early_stop():
     rng = np.random.default_rng(6)
-    chunks = smooth_chunks(rng, 300, 4, 2)
+    chunks = walk_chunks(rng, 300, 4, 2)
     ref = FastTokenizer.fit(chunks, vocab_size=5000, alphabet="reference")
     byte = FastTokenizer.fit(chunks, vocab_size=5000)
     assert ref.dead_ids().size > 0
@@ -174,7 +174,7 @@ def test_load_errors(tmp_path):
 
 
 def test_existing_path_wins_over_bundled_name(tmp_path, monkeypatch):
-    tok = FastTokenizer.fit(smooth_chunks(np.random.default_rng(0), 200, 4, 2), vocab_size=300)
+    tok = FastTokenizer.fit(walk_chunks(np.random.default_rng(0), 200, 4, 2), vocab_size=300)
     tok.save(tmp_path / "fast-plus")
     monkeypatch.chdir(tmp_path)
     loaded = FastTokenizer.load("fast-plus")
@@ -185,7 +185,7 @@ def test_existing_path_wins_over_bundled_name(tmp_path, monkeypatch):
 def test_coef_range_rules(fast_plus):
     assert fast_plus.coef_range(6) == (-24, 24)  # round(10·√6) = round(24.49) = 24
     assert fast_plus.coef_range(50) == (-71, 71)  # round(10·√50) = round(70.71)
-    tok = FastTokenizer.fit(smooth_chunks(np.random.default_rng(0), 200, 4, 2), vocab_size=300)
+    tok = FastTokenizer.fit(walk_chunks(np.random.default_rng(0), 200, 4, 2), vocab_size=300)
     assert tok.coef_range(4) == tok.coef_range(100) == (tok.min_coefficient, tok.max_token)
     assert tok.min_token < tok.min_coefficient  # characters start in a block of letters
 

@@ -11,12 +11,12 @@ import warnings
 import numpy as np
 import pytest
 
-from conftest import smooth_chunks, smooth_episodes
 from fasttok.constraints import capacity_per_id
 from fasttok.constraints.coverage import token_lengths
 from fasttok.errors import InputError, TokenizerError
 from fasttok.normalize import compute_norm_stats
 from fasttok.stats import token_stats
+from fasttok.testing.data import sine_episodes, walk_chunks
 from fasttok.tokenizer import EncodeReport, FastTokenizer, TokenizerConfig
 from fasttok.tokenizer.vocab import byte_roles, char_groups
 
@@ -58,7 +58,7 @@ def test_last_encode_report_is_a_deprecated_alias(fast_plus):
 
 def test_library_never_reads_the_deprecated_alias(fast_plus):
     """stats and coverage take the report encode returns: no DeprecationWarning reaches a caller."""
-    eps = smooth_episodes(np.random.default_rng(0), 4, 3)
+    eps = sine_episodes(np.random.default_rng(0), 4, 3)
     norm = compute_norm_stats(eps)
     tok = fast_plus.with_config(time_horizon=10, action_dim=3)
     with warnings.catch_warnings():
@@ -94,7 +94,7 @@ def test_config_is_typed_frozen_and_read_only(fast_plus):
 
 
 def test_fit_records_the_code_start_and_save_keeps_the_key_order(tmp_path):
-    tok = FastTokenizer.fit(smooth_chunks(np.random.default_rng(1), 300, 6, 2), vocab_size=300)
+    tok = FastTokenizer.fit(walk_chunks(np.random.default_rng(1), 300, 6, 2), vocab_size=300)
     assert (tok.settings.code_start, tok.settings.first_code_point) == ("letters", 0x100)
     out = tok.save(tmp_path / "tok")
     written = json.loads((out / "processor_config.json").read_text())

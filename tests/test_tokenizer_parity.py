@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from scipy.fft import dct, idct
 
-from conftest import smooth_chunks
+from fasttok.testing.data import walk_chunks
 from fasttok.tokenizer import FastTokenizer
 
 from transformers import PreTrainedTokenizerFast
@@ -55,7 +55,7 @@ def test_fast_plus_encode_matches_reference(fast_plus_engines, ref_fast_plus, h,
     fast_plus = fast_plus_engines[engine]
     assert fast_plus.engine == engine
     rng = np.random.default_rng(h * 100 + d)
-    x = rng.uniform(-1, 1, (300, h, d)) if kind == "random" else smooth_chunks(rng, 300, h, d)
+    x = rng.uniform(-1, 1, (300, h, d)) if kind == "random" else walk_chunks(rng, 300, h, d)
     x = x.astype(dtype)
     ours, report = fast_plus.encode_with_report(x)
     ref = reference_encode(ref_fast_plus, x, fast_plus.scale, fast_plus.min_token)
@@ -65,7 +65,7 @@ def test_fast_plus_encode_matches_reference(fast_plus_engines, ref_fast_plus, h,
 
 def test_fast_plus_decode_matches_reference(fast_plus, ref_fast_plus):
     rng = np.random.default_rng(0)
-    x = smooth_chunks(rng, 200, 10, 7)
+    x = walk_chunks(rng, 200, 10, 7)
     ids = fast_plus.encode(x)
     ours = fast_plus.decode(ids, horizon=10, action_dim=7)
     ref = reference_decode(ref_fast_plus, ids, 10, 7, fast_plus.scale, fast_plus.min_token)
@@ -84,7 +84,7 @@ def test_fast_plus_dedup_and_single_word_paths_match_reference(fast_plus_engines
     """Repeated chunks (the per-call dedup) and rows of letters only (no regex split) give the reference ids."""
     tok = fast_plus_engines[engine]
     rng = np.random.default_rng(5)
-    base = smooth_chunks(rng, 150, 6, 7)
+    base = walk_chunks(rng, 150, 6, 7)
     x = np.concatenate([base, base[::-1], np.zeros((20, 6, 7)), np.full((5, 6, 7), 0.999)])
     ref = reference_encode(ref_fast_plus, x, tok.scale, tok.min_token)
     assert tok.encode(x) == ref
@@ -106,7 +106,7 @@ def test_float32_and_float64_follow_their_own_dtype(fast_plus, ref_fast_plus):
 @pytest.fixture(scope="module")
 def trained_path(tmp_path_factory):
     rng = np.random.default_rng(11)
-    chunks = np.concatenate([smooth_chunks(rng, 1500, 8, 4), rng.uniform(-1, 1, (300, 8, 4))])
+    chunks = np.concatenate([walk_chunks(rng, 1500, 8, 4), rng.uniform(-1, 1, (300, 8, 4))])
     tok = FastTokenizer.fit(chunks, vocab_size=600, scale=10)
     return tok.save(tmp_path_factory.mktemp("tok") / "t"), chunks
 
@@ -123,7 +123,7 @@ def test_trained_tokenizer_matches_reference(trained):
     tok, chunks = trained
     ref = PreTrainedTokenizerFast(tokenizer_file=str(tok.path / "tokenizer.json"))
     rng = np.random.default_rng(12)
-    fresh = np.concatenate([smooth_chunks(rng, 400, 8, 4), rng.uniform(-1, 1, (200, 8, 4))])
+    fresh = np.concatenate([walk_chunks(rng, 400, 8, 4), rng.uniform(-1, 1, (200, 8, 4))])
     assert tok.encode(fresh) == reference_encode(ref, fresh, tok.scale, tok.min_token)
     ids = tok.encode(chunks[:300])
     np.testing.assert_array_equal(
@@ -151,12 +151,12 @@ def test_trained_tokenizer_layout_matches_fast_plus(trained, fast_plus):
 def test_scale_100_tokenizers_match_reference(code_start, engine):
     """Scale 100 spreads coefficients over hundreds of codes: CJK (3-byte) characters with letters, mixed with data."""
     rng = np.random.default_rng(13)
-    chunks = smooth_chunks(rng, 1500, 6, 3)
+    chunks = walk_chunks(rng, 1500, 6, 3)
     tok = FastTokenizer.fit(chunks, vocab_size=700, scale=100, code_start=code_start)
     ref = PreTrainedTokenizerFast(tokenizer_file=None, tokenizer_object=tok.bpe)
     if code_start == "letters":
         assert tok.min_coefficient - tok.min_token == 0x4E00
-    fresh = smooth_chunks(rng, 400, 6, 3)
+    fresh = walk_chunks(rng, 400, 6, 3)
     assert tok.encode(fresh, engine=engine) == reference_encode(ref, fresh, tok.scale, tok.min_token)
 
 
@@ -166,9 +166,9 @@ def test_scale_100_tokenizers_match_reference(code_start, engine):
 def test_trained_code_starts_and_alphabets_match_reference(code_start, alphabet, engine):
     """Scale 10 tokenizers of both code starts (data: digits, spaces, punctuation split chunks) and alphabets."""
     rng = np.random.default_rng(17)
-    chunks = np.concatenate([smooth_chunks(rng, 1200, 10, 7), rng.uniform(-1, 1, (300, 10, 7))])
+    chunks = np.concatenate([walk_chunks(rng, 1200, 10, 7), rng.uniform(-1, 1, (300, 10, 7))])
     tok = FastTokenizer.fit(chunks, vocab_size=800, scale=10, code_start=code_start, alphabet=alphabet)
     assert FastTokenizer(tok.tokenizer_json, tok.settings, engine=engine).engine == engine
     ref = PreTrainedTokenizerFast(tokenizer_file=None, tokenizer_object=tok.bpe)
-    fresh = np.concatenate([smooth_chunks(rng, 300, 10, 7), rng.uniform(-1, 1, (200, 10, 7))])
+    fresh = np.concatenate([walk_chunks(rng, 300, 10, 7), rng.uniform(-1, 1, (200, 10, 7))])
     assert tok.encode(fresh, engine=engine) == reference_encode(ref, fresh, tok.scale, tok.min_token)

@@ -4,7 +4,7 @@ Messages are given as :class:`LogMessage` — topic, ROS2-style type name
 (``std_msgs/msg/Float64MultiArray``), log time in int ns and the fields as a
 plain dict (nested dicts for sub-messages, lists/arrays for sequences; fields
 left out take their zero value). The same records feed the MCAP writers
-(:mod:`fasttok.writers.mcap_writer`), so one recording becomes every format.
+(:mod:`fasttok.testing.mcap_writer`), so one recording becomes every format.
 
 Custom types (``fasttok_msgs/msg/EefDelta``) are registered from
 :data:`CUSTOM_MSG_DEFS` and embedded in the files.
@@ -12,9 +12,13 @@ Custom types (``fasttok_msgs/msg/EefDelta``) are registered from
 
 from __future__ import annotations
 
+import contextlib
+import os
+import shutil
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -124,35 +128,53 @@ def to_ros(ts: Any, msgtype: str, data: dict[str, Any]) -> Any:
     return ts.types[msgtype](**kwargs)
 
 
+@contextlib.contextmanager
+def fresh_output(path: str | Path) -> Iterator[Path]:
+    """Yield a path to write to, renamed to ``path`` when the block succeeds; nothing is ever removed at ``path``.
+
+    ``path`` must be absent, or an empty folder (a rosbag2 directory may take
+    its place); anything else raises :class:`~fasttok.errors.ArtifactError`,
+    since these fixture writers cannot tell their own files from others'. The
+    yielded path lies in a temporary folder beside ``path``, gone afterwards.
+    """
+    from fasttok.errors import ArtifactError
+
+    path = Path(os.path.abspath(path))
+    if path.exists() and not (path.is_dir() and not any(path.iterdir())):
+        raise ArtifactError(f"{path} exists; the log fixture writers never replace a file or folder",
+                            hint="choose another path or remove it yourself")
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    try:
+        yield tmp / path.name
+        os.replace(tmp / path.name, path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def write_rosbag1(path: str | Path, messages: Iterable[LogMessage]) -> Path:
-    """Write a ROS1 ``.bag`` (version 2.0, uncompressed chunks, definitions embedded)."""
+    """Write a ROS1 ``.bag`` (version 2.0, uncompressed chunks, definitions embedded) at an absent ``path``."""
     from rosbags.rosbag1 import Writer
 
-    path = Path(path)
-    if path.exists():
-        path.unlink()
     ts = typestore(ros1=True)
-    with Writer(path) as writer:
+    with fresh_output(path) as tmp, Writer(tmp) as writer:
         _write_all(writer, messages, ts, ts.serialize_ros1, callerid=True)
-    return path
+    return Path(path)
 
 
 def write_rosbag2(path: str | Path, messages: Iterable[LogMessage], storage: str = "sqlite3") -> Path:
-    """Write a rosbag2 directory (format version 8, CDR) with ``storage`` ``"sqlite3"`` or ``"mcap"``."""
-    import shutil
+    """Write a rosbag2 directory (format version 8, CDR), ``storage`` ``"sqlite3"`` or ``"mcap"``.
 
+    ``path`` must be absent or an empty folder.
+    """
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    path = Path(path)
-    if path.exists():
-        shutil.rmtree(path)
     plugin = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}.get(storage)
     if plugin is None:
         raise ValueError(f"storage must be sqlite3 or mcap, got {storage!r}")
     ts = typestore(ros1=False)
-    with Writer(path, version=8, storage_plugin=plugin) as writer:
+    with fresh_output(path) as tmp, Writer(tmp, version=8, storage_plugin=plugin) as writer:
         _write_all(writer, messages, ts, ts.serialize_cdr)
-    return path
+    return Path(path)
 
 
 def _write_all(writer: Any, messages: Iterable[LogMessage], ts: Any, serialize: Any, callerid: bool = False) -> None:

@@ -1,6 +1,6 @@
 """Write robot logs as MCAP files: ROS2 CDR (``ros2msg`` or ``ros2idl`` schemas), JSON, protobuf.
 
-Input records are :class:`fasttok.writers.rosbag_writer.LogMessage` (topic,
+Input records are :class:`fasttok.testing.rosbag_writer.LogMessage` (topic,
 ROS2 type name, log time in ns, fields as a dict). CDR payloads are encoded
 with the rosbags typestore; the protobuf schemas are generated from the same
 ROS definitions (``pkg/msg/Type`` → ``pkg.msg.Type``), so a recording reads
@@ -15,7 +15,7 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from fasttok.writers.rosbag_writer import LogMessage, to_ros, typestore
+from fasttok.testing.rosbag_writer import LogMessage, fresh_output, to_ros, typestore
 
 _IDL_BASE = {
     "float64": "double", "float32": "float", "int8": "int8", "uint8": "uint8", "int16": "int16",
@@ -107,10 +107,9 @@ def _write_mcap(
     """The MCAP writing loop: one schema per message type, one channel per topic, log time = publish time."""
     from mcap.writer import Writer
 
-    path = Path(path)
     channels: dict[str, int] = {}
     schemas: dict[str, int] = {}
-    with open(path, "wb") as fh:
+    with fresh_output(path) as tmp, open(tmp, "wb") as fh:
         w = Writer(fh, chunk_size=chunk_size)
         w.start(profile=profile, library="fasttok")
         for m in messages:
@@ -122,7 +121,7 @@ def _write_mcap(
                 cid = channels[m.topic] = w.register_channel(m.topic, message_encoding, sid)
             w.add_message(cid, log_time=int(m.log_ns), data=encode(m), publish_time=int(m.log_ns))
         w.finish()
-    return path
+    return Path(path)
 
 
 def _jsonable(v: Any) -> Any:
@@ -236,11 +235,10 @@ def write_mcap_protobuf(path: str | Path, messages: Iterable[LogMessage], *, chu
     from mcap_protobuf.writer import Writer
 
     types = ProtobufTypes()
-    path = Path(path)
-    with open(path, "wb") as fh:
+    with fresh_output(path) as tmp, open(tmp, "wb") as fh:
         w = Writer(fh, chunk_size=chunk_size)
         for m in messages:
             w.write_message(m.topic, types.build(m.msgtype, m.data), log_time=int(m.log_ns),
                             publish_time=int(m.log_ns))
         w.finish()
-    return path
+    return Path(path)
