@@ -15,7 +15,8 @@ from fasttok.episodes import from_arrays
 from fasttok.errors import SourceError
 from fasttok.normalize import NormStats
 from fasttok.readers import ReadOptions, open_source
-from fasttok.writers.lerobot import write_lerobot, write_lerobot_v21
+from fasttok.testing.lerobot_v21 import write_lerobot_v21
+from fasttok.writers.lerobot import write_lerobot
 
 FIXTURE = Path(__file__).parent / "fixtures" / "metaworld-lerobot-v3"
 

@@ -42,11 +42,9 @@ beyond that the source is iterated again, usually twice, to locate and gather
 the order statistics in bounded memory (see
 :func:`fasttok.normalize.streamed_quantiles`).
 
-:func:`write_lerobot_v21` writes the v2.1 layout (one parquet per episode in
-``data/chunk-{episode_chunk:03d}/``, ``meta/episodes.jsonl``,
-``meta/tasks.jsonl``, ``meta/episodes_stats.jsonl``, no quantiles, actions
-only); it exists so that the v2.1 reader can be tested against the documented
-layout.
+The statistics are :mod:`fasttok.writers.lerobot_stats`. The v2.1 layout (a
+test fixture for the v2.1 reader) is written by
+:func:`fasttok.testing.lerobot_v21.write_lerobot_v21`.
 """
 
 from __future__ import annotations
@@ -62,8 +60,8 @@ from fasttok.artifacts import DirectoryKind, atomic_directory, read_json_or_none
 from fasttok.episodes import Episodes
 from fasttok.errors import InputError
 from fasttok.writers import ProgressCallback, WriteResult
+from fasttok.writers.lerobot_stats import GlobalStats, episode_stats
 
-QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
 DEFAULT_TASK = "unspecified task"
 STATE_KEY = "observation.state"
 V3_DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
@@ -132,87 +130,6 @@ def _iter_checked(factory: RecordFactory, d: int, s: int | None, source: str) ->
                 raise InputError(f"episode {i} of {source} has state shape {st.shape}, expected ({a.shape[0]}, {s})")
             st = st.astype(np.float32)
         yield a.astype(np.float32), st, str(rec.task) if rec.task else DEFAULT_TASK
-
-
-class _GlobalStats:
-    """Exact count/min/max/mean/std and quantiles of one float32 feature, finite rows only.
-
-    A thin wrapper over :class:`fasttok.normalize.RunningMoments` (the same
-    moment merge as :func:`~fasttok.normalize.compute_norm_stats`), fed one
-    episode at a time while the data file is written; it adds the count of
-    rows left out for NaN/inf.
-    """
-
-    def __init__(self, d: int, in_memory_limit: int) -> None:
-        from fasttok.normalize import RunningMoments
-
-        self.d = d
-        self.acc = RunningMoments(in_memory_limit)
-        self.limit = in_memory_limit
-        self.dropped_rows = 0
-
-    @property
-    def count(self) -> int:
-        return self.acc.count
-
-    def add(self, a32: np.ndarray) -> None:
-        a = a32.astype(np.float64)
-        ok = np.isfinite(a).all(axis=1)
-        if not ok.all():
-            self.dropped_rows += int((~ok).sum())
-            a = a[ok]
-        self.acc.add(a)
-
-    def result(self, factory: Callable[[], Iterator[np.ndarray]], source: str) -> dict[str, Any]:
-        """The stats entry; ``factory`` re-yields the (T, d) float32 values when quantiles must be streamed."""
-        from fasttok.normalize import DEFAULT_GATHER_LIMIT
-
-        if self.acc.count == 0:
-            raise InputError(f"{source}: no finite values to write")
-
-        def as64() -> Iterator[np.ndarray]:
-            for a in factory():
-                yield a.astype(np.float64)
-
-        qs = self.acc.quantiles(
-            as64, tuple(QUANTILES.values()), gather_limit=max(DEFAULT_GATHER_LIMIT, self.limit // 8)
-        )
-        assert self.acc.lo is not None and self.acc.hi is not None and self.acc.mean is not None  # count > 0
-        out: dict[str, list] = {
-            "min": self.acc.lo.tolist(),
-            "max": self.acc.hi.tolist(),
-            "mean": self.acc.mean.tolist(),
-            "std": self.acc.std.tolist(),
-            "count": [int(self.acc.count)],
-        }
-        for name, q in zip(QUANTILES, qs):
-            out[name] = np.asarray(q, dtype=np.float64).tolist()
-        return out
-
-
-def _episode_stats(a32: np.ndarray, quantiles: bool) -> dict[str, list]:
-    a = a32.astype(np.float64)
-    if a.ndim == 1:
-        a = a[:, None]
-    d = a.shape[1]
-    a = a[np.isfinite(a).all(axis=1)]
-    if a.shape[0] == 0:
-        nan = [float("nan")] * d
-        out: dict[str, list] = {"min": nan, "max": nan, "mean": nan, "std": nan, "count": [0]}
-        if quantiles:
-            out.update({k: nan for k in QUANTILES})
-        return out
-    out = {
-        "min": a.min(axis=0).tolist(),
-        "max": a.max(axis=0).tolist(),
-        "mean": a.mean(axis=0).tolist(),
-        "std": a.std(axis=0).tolist(),
-        "count": [int(a.shape[0])],
-    }
-    if quantiles:
-        qs = np.quantile(a, list(QUANTILES.values()), axis=0)
-        out.update({k: q.tolist() for k, q in zip(QUANTILES, qs)})
-    return out
 
 
 def _list_array(a32: np.ndarray, list_type: str):
@@ -407,9 +324,9 @@ def write_lerobot_records(
     s = None if state_names is None else len(state_names)
     features = _features(d, list(action_names), state_names)
     hf_meta = _huggingface_metadata(features)
-    stats = {"action": _GlobalStats(d, in_memory_limit)}
+    stats = {"action": GlobalStats(d, in_memory_limit)}
     if s is not None:
-        stats[STATE_KEY] = _GlobalStats(s, in_memory_limit)
+        stats[STATE_KEY] = GlobalStats(s, in_memory_limit)
     task_ids: dict[str, int] = {}
     ep_rows: list[dict[str, Any]] = []
     total = 0
@@ -449,7 +366,7 @@ def write_lerobot_records(
                     {k: table.column(k).to_numpy().astype(np.float64) for k in _INDEX_COLUMNS}
                 )
                 for key, values in per_feature.items():
-                    for k, v in _episode_stats(values, quantiles=True).items():
+                    for k, v in episode_stats(values, quantiles=True).items():
                         row[f"stats/{key}/{k}"] = v
                 row["meta/episodes/chunk_index"] = 0
                 row["meta/episodes/file_index"] = 0
@@ -507,7 +424,3 @@ def write_lerobot_records(
     if dropped:
         notes.append(f"{dropped} row(s) with NaN/inf kept in data, left out of stats")
     return WriteResult(str(out), "lerobot-v3.0", len(ep_rows), total, d, fps, list(action_names), notes)
-
-
-# v2.1 lives in its own module; re-exported here for callers of the old path.
-from fasttok.writers.lerobot_v21 import write_lerobot_v21  # noqa: E402,F401

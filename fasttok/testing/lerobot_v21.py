@@ -3,7 +3,7 @@
 ``data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet``,
 ``meta/episodes.jsonl``, ``meta/tasks.jsonl``, ``meta/episodes_stats.jsonl``
 (no quantiles). It exists so that the v2.1 reader can be tested against the
-documented layout; new datasets are written as v3.0 by
+documented layout (a fixture, hence fasttok.testing); new datasets are written as v3.0 by
 :mod:`fasttok.writers.lerobot`.
 """
 
@@ -20,13 +20,13 @@ from fasttok.writers import ProgressCallback, WriteResult
 from fasttok.writers.lerobot import (
     LEROBOT_DIR,
     V21_DATA_PATH,
-    _episode_stats,
     _episode_tasks,
     _features,
     _frame_table,
     _iter_float32,
     _require_fps,
 )
+from fasttok.writers.lerobot_stats import episode_stats
 
 
 def write_lerobot_v21(
@@ -67,7 +67,7 @@ def write_lerobot_v21(
             pq.write_table(_frame_table(a32, n, total, t_index, fps, list_type), path)
             t = int(a32.shape[0])
             ep_lines.append(json.dumps({"episode_index": n, "tasks": [text], "length": t}))
-            stat_lines.append(json.dumps({"episode_index": n, "stats": {"action": _episode_stats(a32, quantiles=False)}}))
+            stat_lines.append(json.dumps({"episode_index": n, "stats": {"action": episode_stats(a32, quantiles=False)}}))
             total += t
             n += 1
             if on_episode is not None:
