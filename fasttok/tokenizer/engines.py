@@ -22,7 +22,7 @@ them side by side. The check on each entry's own text rules out the direct
 case (HF stopping at ``[c, d]`` on that entry); beyond it, agreement is
 measured, not proven: 0 differences in 285k chunks (6 shapes from 4×14 to
 80×7, random and smooth) on FAST+ and four trained tokenizers, and the
-hypothesis tests in ``tests/test_bpe_engines.py``.
+hypothesis tests in ``tests/tokenizer/test_bpe_engines.py``.
 """
 
 from __future__ import annotations

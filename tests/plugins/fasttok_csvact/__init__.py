@@ -1,4 +1,4 @@
-"""A third-party reader plug-in, as a package outside fasttok would write it (used by tests/test_readers_plugins.py).
+"""A third-party reader plug-in, as a package outside fasttok would write it (used by tests/readers/test_readers_plugins.py).
 
 Format ``.csvact`` (made up): one step per line, comma-separated numbers; a
 blank line ends an episode; ``#`` lines are comments. ``.tsvact`` is the same

@@ -9,7 +9,7 @@ import pytest
 from fasttok.errors import InputError
 from fasttok_cli.source_params import SOURCE_FLAGS, SourceOptions
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PUSH = ROOT / "datasets" / "samples" / "mcap-ros2" / "push-v3.mcap"
 SOURCE_COMMANDS = ("stats", "train", "re-horizon", "convert", "build-dp")
 

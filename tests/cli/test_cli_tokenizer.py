@@ -11,7 +11,7 @@ import pytest
 from conftest import LEROBOT_V3
 from fasttok.tokenizer import FastTokenizer
 
-SAMPLES = Path(__file__).parents[1] / "datasets" / "samples"
+SAMPLES = Path(__file__).parents[2] / "datasets" / "samples"
 
 
 def one_line_error(err: str) -> bool:

@@ -13,7 +13,7 @@ import pytest
 
 import fasttok
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "cli")])}
 # Nothing a bare `import fasttok` may load: every format library, scipy, plotting, the extras, the CLI.
 HEAVY = ("pyarrow", "mcap", "rosbags", "scipy", "matplotlib", "jax", "flax", "optax", "orbax", "mujoco",

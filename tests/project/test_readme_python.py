@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).parents[1]
+ROOT = Path(__file__).parents[2]
 README = ROOT / "README.md"
 LOG = ROOT / "datasets" / "samples" / "mcap-ros2" / "pick-place-v3.mcap"
 

@@ -106,7 +106,7 @@ def test_letter_code_start_compresses_better_than_the_reference_offset():
     from fasttok.normalize import compute_norm_stats
     from fasttok.readers import open_source
 
-    episodes = open_source(Path(__file__).parents[1] / "datasets/samples/metaworld-demo.npz")
+    episodes = open_source(Path(__file__).parents[2] / "datasets/samples/metaworld-demo.npz")
     train_eps, test_eps = episodes.split(0.2, seed=0)
     norm = compute_norm_stats(train_eps)
     train = sample_chunks(train_eps, 32, norm).chunks

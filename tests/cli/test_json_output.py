@@ -7,7 +7,7 @@ from pathlib import Path
 
 from conftest import LEROBOT_V3
 
-DOCS = Path(__file__).parents[1] / "docs" / "json.md"
+DOCS = Path(__file__).parents[2] / "docs" / "json.md"
 
 
 def _doc(run_cli, *args) -> dict:

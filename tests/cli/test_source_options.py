@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PUSH = ROOT / "datasets" / "samples" / "mcap-ros2" / "push-v3.mcap"
-FIXTURE = Path(__file__).parent / "fixtures" / "metaworld-lerobot-v3"
+FIXTURE = Path(__file__).parents[1] / "fixtures" / "metaworld-lerobot-v3"
 
 
 def _convert(run_cli, tmp_path, *flags, pre=()):

@@ -11,7 +11,7 @@ import pytest
 from fasttok.readers import open_source
 from fasttok_cli.app import main
 
-FIXTURE = Path(__file__).parent / "fixtures" / "metaworld-lerobot-v3"
+FIXTURE = Path(__file__).parents[1] / "fixtures" / "metaworld-lerobot-v3"
 
 
 def _error_line(capfd) -> str:

@@ -8,7 +8,7 @@ import numpy as np
 from fasttok.constraints import build_tables
 from fasttok.tokenizer import FastTokenizer
 
-README = Path(__file__).parents[1] / "README.md"
+README = Path(__file__).parents[2] / "README.md"
 
 
 def test_readme_decoding_loop(tmp_path):

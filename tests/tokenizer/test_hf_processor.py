@@ -137,7 +137,7 @@ def test_a_fast_plus_download_without_notice_gets_it_on_re_horizon(run_cli, tmp_
 
 
 def test_the_processor_module_stands_alone():
-    source = (Path(__file__).parents[1] / "fasttok" / "resources" / "hf" / "processing_fasttok.py").read_text()
+    source = (Path(__file__).parents[2] / "fasttok" / "resources" / "hf" / "processing_fasttok.py").read_text()
     imports = {line.split()[1].split(".")[0] for line in source.splitlines() if line.startswith(("import ", "from "))}
     assert imports <= {"__future__", "math", "typing", "numpy", "scipy", "transformers"}
 
@@ -148,7 +148,7 @@ def test_the_processor_range_rule_is_fasttok_s(h, fast_plus):
     import importlib.util
 
     spec = importlib.util.spec_from_file_location(
-        "processing_fasttok", Path(__file__).parents[1] / "fasttok" / "resources" / "hf" / "processing_fasttok.py"
+        "processing_fasttok", Path(__file__).parents[2] / "fasttok" / "resources" / "hf" / "processing_fasttok.py"
     )
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

@@ -153,7 +153,7 @@ def test_tables_refuse_a_tokenizer_whose_config_changed(tmp_path):
 def test_build_dp_warns_when_the_source_rate_differs_from_the_tokenizers(tmp_path, capsys):
     from pathlib import Path
 
-    samples = Path(__file__).parents[1] / "datasets" / "samples"
+    samples = Path(__file__).parents[2] / "datasets" / "samples"
     assert main(["re-horizon", "fast-plus", "--horizon", "400ms", "--fps", "15", "--action-dim", "4",
                  "-o", str(tmp_path / "fp400")]) == 0
     capsys.readouterr()

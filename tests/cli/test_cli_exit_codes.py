@@ -17,7 +17,7 @@ from rich.progress import Progress
 
 from conftest import LEROBOT_V3
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FAST_PLUS = ROOT / "fasttok" / "resources" / "fast-plus"
 
 

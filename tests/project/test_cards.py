@@ -12,7 +12,7 @@ import fasttok
 from fasttok.cards import DatasetCard, list_cards, load_card, match_card
 from fasttok.errors import InputError
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_cards_listed_and_valid():

@@ -7,7 +7,7 @@ import numpy as np
 from fasttok.readers import open_source
 from fasttok.readers.spool import Spool
 
-SAMPLE = Path(__file__).parents[1] / "datasets" / "samples" / "mcap-ros2" / "pick-place-v3.mcap"
+SAMPLE = Path(__file__).parents[2] / "datasets" / "samples" / "mcap-ros2" / "pick-place-v3.mcap"
 
 
 def test_spool_in_memory_and_spilled_agree():

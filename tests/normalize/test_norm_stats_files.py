@@ -16,7 +16,7 @@ from fasttok.normstats import detect_format, read_norm_stats_file
 from fasttok.readers import open_source
 from fasttok.tokenizer import FastTokenizer
 
-SAMPLES = Path(__file__).parents[1] / "datasets" / "samples"
+SAMPLES = Path(__file__).parents[2] / "datasets" / "samples"
 FIXTURE_STATS = LEROBOT_V3 / "meta" / "stats.json"
 
 

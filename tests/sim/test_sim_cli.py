@@ -12,7 +12,7 @@ import pytest
 
 from fasttok.sim.evaluate import EvalConfig, main as evaluate
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ISSUE_KEYS = {"episodes", "success_rate", "success_ci90", "progress_rate", "mean_steps_to_success", "pauses",
               "initial_wait_steps", "inferences", "decode_failures", "latency_ms"}
 

@@ -244,7 +244,7 @@ def test_varying_dimension(tmp_path: Path):
 
 
 def test_committed_samples_read_alike():
-    root = Path(__file__).resolve().parents[1] / "datasets" / "samples"
+    root = Path(__file__).resolve().parents[2] / "datasets" / "samples"
     ref = np.load(root / "npz" / "reach-v3.npz")
     for rel in ("mcap-ros2/reach-v3.mcap", "mcap-json/reach-v3.mcap", "mcap-protobuf/reach-v3.mcap",
                 "rosbag2/reach-v3", "rosbag1/reach-v3.bag"):
@@ -269,7 +269,7 @@ def test_shrinking_array_is_not_broadcast(tmp_path: Path):
         open_source(write_mcap_json(tmp_path / "shrink2.mcap", bad))
 
 
-SAMPLE = Path(__file__).resolve().parents[1] / "datasets" / "samples" / "mcap-ros2" / "pick-place-v3.mcap"
+SAMPLE = Path(__file__).resolve().parents[2] / "datasets" / "samples" / "mcap-ros2" / "pick-place-v3.mcap"
 
 
 def test_cut_inside_the_only_chunk_says_so(tmp_path: Path):

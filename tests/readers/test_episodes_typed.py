@@ -14,7 +14,7 @@ from fasttok.sourceinfo import RateEstimate, ReadCounts, SourceStats, TopicChoic
 from fasttok.testing.mcap_writer import write_mcap_ros2
 from test_readers_by_name import _shuffled_log
 
-FIXTURE = Path(__file__).parent / "fixtures" / "metaworld-lerobot-v3"
+FIXTURE = Path(__file__).parents[1] / "fixtures" / "metaworld-lerobot-v3"
 
 
 def test_frozen_with_read_only_metadata():

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-PLUGIN = Path(__file__).resolve().parent / "plugins" / "fasttok_csvact"
+ROOT = Path(__file__).resolve().parents[2]
+PLUGIN = Path(__file__).resolve().parents[1] / "plugins" / "fasttok_csvact"
 
 ENTRY_POINTS = """\
 [fasttok.readers]

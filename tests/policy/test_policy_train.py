@@ -17,7 +17,7 @@ pytest.importorskip("jax")
 from fasttok.errors import ArtifactError  # noqa: E402
 from fasttok.policy.config import train_config  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def write_demo_npz(path: Path, n_episodes: int = 3, T: int = 20, tasks=("push the block", "reach")) -> Path:

@@ -7,7 +7,7 @@ import pytest
 import nbformat
 from nbclient import NotebookClient
 
-NOTEBOOK = Path(__file__).parents[1] / "notebooks" / "token_lengths.ipynb"
+NOTEBOOK = Path(__file__).parents[2] / "notebooks" / "token_lengths.ipynb"
 
 
 @pytest.mark.slow

@@ -18,7 +18,7 @@ from fasttok.readers import ReadOptions, open_source
 from fasttok.testing.lerobot_v21 import write_lerobot_v21
 from fasttok.writers.lerobot import write_lerobot
 
-FIXTURE = Path(__file__).parent / "fixtures" / "metaworld-lerobot-v3"
+FIXTURE = Path(__file__).parents[1] / "fixtures" / "metaworld-lerobot-v3"
 
 
 def _direct(key: str = "action") -> dict[int, np.ndarray]:
