@@ -6,13 +6,14 @@ import json
 
 import numpy as np
 import pytest
-from conftest import LEROBOT_V3, smooth_episodes
+from conftest import LEROBOT_V3
 
+from fasttok.testing.data import sine_episodes
 from fasttok.parallel import shard_positions
 
 
 def _npz(path, seed: int, nan: bool = False):
-    eps = smooth_episodes(np.random.default_rng(seed), 23, 5, lo=4, hi=90)
+    eps = sine_episodes(np.random.default_rng(seed), 23, 5, lo=4, hi=90)
     if nan:
         eps[3][7, 2] = np.nan  # a dropped chunk, counted
     np.savez(path, actions=np.concatenate(eps), episode_ends=np.cumsum([len(e) for e in eps]), fps=np.array(10.0))

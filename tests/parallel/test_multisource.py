@@ -5,11 +5,13 @@ from __future__ import annotations
 import json
 
 import numpy as np
-from conftest import LEROBOT_V3, smooth_episodes
+from conftest import LEROBOT_V3
+
+from fasttok.testing.data import sine_episodes
 
 
 def _log(path, seed: int, d: int = 4, fps: float = 10.0):
-    eps = smooth_episodes(np.random.default_rng(seed), 4, d, lo=20, hi=70)
+    eps = sine_episodes(np.random.default_rng(seed), 4, d, lo=20, hi=70)
     np.savez(path, actions=np.concatenate(eps), episode_ends=np.cumsum([len(e) for e in eps]), fps=np.array(fps))
     return eps
 

@@ -6,8 +6,9 @@ import json
 
 import numpy as np
 import pytest
-from conftest import LEROBOT_V3, smooth_episodes
+from conftest import LEROBOT_V3
 
+from fasttok.testing.data import sine_episodes
 from fasttok.errors import HorizonError
 from fasttok.horizon import parse_horizon
 from fasttok.parallel import Engine, run_tasks
@@ -15,7 +16,7 @@ from fasttok.parallel import Engine, run_tasks
 
 @pytest.fixture()
 def npz(tmp_path):
-    eps = smooth_episodes(np.random.default_rng(4), 17, 5, lo=5, hi=80)
+    eps = sine_episodes(np.random.default_rng(4), 17, 5, lo=5, hi=80)
     path = tmp_path / "a.npz"
     np.savez(path, actions=np.concatenate(eps), episode_ends=np.cumsum([len(e) for e in eps]), fps=np.array(10.0))
     return path
