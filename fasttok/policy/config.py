@@ -23,6 +23,15 @@ from fasttok.errors import ArtifactError, InputError
 DTYPES: tuple[str, ...] = ("float32", "bfloat16")
 
 
+
+def _check_fields(cls: type, d: Any, where: str) -> None:
+    """ArtifactError unless ``d`` is a JSON object whose keys are all fields of the dataclass ``cls``."""
+    if not isinstance(d, dict):
+        raise ArtifactError(f"{where} must be a JSON object")
+    unknown = sorted(set(d) - {f.name for f in fields(cls)})
+    if unknown:
+        raise ArtifactError(f"{where} has unknown field(s) {', '.join(unknown)}", hint="written by a newer fasttok?")
+
 @dataclass(frozen=True)
 class ModelConfig:
     """A decoder-only transformer over one vocabulary (sizes in tokens and features).
@@ -102,12 +111,7 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, d: Any, where: str = "model config") -> "ModelConfig":
-        if not isinstance(d, dict):
-            raise ArtifactError(f"{where} must be a JSON object")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ArtifactError(f"{where} has unknown field(s) {', '.join(unknown)}", hint="written by a newer fasttok?")
+        _check_fields(cls, d, where)
         return cls(**d)
 
 
@@ -232,12 +236,7 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: Any, where: str = "train config") -> "TrainConfig":
-        if not isinstance(d, dict):
-            raise ArtifactError(f"{where} must be a JSON object")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ArtifactError(f"{where} has unknown field(s) {', '.join(unknown)}", hint="written by a newer fasttok?")
+        _check_fields(cls, d, where)
         d = dict(d)
         d["keys"] = tuple(d.get("keys") or ("action",))
         if d.get("dims") is not None:
