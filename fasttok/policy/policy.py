@@ -209,6 +209,10 @@ class Policy:
                             loglik=float(out.loglik[0, j]), latency_ms=latency, next_actions=nxt, fast_ids=ids,
                             n_valid=int(ok_dev.sum()), logliks=np.asarray(out.loglik[0]))
 
+    def reseed(self, seed: int) -> None:
+        """Restart the sampling key from ``seed`` (``fasttok eval`` does so per episode, from its layout seed)."""
+        self._key = jax.random.key(int(seed))
+
     def warmup(self) -> None:
         """Compile both decode paths (with and without a prefix) now, not at the first call."""
         zeros = np.zeros(self.state_dim) if self.state_dim else None

@@ -1,8 +1,9 @@
 """``main(EvalConfig) -> EvalReport``: tasks × seeded episodes under one protocol, no argument parsing.
 
-Each task's environment is built once; episode i runs on the layout of seed
-``seed + i`` (the same seeds for every task and protocol, so protocols are
-compared on identical layouts). The planner is ``expert`` (the scripted
+Episode i runs on the layout of seed ``seed + i`` (the same seeds for every
+task and protocol, so protocols are compared on identical layouts); the loop
+over tasks and seeds, in this process or on workers, is
+:mod:`fasttok.sim.runs`. The planner is ``expert`` (the scripted
 expert, chunks planned in simulator copies) or a trained RUN directory
 (``fasttok.policy.Policy``, loaded lazily). Steps are control steps (1/fps s).
 """
@@ -15,8 +16,8 @@ from typing import Any, Callable
 
 from fasttok.errors import InputError
 from fasttok.sim.env import MAX_STEPS, MT10, resolve_tasks
-from fasttok.sim.metrics import EpisodeRow, aggregate, episode_row
-from fasttok.sim.protocols import DelayModel, ProtocolConfig, run_episode
+from fasttok.sim.metrics import EpisodeRow
+from fasttok.sim.protocols import DelayModel, ProtocolConfig
 
 REPORT_FORMAT = 1
 REPORT_KIND = "fasttok-eval-report"
@@ -146,18 +147,13 @@ def _check_horizon(c: EvalConfig, m: int, plan_steps: int) -> None:
                          f"{c.protocol} conditions on the trained m-step prefix", hint="drop --horizon")
 
 
-def _policy_setup(c: EvalConfig, fps: float) -> tuple[Any, dict[str, Any]]:
-    """Load the run's policy with the chosen tables.
+_POLICIES: dict[tuple[str, str | None, str], tuple[Any, dict[str, Any]]] = {}
+"""Policies loaded in this process, by (run, constraints, constraint mode): one load per worker process.
+A grid over samples or temperature reuses the loaded policy (:func:`_policy_setup` sets N and τ)."""
 
-    Cheap checks come first, from the run's JSON files and the tables'
-    manifest (the horizon, the tables' tokenizer), so a bad flag costs no
-    model load.
-    """
-    run = Path(c.planner)
-    meta = _run_meta(run)
-    m_meta = meta.get("horizon_steps", meta.get("m"))
-    if isinstance(m_meta, int):
-        _check_horizon(c, m_meta, m_meta if meta.get("template") == "fast" else 2 * m_meta)
+
+def _load_policy(c: EvalConfig, run: Path) -> tuple[Any, dict[str, Any]]:
+    """The run's policy (a PolicyPlanner) with the chosen tables, and what the report says about them."""
     info: dict[str, Any] = {"run": str(run)}
     tables = None
     mode = c.constraint_mode
@@ -179,10 +175,34 @@ def _policy_setup(c: EvalConfig, fps: float) -> tuple[Any, dict[str, Any]]:
 
     planner = load_policy_planner(str(run), n_samples=c.n_samples, temperature=c.temperature,
                                   constraint_mode=mode, tables=tables)
+    return planner, info
+
+
+def _policy_setup(c: EvalConfig, fps: float) -> tuple[Any, dict[str, Any]]:
+    """Load the run's policy with the chosen tables (once per process, see :data:`_POLICIES`).
+
+    Cheap checks come first, from the run's JSON files and the tables'
+    manifest (the horizon, the tables' tokenizer), so a bad flag costs no
+    model load.
+    """
+    run = Path(c.planner)
+    meta = _run_meta(run)
+    m_meta = meta.get("horizon_steps", meta.get("m"))
+    if isinstance(m_meta, int):
+        _check_horizon(c, m_meta, m_meta if meta.get("template") == "fast" else 2 * m_meta)
+    key = (str(run.resolve()), c.constraints, c.constraint_mode)
+    if key not in _POLICIES:
+        _POLICIES[key] = _load_policy(c, run)
+        _POLICIES[key][0].warmed = set()
+    planner, info = _POLICIES[key]
+    info = dict(info)
     pol = planner.policy
+    if hasattr(pol, "n_samples"):  # the loaded policy, set to this evaluation's N and τ
+        pol.n_samples, pol.temperature = int(c.n_samples), float(c.temperature)
     _check_horizon(c, planner.horizon_steps, planner.first_steps)
-    if hasattr(pol, "warmup"):  # compile every decode path now, so no measured latency holds a compilation
-        pol.warmup()
+    if hasattr(pol, "warmup") and (c.n_samples, c.temperature) not in planner.warmed:
+        pol.warmup()  # compile every decode path now, so no measured latency holds a compilation
+        planner.warmed.add((c.n_samples, c.temperature))
     if getattr(pol, "fps", None) and abs(float(pol.fps) - fps) > 1e-6:
         raise InputError(f"the policy was trained at {float(pol.fps):g} Hz, Meta-World runs at {fps:g} Hz",
                          hint="train on demonstrations recorded by `fasttok record`")
@@ -191,6 +211,55 @@ def _policy_setup(c: EvalConfig, fps: float) -> tuple[Any, dict[str, Any]]:
                          "Meta-World needs 39 and 4")
     info.setdefault("tokenizer_sha256", meta.get("tokenizer_sha256"))
     return planner, info
+
+
+def _expert_fixed_delay(c: EvalConfig) -> int | None:
+    """The expert's fixed delay: --delay-steps, else 0 unless a measured delay was asked for."""
+    measured = c.measure_delay or c.control_period_s is not None or c.external_latency_s > 0
+    return c.delay_steps if c.delay_steps is not None else None if measured else 0
+
+
+def _execute_steps(c: EvalConfig, fixed: int | None, m: int, chunk: int | None) -> int | None:
+    """s for the protocol (sync: open-loop steps ≤ ``chunk``, a plan's steps; restricted: the period)."""
+    s = c.execute_steps
+    if c.protocol == "sync":
+        s = s or c.horizon_steps or m
+        chunk = s if chunk is None else chunk
+        if s > chunk:
+            raise InputError(f"--execute {s} is larger than the policy's horizon ({chunk} steps per plan)",
+                             hint=f"use --execute ≤ {chunk}")
+    elif c.protocol == "restricted":
+        if s is None:
+            if not fixed:
+                raise InputError("restricted needs its inference period s ≥ 1 step",
+                                 hint="pass --execute s (the delay's upper bound) or --delay-steps d ≥ 1")
+            s = fixed
+    elif s is not None:
+        raise InputError(f"--execute does not apply to {c.protocol} (it re-plans as soon as a chunk lands)")
+    ProtocolConfig(c.protocol, s)  # an unknown protocol name
+    return s
+
+
+def check_config(c: EvalConfig) -> None:
+    """Every check that needs neither a simulator nor a model (one-line InputError), e.g. for each grid point
+    before any episode runs. A policy's horizon comes from RUN/policy.json."""
+    _check_config(c)
+    resolve_tasks(list(c.tasks))
+    if c.perturb:
+        from fasttok.sim.perturb import PerturbSpec
+
+        PerturbSpec.parse(c.perturb)
+    if c.planner == "expert":
+        m, chunk, fixed = c.horizon_steps or DEFAULT_EXPERT_HORIZON, None, _expert_fixed_delay(c)
+    else:
+        meta = _run_meta(Path(c.planner))
+        m_meta = meta.get("horizon_steps", meta.get("m"))
+        if not isinstance(m_meta, int):
+            return  # an older run: the model load checks it
+        chunk = m_meta if meta.get("template") == "fast" else 2 * m_meta
+        _check_horizon(c, m_meta, chunk)
+        m, fixed = m_meta, None if c.measure_delay else c.delay_steps
+    _execute_steps(c, fixed, m, chunk)
 
 
 def _setup(c: EvalConfig, fps: float) -> _Setup:
@@ -203,29 +272,14 @@ def _setup(c: EvalConfig, fps: float) -> _Setup:
         m = c.horizon_steps or DEFAULT_EXPERT_HORIZON
         shared = None
         info: dict[str, Any] = {"planner": "expert"}
-        measured = c.measure_delay or c.control_period_s is not None or c.external_latency_s > 0
-        fixed = c.delay_steps if c.delay_steps is not None else None if measured else 0
+        fixed = _expert_fixed_delay(c)
     else:
         shared, info = _policy_setup(c, fps)
         info["planner"] = "policy"
         m = shared.horizon_steps
         fixed = None if c.measure_delay else c.delay_steps
     delay = DelayModel(fixed_steps=fixed, period_s=period, external_latency_s=c.external_latency_s)
-    s = c.execute_steps
-    if c.protocol == "sync":
-        s = s or c.horizon_steps or m
-        chunk = s if shared is None else shared.first_steps
-        if s > chunk:
-            raise InputError(f"--execute {s} is larger than the policy's horizon ({chunk} steps per plan)",
-                             hint=f"use --execute ≤ {chunk}")
-    elif c.protocol == "restricted":
-        if s is None:
-            if not fixed:
-                raise InputError("restricted needs its inference period s ≥ 1 step",
-                                 hint="pass --execute s (the delay's upper bound) or --delay-steps d ≥ 1")
-            s = fixed
-    elif s is not None:
-        raise InputError(f"--execute does not apply to {c.protocol} (it re-plans as soon as a chunk lands)")
+    s = _execute_steps(c, fixed, m, None if shared is None else shared.first_steps)
     first = 2 * m if c.protocol != "sync" else s
 
     def make_planner(task: str) -> Any:
@@ -250,63 +304,12 @@ def _setup(c: EvalConfig, fps: float) -> _Setup:
     return _Setup(proto, m, s, make_planner, settings)
 
 
-def main(config: EvalConfig, on_episode: Callable[[int, int], None] | None = None) -> EvalReport:
-    """Run the evaluation; ``on_episode(done, total)`` after each episode. Returns the report."""
-    from fasttok.sim.env import SimTask
+def main(config: EvalConfig, on_episode: Callable[[int, int], None] | None = None,
+         engine: Any = None) -> EvalReport:
+    """Run the evaluation; ``on_episode(done, total)`` after each episode (or block of episodes, with workers).
 
-    tasks = resolve_tasks(list(config.tasks))
-    perturb = None
-    if config.perturb:
-        from fasttok.sim.perturb import Perturber, PerturbSpec
+    ``engine``: a :class:`fasttok.parallel.Engine` (default: this process); the report is the same for any.
+    """
+    from fasttok.sim.runs import evaluate_configs
 
-        perturb = PerturbSpec.parse(config.perturb)
-    video = None
-    if config.video_dir:
-        from fasttok.sim import video as video_module
-
-        video = video_module
-        video.require_renderer()
-    first = SimTask(tasks[0], max_steps=config.max_steps)
-    try:
-        setup = _setup(config, first.fps)
-    except BaseException:
-        first.close()
-        raise
-    rows: list[EpisodeRow] = []
-    trace_out: dict[str, Any] | None = None
-    videos: list[str] = []
-    total = len(tasks) * config.episodes
-    for task in tasks:
-        sim = first if task == tasks[0] else SimTask(task, max_steps=config.max_steps)
-        try:
-            planner = setup.make_planner(task)
-            for i in range(config.episodes):
-                seed = config.seed + i
-                sim.reset(seed)
-                after = Perturber(perturb, sim, seed) if perturb is not None else None
-                recorder = None
-                if video is not None and config.video_dir and i == 0:
-                    recorder = video.EpisodeVideo(sim, Path(config.video_dir) / f"{task}_seed{seed}.mp4",
-                                                  size=config.video_size, title=f"{task} | {config.protocol}")
-                try:
-                    text = sim.instruction if config.task_text == "instruction" else sim.name
-                    tr = run_episode(sim, planner, text, setup.protocol,
-                                     on_step=None if recorder is None else recorder.on_step, after_step=after)
-                finally:
-                    if recorder is not None:
-                        videos.append(str(recorder.close()))
-                rows.append(episode_row(task, seed, tr, config.max_steps, sim.dt))
-                if trace_out is None:
-                    trace_out = {"task": task, "seed": seed, "queue_len": tr.queue_len, "arrivals": tr.arrivals,
-                                 "perturbed_at": tr.perturbed_at}
-                if on_episode is not None:
-                    on_episode(len(rows), total)
-        finally:
-            sim.close()
-    settings = dict(setup.settings)
-    settings["tasks"] = tasks
-    settings["episodes_per_task"] = config.episodes
-    if perturb is not None:
-        settings["perturb"] = perturb.describe()
-    per_task = {t: aggregate([r for r in rows if r.task == t]) for t in tasks}
-    return EvalReport(settings, aggregate(rows), per_task, rows, trace_out, videos)
+    return evaluate_configs([config], engine, on_episode)[0]

@@ -93,6 +93,13 @@ class PolicyPlanner:
     def start_episode(self, sim: Any) -> None:
         pass
 
+    def reseed(self, seed: int) -> None:
+        """Draw an episode's samples (τ > 0) from its layout seed, so no episode depends on the ones run before
+        it in the same process (the evaluation's results do not depend on --workers)."""
+        reseed = getattr(self.policy, "reseed", None)
+        if reseed is not None:
+            reseed(seed)
+
     def plan(self, obs: np.ndarray, task: str, prefix: np.ndarray | None) -> Plan:
         out = self.policy.infer(obs, task, prefix)
         actions = np.asarray(out.actions, dtype=np.float64)

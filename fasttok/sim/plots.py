@@ -5,7 +5,9 @@
 * ``latency_hist.png``: the planner's latency per inference (ms), mean and
   p99 marked, with the control period for scale;
 * ``queue_length.png``: the queue length per control step of the first
-  episode, chunk arrivals and the perturbation marked.
+  episode, chunk arrivals and the perturbation marked;
+* ``success_vs_delay.png`` (``eval --grid``): success rate against the
+  delay, one line per protocol.
 """
 
 from __future__ import annotations
@@ -83,3 +85,46 @@ def write_plots(report: Any, out_dir: str | Path) -> list[Path]:
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     paths.append(_save(fig, out / "queue_length.png"))
     return paths
+
+
+def _delay_of(report: Any) -> float:
+    """A point's delay in steps: the fixed d, else the mean measured delay (0 when nothing was measured)."""
+    fixed = report.settings["delay"]["fixed_steps"]
+    if fixed is not None:
+        return float(fixed)
+    mean = report.overall["delay_steps"]["mean"]
+    return 0.0 if mean is None else float(mean)
+
+
+def write_grid_plot(grid: Any, out_dir: str | Path) -> Path:
+    """``success_vs_delay.png``: success rate (90 % CI bars) against the delay d (steps), one line per
+    protocol (per combination of the grid's other keys) — the method's main figure. ``grid``: a
+    :class:`fasttok.sim.grid.GridReport`; a measured delay is placed at its mean."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    lines: dict[str, list[tuple[float, float, float, float]]] = {}
+    for point, report in zip(grid.points, grid.reports):
+        rest = {k: v for k, v in point.items() if k != "delay"}
+        name = " ".join(f"{k}={v}" for k, v in rest.items()) or str(report.settings["protocol"])
+        name = name.replace("protocol=", "")
+        lo, hi = report.overall["success_ci90"]
+        lines.setdefault(name, []).append((_delay_of(report), report.overall["success_rate"], lo, hi))
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for name, pts in lines.items():
+        pts.sort()
+        d, rate, lo, hi = (np.array(col) for col in zip(*pts))
+        ax.errorbar(d, rate, yerr=[rate - lo, hi - rate], marker="o", capsize=3, label=name)
+    first = grid.reports[0].settings
+    n = first["episodes_per_task"] * len(first["tasks"])
+    ax.set_xlabel("delay d (control steps of 12.5 ms)" if abs(first["fps"] - 80.0) < 1e-9
+                  else "delay d (control steps)")
+    ax.set_ylabel("success rate (90 % CI)")
+    ax.set_ylim(-0.02, 1.05)
+    ax.set_title(f"{first['planner']} · m={first['horizon_steps']} · {len(first['tasks'])} task(s) × "
+                 f"{first['episodes_per_task']} seeds = {n} episodes per point", fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return _save(fig, Path(out_dir) / "success_vs_delay.png")
