@@ -42,3 +42,22 @@ def test_eval_runs_a_trained_policy_under_realfast_and_sync(run, run_cli):
     assert code == 2 and "larger than the policy's horizon m = 4" in err
     code, _, err = run_cli("eval", run, "--tasks", "reach", "--protocol", "sync", "--horizon", "9steps")
     assert code == 2 and "a plan holds 8 steps" in err
+
+
+def test_a_sampled_episode_depends_on_its_seed_only_and_a_grid_reuses_the_loaded_policy(run, run_cli, tmp_path):
+    """τ > 0: the policy is reseeded per episode from its layout seed, so seed 1001's episode is the same when
+    run after seed 1000 (in a grid over N, on one loaded policy) as when run alone."""
+    args = ("eval", run, "--tasks", "reach", "--max-steps", "10", "--protocol", "realfast", "--delay-steps", "2",
+            "--temperature", "1.0")
+    code, _, err = run_cli(*args, "--episodes", "2", "--grid", "samples=1,2", "-o", tmp_path / "g", "-q")
+    assert code == 0, err
+    grid = json.loads((tmp_path / "g" / "results.json").read_text())
+    assert [p["point"] for p in grid["points"]] == [{"samples": 1}, {"samples": 2}]
+    code, _, err = run_cli(*args, "--samples", "2", "--seed", "1001", "--episodes", "1", "-o", tmp_path / "s", "-q")
+    assert code == 0, err
+    [alone] = json.loads((tmp_path / "s" / "results.json").read_text())["episodes_rows"]
+    after = grid["points"][1]["episodes_rows"][1]
+    for row in (alone, after):
+        for k in ("latency_ms_mean", "latency_ms_max", "latencies_ms"):
+            row.pop(k)
+    assert after["seed"] == 1001 and after["inferences"] > 1 and after == alone
