@@ -140,7 +140,8 @@ def eval_cmd(
     seed: int = typer.Option(1000, "--seed", help="First layout seed (default 1000, clear of record's 0, 1, ...)."),
     horizon: Optional[str] = typer.Option(None, "--horizon", help="m for the expert (default 8steps); s for sync."),
     execute: Optional[str] = typer.Option(None, "--execute", help="s: sync's open-loop steps / restricted's period."),
-    delay_steps: Optional[str] = typer.Option(None, "--delay-steps", help="Fixed delay d in steps, or 'measured'."),
+    delay_steps: Optional[str] = typer.Option(None, "--delay-steps", help="Fixed delay d in steps, or 'measured' (planner wall time: results vary between runs and "
+                                               "with --workers, which share the cores)."),
     control_period: Optional[str] = typer.Option(None, "--control-period", help="Δt for a measured delay (default 12.5ms)."),
     external_latency: Optional[str] = typer.Option(
         None, "--external-latency", help="ε added to each measured latency, e.g. 5ms."
