@@ -159,8 +159,8 @@ def eval_cmd(
     video: Optional[Path] = typer.Option(None, "--video", help="Write one MP4 per task (first episode) here."),
     out: Optional[Path] = typer.Option(None, "-o", "--out", "--output", help="Write results.json and PNG plots here."),
     grid: Optional[List[str]] = typer.Option(
-        None, "--grid", metavar="KEY=V1,V2",
-        help="A grid axis (repeat for a cross product): protocol=sync,realfast, delay=0,2,4,8 (or measured), "
+        None, "--grid", metavar="SPEC",
+        help="A grid axis key=v1,v2 (repeat for a cross product): protocol=sync,realfast, delay=0,2,4,8 (or measured), "
              "horizon=, execute= (steps), samples=, temperature=. Each point runs the same tasks × seeds."),
     workers: int = typer.Option(
         1, "--workers", "-j",
