@@ -160,8 +160,9 @@ def eval_cmd(
     out: Optional[Path] = typer.Option(None, "-o", "--out", "--output", help="Write results.json and PNG plots here."),
     grid: Optional[List[str]] = typer.Option(
         None, "--grid", metavar="SPEC",
-        help="A grid axis key=v1,v2 (repeat for a cross product): protocol=sync,realfast, delay=0,2,4,8 (or measured), "
-             "horizon=, execute= (steps), samples=, temperature=. Each point runs the same tasks × seeds."),
+        help="A grid axis key=v1,v2 (repeat for a cross product): protocol=sync,realfast, "
+             "delay=0,2,4,8 (or measured), horizon=, execute= (steps), samples=, temperature=. "
+             "Each point runs the same tasks × seeds."),
     workers: int = typer.Option(
         1, "--workers", "-j",
         help="Processes (local engine) or Ray tasks at a time to run blocks of episodes in; with fixed delays "
