@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, Literal
+from typing import Any, Callable, Iterable, Literal, Sequence
 
 import numpy as np
 
-from fasttok.chunks import normalized_windows
 from fasttok.episodes import Episodes
 from fasttok.errors import InputError
 from fasttok.normalize import NormStats
@@ -27,6 +26,13 @@ class ChunkSample:
     n_short_episodes: int
 
 
+def episode_positions(episodes: Iterable[np.ndarray]) -> Sequence[int] | None:
+    """The source positions of the episodes an :class:`Episodes` yields (its ``selected``, sorted), else None."""
+    if isinstance(episodes, Episodes):
+        return sorted(int(p) for p in episodes.selected) if episodes.selected is not None else range(episodes.count())
+    return None
+
+
 def sample_chunks(
     episodes: Iterable[np.ndarray],
     horizon_steps: int,
@@ -35,44 +41,98 @@ def sample_chunks(
     stride: int = 1,
     max_chunks: int = 200_000,
     seed: int = 0,
+    positions: Sequence[int] | None = None,
 ) -> ChunkSample:
     """Every full window (at ``stride``) of every episode, normalized; at most ``max_chunks``.
 
-    When there are more windows, a uniform random subset is kept by repeated
-    halving as the stream goes (deterministic for a fixed ``seed``); memory
-    stays below about 2 × max_chunks chunks.
+    When there are more windows, a seeded uniform sample of ``max_chunks`` of
+    them is kept (:mod:`fasttok.sampling`: the same sample however the episodes
+    are sharded; memory below about 2 × max_chunks chunks). ``positions``:
+    each episode's position in its source (default: an :class:`Episodes`'s own,
+    else 0, 1, …).
     """
-    rng = np.random.default_rng(seed)
-    kept: list[np.ndarray] = []
-    n_kept = n_windows = clipped = nonfinite = short = 0
-    keep_prob = 1.0
-    for ep in episodes:
-        a = np.asarray(ep, dtype=np.float64)
-        if len(a) < horizon_steps:
-            short += 1
-            continue
-        w, c, dropped = normalized_windows(a, horizon_steps, stride, norm.normalize)
-        clipped += c
-        nonfinite += dropped
-        n_windows += len(w)
-        if keep_prob < 1.0:
-            w = w[rng.random(len(w)) < keep_prob]
-        if len(w):
-            kept.append(np.array(w))
-            n_kept += len(w)
-        while n_kept > 2 * max_chunks:
-            keep_prob /= 2
-            kept = [k[rng.random(len(k)) < 0.5] for k in kept]
-            n_kept = sum(len(k) for k in kept)
-    if not kept:
+    from fasttok.sampling import sample_part
+
+    if positions is None:
+        positions = episode_positions(episodes)
+    if positions is None:
+        episodes = list(episodes)
+        positions = range(len(episodes))
+    part = sample_part(episodes, positions, horizon_steps, norm, stride=stride, max_chunks=max_chunks, seed=seed)
+    return finish_sample(part, horizon_steps)
+
+
+def finish_sample(part, horizon_steps: int) -> ChunkSample:
+    """A :class:`ChunkSample` from a (merged) :class:`fasttok.sampling.SamplePart`; InputError without any window."""
+    if not part.n_kept:
         raise InputError(
-            f"no chunk of {horizon_steps} steps: all {short} episode(s) are shorter than the horizon",
+            f"no chunk of {horizon_steps} steps: all {part.n_short_episodes} episode(s) are shorter than the horizon",
             hint="use a shorter --horizon",
         )
-    chunks = np.concatenate(kept)
-    if len(chunks) > max_chunks:
-        chunks = chunks[np.sort(rng.choice(len(chunks), max_chunks, replace=False))]
-    return ChunkSample(chunks, n_windows, clipped, nonfinite, short)
+    return ChunkSample(part.sample(), part.n_windows, part.n_clipped, part.n_nonfinite_dropped, part.n_short_episodes)
+
+
+@dataclass
+class TrainingData:
+    """Train's sampling stage: the split, the normalization fitted on its training episodes, the chunk sample."""
+
+    train_eps: Episodes
+    val_eps: Episodes | None
+    norm: NormStats
+    sample: ChunkSample
+
+
+def training_sample(
+    episodes: Episodes,
+    horizon_steps: int,
+    *,
+    norm_mode: Literal["quantile", "zscore"] = "quantile",
+    val_fraction: float = 0.1,
+    seed: int = 0,
+    stride: int = 1,
+    max_chunks: int = 200_000,
+    runner: Any = None,
+    source_path: Any = None,
+    read_options: Any = None,
+    on_stage: Callable[[str], None] | None = None,
+    on_warning: Callable[[str], None] | None = None,
+) -> TrainingData:
+    """Split ``episodes`` by episode, fit ``norm_mode`` stats on the training ones, sample their chunks.
+
+    With a ``runner`` (a :class:`fasttok.parallel.Runner` of more than one
+    worker) and the source's ``source_path``/``read_options``, the quantile
+    passes and the sample run in its workers over shards of the training
+    episodes, with the same results as one process.
+    """
+    say = on_stage or (lambda _msg: None)
+    warn = on_warning or (lambda _msg: None)
+    if val_fraction > 0 and episodes.count() < 2:
+        warn(f"{episodes.source} has {episodes.count()} episode(s): nothing to hold out, so no held-out evaluation")
+        val_fraction = 0.0
+    if val_fraction > 0:
+        train_eps, val_eps = episodes.split(val_fraction, seed=seed)
+    else:
+        train_eps, val_eps = episodes, None
+    positions = episode_positions(train_eps)
+    assert positions is not None
+    refs = None
+    if runner is not None and source_path is not None and runner.engine.workers > 1:
+        from fasttok.parallel.tasks import pass_runner, subset_refs
+
+        refs = subset_refs(source_path, read_options, positions, runner.engine.workers)
+    say(f"normalization stats ({norm_mode}, exact) on {train_eps.count()} training episodes")
+    norm = resolve_norm_stats("source", episodes=episodes, fit_on=train_eps, mode=norm_mode,
+                              run_pass=pass_runner(refs, runner) if refs else None).stats
+    if refs:
+        from fasttok.parallel.tasks import parallel_sample
+
+        part = parallel_sample(refs, horizon_steps, norm=norm, stride=stride, max_chunks=max_chunks, seed=seed,
+                               runner=runner)
+        sample = finish_sample(part, horizon_steps)
+    else:
+        sample = sample_chunks(train_eps, horizon_steps, norm, stride=stride, max_chunks=max_chunks, seed=seed,
+                               positions=positions)
+    return TrainingData(train_eps, val_eps, norm, sample)
 
 
 @dataclass
@@ -104,6 +164,9 @@ def train_tokenizer(
     on_warning: Callable[[str], None] | None = None,
     show_progress: bool = False,
     evaluate: Callable[..., TokenStats] | None = None,
+    runner: Any = None,
+    source_path: Any = None,
+    read_options: Any = None,
 ) -> TrainResult:
     """Split episodes, fit normalization on the training ones, fit the BPE, evaluate both splits.
 
@@ -111,21 +174,15 @@ def train_tokenizer(
     and only the training episodes are evaluated. ``evaluate``: measures a
     split, with :func:`~fasttok.stats.token_stats`'s signature (default that
     function; ``fasttok.parallel.tasks.stats_evaluator`` runs it in workers,
-    with identical results).
+    with identical results). ``runner``/``source_path``/``read_options``: the
+    sampling stage in workers (see :func:`training_sample`).
     """
     evaluate = evaluate or token_stats
     say = on_stage or (lambda _msg: None)
-    warn = on_warning or (lambda _msg: None)
-    if val_fraction > 0 and episodes.count() < 2:
-        warn(f"{episodes.source} has {episodes.count()} episode(s): nothing to hold out, so no held-out evaluation")
-        val_fraction = 0.0
-    if val_fraction > 0:
-        train_eps, val_eps = episodes.split(val_fraction, seed=seed)
-    else:
-        train_eps, val_eps = episodes, None
-    say(f"normalization stats ({norm_mode}, exact) on {train_eps.count()} training episodes")
-    norm = resolve_norm_stats("source", episodes=episodes, fit_on=train_eps, mode=norm_mode).stats
-    sample = sample_chunks(train_eps, horizon_steps, norm, stride=stride, max_chunks=max_train_chunks, seed=seed)
+    data = training_sample(episodes, horizon_steps, norm_mode=norm_mode, val_fraction=val_fraction, seed=seed,
+                           stride=stride, max_chunks=max_train_chunks, runner=runner, source_path=source_path,
+                           read_options=read_options, on_stage=on_stage, on_warning=on_warning)
+    train_eps, val_eps, norm, sample = data.train_eps, data.val_eps, data.norm, data.sample
     say(f"training the BPE on {len(sample.chunks)} chunks of {horizon_steps} steps")
     tok = FastTokenizer.fit(
         sample.chunks,

@@ -132,6 +132,35 @@ def parallel_coverage(tok, refs: Sequence[SourceRef], horizon_steps: int, action
     )
 
 
+def subset_refs(path: str | Path, options: Any, positions: Sequence[int], n_shards: int) -> list[SourceRef]:
+    """``positions`` (episode positions in the source at ``path``) cut into at most ``n_shards`` contiguous shards."""
+    chosen = sorted(int(p) for p in positions)
+    return [SourceRef(str(path), options, tuple(chosen[i] for i in shard))
+            for shard in shard_positions(len(chosen), n_shards)]
+
+
+def sample_task(ref: SourceRef, horizon_steps: int, norm: Any, stride: int, max_chunks: int, seed: int):
+    """Train's chunk-sample candidates of one shard (a :class:`~fasttok.sampling.SamplePart`)."""
+    from fasttok.sampling import sample_part
+
+    episodes = ref.open()
+    positions = ref.positions if ref.positions is not None else range(episodes.count())
+    return sample_part(episodes, positions, horizon_steps, norm, stride=stride, max_chunks=max_chunks, seed=seed)
+
+
+def parallel_sample(refs: Sequence[SourceRef], horizon_steps: int, *, norm: Any, stride: int = 1,
+                    max_chunks: int = 200_000, seed: int = 0, runner: Runner | None = None):
+    """:func:`~fasttok.sampling.sample_part` over the shards, merged: the same sample as one pass."""
+    from fasttok.sampling import SamplePart
+
+    tasks: list[Task] = [(sample_task, (ref, int(horizon_steps), norm, int(stride), int(max_chunks), int(seed)))
+                         for ref in refs]
+    total = SamplePart(int(max_chunks))
+    for part in (runner or Runner()).run(tasks):
+        total.merge(part)
+    return total
+
+
 def quantile_pass_task(ref: SourceRef, gather: list, refine: list, bins: int):
     """One streamed-quantile pass over one shard (see :func:`fasttok.normalize.quantile_pass`)."""
     from fasttok.normalize import quantile_pass

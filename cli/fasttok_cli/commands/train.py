@@ -104,6 +104,8 @@ def register(app: typer.Typer) -> None:
                 # the library checks these strings and names the option in its error
                 norm_mode=cast(Any, norm), alphabet=cast(Any, alphabet), code_start=cast(Any, code_start),
                 show_progress=console.verbosity() >= 0 and console.err.is_terminal, evaluate=evaluate,
+                **({} if run_on == Engine() else
+                   {"runner": runner, "source_path": source, "read_options": opts.read_options()}),
             )
         tok = result.tokenizer
         tok.norm_stats.export_openpi = export_norm_stats == "openpi"

@@ -1,0 +1,127 @@
+"""Train's chunk sample: a seeded uniform sample of windows that does not depend on how episodes are sharded.
+
+Every window gets a key, uniform in [0, 1), drawn from a generator seeded by
+(seed, the episode's position in the source); the sample is the ``max_chunks``
+windows of smallest key (ties by position, then window index), in source
+order. The smallest keys of a union are the smallest keys of the parts'
+smallest keys, so shards measured apart (``--workers``) and merged give the
+very same sample as one pass. A pass keeps at most about 2 × ``max_chunks``
+chunks: candidates above the running ``max_chunks``-th smallest key are never
+copied. When all windows fit, all are kept, in order.
+
+Horizons and strides are in steps; chunks are (N, H, d) normalized windows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from fasttok.chunks import episode_windows, normalized_windows
+from fasttok.normalize import NormStats
+
+
+@dataclass
+class SamplePart:
+    """The candidates of one pass (keys (n,), positions (n,), window indices (n,), chunks (n, H, d)) and counts."""
+
+    max_chunks: int
+    keys: list[np.ndarray] = field(default_factory=list)
+    positions: list[np.ndarray] = field(default_factory=list)
+    windows: list[np.ndarray] = field(default_factory=list)
+    chunks: list[np.ndarray] = field(default_factory=list)
+    n_windows: int = 0
+    n_clipped: int = 0
+    n_nonfinite_dropped: int = 0
+    n_short_episodes: int = 0
+    threshold: float = np.inf
+
+    @property
+    def n_kept(self) -> int:
+        return sum(len(k) for k in self.keys)
+
+    def add(self, keys: np.ndarray, position: int, windows: np.ndarray, chunks: np.ndarray) -> None:
+        """Add one episode's windows (keys (n,), indices (n,), chunks (n, H, d)); prune past 2 × max_chunks."""
+        take = keys < self.threshold
+        if not take.any():
+            return
+        self.keys.append(keys[take])
+        self.positions.append(np.full(int(take.sum()), position, np.int64))
+        self.windows.append(windows[take])
+        self.chunks.append(chunks[take])  # a copy (boolean index): the episode's array is not kept
+        if self.n_kept > 2 * self.max_chunks:
+            self.prune()
+
+    def _cat(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        if not self.keys:
+            return np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 0, 0))
+        return (np.concatenate(self.keys), np.concatenate(self.positions), np.concatenate(self.windows),
+                np.concatenate(self.chunks))
+
+    def prune(self) -> None:
+        """Keep the ``max_chunks`` smallest keys (ties by position, window); the rest can never be chosen."""
+        keys, pos, win, chunks = self._cat()
+        if len(keys) > self.max_chunks:
+            order = np.lexsort((win, pos, keys))[: self.max_chunks]
+            order.sort()  # keep source order among the kept
+            keys, pos, win, chunks = keys[order], pos[order], win[order], chunks[order]
+            self.threshold = float(keys.max())
+        self.keys, self.positions, self.windows, self.chunks = [keys], [pos], [win], [chunks]
+
+    def merge(self, other: "SamplePart") -> None:
+        """Add another pass's candidates (a disjoint set of episodes) and counts."""
+        self.keys += other.keys
+        self.positions += other.positions
+        self.windows += other.windows
+        self.chunks += other.chunks
+        for name in ("n_windows", "n_clipped", "n_nonfinite_dropped", "n_short_episodes"):
+            setattr(self, name, getattr(self, name) + getattr(other, name))
+        self.prune()
+
+    def sample(self) -> np.ndarray:
+        """The chosen chunks (≤ max_chunks, H, d), ordered by (position, window index)."""
+        self.prune()
+        keys, pos, win, chunks = self._cat()
+        order = np.lexsort((win, pos))
+        return chunks[order]
+
+
+def window_keys(seed: int, position: int, n: int) -> np.ndarray:
+    """(n,) keys in [0, 1) of the windows of the episode at ``position`` (depend on nothing else)."""
+    return np.random.default_rng([int(seed), int(position)]).random(n)
+
+
+def sample_part(
+    episodes: Iterable[np.ndarray],
+    positions: Sequence[int],
+    horizon_steps: int,
+    norm: NormStats,
+    *,
+    stride: int = 1,
+    max_chunks: int = 200_000,
+    seed: int = 0,
+) -> SamplePart:
+    """Candidates of ``episodes`` ((T_i, d) robot units; ``positions``: each one's position in the source)."""
+    part = SamplePart(int(max_chunks))
+    h = int(horizon_steps)
+    for ep, position in zip(episodes, positions, strict=True):
+        a = np.asarray(ep, dtype=np.float64)
+        if len(a) < h:
+            part.n_short_episodes += 1
+            continue
+        w, clipped, dropped = normalized_windows(a, h, stride, norm.normalize)
+        part.n_clipped += clipped
+        part.n_nonfinite_dropped += dropped
+        n_all = (len(a) - h) // stride + 1
+        keys = window_keys(seed, position, n_all)
+        index = np.arange(n_all)
+        if dropped:  # the same windows normalized_windows dropped (they hold NaN/inf)
+            finite = np.isfinite(a).all(axis=1)
+            good = ~np.asarray(episode_windows(~finite[:, None], h, stride).any(axis=(1, 2)))
+            keys, index = keys[good], index[good]
+        part.n_windows += len(w)
+        if len(w):
+            part.add(keys, int(position), index, w)
+    return part
