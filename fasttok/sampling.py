@@ -118,7 +118,7 @@ def sample_part(
         keys = window_keys(seed, position, n_all)
         index = np.arange(n_all)
         if dropped:  # the same windows normalized_windows dropped (they hold NaN/inf)
-            finite = np.isfinite(a).all(axis=1)
+            finite = np.asarray(np.isfinite(a).all(axis=1))  # (T,) bool
             good = ~np.asarray(episode_windows(~finite[:, None], h, stride).any(axis=(1, 2)))
             keys, index = keys[good], index[good]
         part.n_windows += len(w)

@@ -10,6 +10,13 @@ DROID with FAST+ at 400 ms). :func:`token_lengths` normalizes the episodes
 statistics of the source), cuts (m, d) chunks that never cross episode
 boundaries, encodes them and records each encoding's length and Σ C_v
 (which must equal m·d for every canonical encoding).
+
+Memory stays bounded at any size (26.6M chunks at DROID scale): the report
+holds the length histogram and, for :func:`check_admitted`, a
+:class:`DistinctSample` of at most ``distinct_sample`` distinct encodings
+(those of smallest 64-bit hash, so shards merge into the very sample one pass
+keeps). ``keep_sequences=True`` keeps every chunk's encoding and length, for
+small data only.
 """
 
 from __future__ import annotations
@@ -22,6 +29,87 @@ import numpy as np
 from fasttok.constraints.capacity import capacity_per_id
 from fasttok.errors import InputError
 from fasttok.lengths import LengthHistogram, measure_lengths
+
+DISTINCT_SAMPLE = 200_000
+"""Distinct encodings ``build-dp --coverage`` keeps for :func:`check_admitted` (its ``max_check``)."""
+_MASK = (1 << 64) - 1
+_BASE = 0x9E3779B97F4A7C15
+
+
+def _powers(n: int) -> np.ndarray:
+    """(n,) uint64: _BASE**j mod 2**64."""
+    out, v = [], 1
+    for _ in range(n):
+        out.append(v)
+        v = (v * _BASE) & _MASK
+    return np.array(out, dtype=np.uint64)
+
+
+def sequence_hashes(flat: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """(n,) uint64 hashes of n id sequences given as ``flat`` (Σ lengths,) ids and their ``lengths`` (n,)."""
+    n = len(lengths)
+    starts = np.cumsum(lengths) - lengths
+    h = np.zeros(n, dtype=np.uint64)
+    nonempty = lengths > 0
+    if flat.size:
+        pos = np.arange(flat.size) - np.repeat(starts, lengths)
+        terms = (flat.astype(np.uint64) + np.uint64(1)) * _powers(int(lengths.max()))[pos]
+        h[nonempty] = np.add.reduceat(terms, starts[nonempty])
+    h ^= lengths.astype(np.uint64) * np.uint64(0xBF58476D1CE4E5B9)
+    for shift, mult in ((30, 0xBF58476D1CE4E5B9), (27, 0x94D049BB133111EB)):  # splitmix64's finalizer
+        h ^= h >> np.uint64(shift)
+        h *= np.uint64(mult)
+    return h ^ (h >> np.uint64(31))
+
+
+@dataclass
+class DistinctSample:
+    """At most ``size`` distinct encodings: those of smallest :func:`sequence_hashes` hash (all when fewer).
+
+    ``seqs`` maps hash → the encoding's ids as int32 bytes. Candidates at or
+    above the running ``size``-th smallest hash are never stored, so memory
+    stays below about 2 × ``size`` encodings; the same set results however
+    the chunks are split into parts (:meth:`merge`).
+    """
+
+    size: int
+    seqs: dict[int, bytes] = field(default_factory=dict)
+    threshold: int = _MASK + 1
+
+    def add(self, flat: np.ndarray, lengths: np.ndarray) -> None:
+        """Add one batch of encodings (``flat`` ids, ``lengths`` per encoding)."""
+        if not self.size or not len(lengths):
+            return
+        hashes = sequence_hashes(flat, lengths)
+        starts = np.cumsum(lengths) - lengths
+        cand = np.flatnonzero(hashes < self.threshold) if self.threshold <= _MASK else np.arange(len(lengths))
+        if not cand.size:
+            return
+        _, first = np.unique(hashes[cand], return_index=True)
+        ids32 = flat.astype(np.int32)
+        for i in cand[first].tolist():
+            key = int(hashes[i])
+            if key not in self.seqs:
+                self.seqs[key] = ids32[starts[i]: starts[i] + lengths[i]].tobytes()
+        if len(self.seqs) > 2 * self.size:
+            self.prune()
+
+    def prune(self) -> None:
+        if len(self.seqs) > self.size:
+            keep = sorted(self.seqs)[: self.size]
+            self.seqs = {k: self.seqs[k] for k in keep}
+            self.threshold = keep[-1]
+
+    def merge(self, other: "DistinctSample") -> None:
+        """Add another part's sample (the same ``size``)."""
+        for k, v in other.seqs.items():
+            self.seqs.setdefault(k, v)
+        self.prune()
+
+    def sequences(self) -> list[list[int]]:
+        """The sampled encodings (id lists), in hash order."""
+        self.prune()
+        return [np.frombuffer(self.seqs[k], dtype=np.int32).tolist() for k in sorted(self.seqs)]
 
 
 @dataclass
@@ -47,6 +135,7 @@ class CoverageReport:
     not_admitted: int | None = None
     lengths: np.ndarray | None = field(default=None, repr=False)
     sequences: list[list[int]] | None = field(default=None, repr=False)
+    distinct: DistinctSample | None = field(default=None, repr=False)
 
     @property
     def length_counts(self) -> np.ndarray:
@@ -93,6 +182,7 @@ def token_lengths(
     norm_stats: Any = None,
     stride: int = 1,
     keep_sequences: bool = False,
+    distinct_sample: int = 0,
 ) -> CoverageReport:
     """Encode every (m, d) window of ``episodes`` (robot units, (T_i, d) each) and count token lengths.
 
@@ -101,7 +191,10 @@ def token_lengths(
     twice, so pass a re-iterable such as :class:`fasttok.episodes.Episodes`
     or a list); :func:`fasttok.normstats.resolve_norm_stats` chooses. The pass
     itself is :func:`fasttok.lengths.measure_lengths`; this adds each
-    encoding's Σ C_v (which must be m·d).
+    encoding's Σ C_v (which must be m·d). ``distinct_sample``: keep a
+    :class:`DistinctSample` of that many distinct encodings for
+    :func:`check_admitted` (bounded memory); ``keep_sequences``: keep every
+    chunk's encoding and length (unbounded: small data only).
     """
     from fasttok.normstats import resolve_norm_stats
 
@@ -115,6 +208,7 @@ def token_lengths(
     mismatches = 0
     all_lengths: list[np.ndarray] = []
     kept: list[list[int]] = []
+    distinct = DistinctSample(int(distinct_sample))
 
     def check_capacity(batch: np.ndarray, seqs: list[list[int]], lengths: np.ndarray) -> None:
         """Count the encodings whose Σ C_v is not m·d; keep the lengths (and sequences)."""
@@ -127,8 +221,9 @@ def token_lengths(
         sums = np.add.reduceat(C_v[flat], np.cumsum(lengths) - lengths) if flat.size else np.zeros(len(seqs), np.int64)
         sums[lengths == 0] = 0
         mismatches += int((sums != C).sum())
-        all_lengths.append(lengths)
+        distinct.add(flat, lengths)
         if keep_sequences:
+            all_lengths.append(lengths)
             kept.extend(seqs)
 
     measured = measure_lengths(tok, episodes, int(horizon_steps), choice.stats.normalize, stride=stride,
@@ -145,21 +240,26 @@ def token_lengths(
         capacity_mismatches=mismatches,
         nonfinite_chunks_dropped=measured.nonfinite_chunks_dropped,
         norm_source=norm_source,
-        lengths=np.concatenate(all_lengths) if all_lengths else np.zeros(0, np.int64),
+        lengths=(np.concatenate(all_lengths) if all_lengths else np.zeros(0, np.int64)) if keep_sequences else None,
         sequences=kept if keep_sequences else None,
+        distinct=distinct if distinct_sample else None,
     )
 
 
 def check_admitted(report: CoverageReport, tables, max_check: int = 200_000) -> int:
     """Count canonical encodings of length ≤ B that ``tables`` (in its mode) would refuse; stores it on the report.
 
-    Needs ``report.sequences`` (``keep_sequences=True``); checks at most
-    ``max_check`` distinct sequences.
+    Needs ``report.sequences`` (``keep_sequences=True``) or
+    ``report.distinct`` (``distinct_sample``); checks at most ``max_check``
+    distinct sequences (all of them when the sample holds every distinct one).
     """
-    if report.sequences is None:
-        raise InputError("the coverage report kept no sequences (use keep_sequences=True)")
-    unique = {tuple(s) for s in report.sequences if len(s) <= tables.B}
-    seqs = [list(s) for s in list(unique)[:max_check]]
+    if report.sequences is not None:
+        unique = {tuple(s) for s in report.sequences if len(s) <= tables.B}
+        seqs = [list(s) for s in list(unique)[:max_check]]
+    elif report.distinct is not None:
+        seqs = [s for s in report.distinct.sequences() if len(s) <= tables.B][:max_check]
+    else:
+        raise InputError("the coverage report kept no sequences (use distinct_sample= or keep_sequences=True)")
     refused = int((~tables.admits(seqs)).sum()) if seqs else 0
     report.not_admitted = refused
     return refused

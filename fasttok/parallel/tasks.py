@@ -91,34 +91,35 @@ def parallel_stats(tok, refs: Sequence[SourceRef], horizon_steps: int, *, norm: 
 
 
 def coverage_task(ref: SourceRef, tok: TokenizerRef, horizon_steps: int, action_dim: int, norm: Any,
-                  stride: int):
-    """Token lengths of one shard (a :class:`~fasttok.constraints.coverage.CoverageReport`, sequences kept)."""
+                  stride: int, distinct_sample: int):
+    """Token lengths of one shard (a :class:`~fasttok.constraints.coverage.CoverageReport` with its distinct sample)."""
     from fasttok.constraints.coverage import token_lengths
 
     return token_lengths(tok.load(), ref.open(), horizon_steps, action_dim=action_dim, norm_stats=norm,
-                         stride=stride, keep_sequences=True)
+                         stride=stride, distinct_sample=distinct_sample)
 
 
 def parallel_coverage(tok, refs: Sequence[SourceRef], horizon_steps: int, action_dim: int, *, norm: Any,
-                      norm_source: str, stride: int = 1, runner: Runner | None = None):
-    """:func:`~fasttok.constraints.coverage.token_lengths` over the shards, merged in shard order.
+                      norm_source: str, stride: int = 1, runner: Runner | None = None,
+                      distinct_sample: int = 200_000):
+    """:func:`~fasttok.constraints.coverage.token_lengths` over the shards, merged.
 
-    Histograms and counts add; the per-chunk lengths and sequences are
-    concatenated in shard order, which is the episodes' order (contiguous
-    shards), so the report equals the one-process report.
+    Histograms and counts add; the distinct samples merge into the sample one
+    pass keeps (smallest hashes), so the report equals the one-process report.
     """
-    import numpy as np
-
-    from fasttok.constraints.coverage import CoverageReport
+    from fasttok.constraints.coverage import CoverageReport, DistinctSample
     from fasttok.lengths import LengthHistogram, LengthPass
 
     tref = TokenizerRef.of(tok)
-    tasks: list[Task] = [(coverage_task, (ref, tref, int(horizon_steps), int(action_dim), norm, int(stride)))
-                         for ref in refs]
+    tasks: list[Task] = [(coverage_task, (ref, tref, int(horizon_steps), int(action_dim), norm, int(stride),
+                                          int(distinct_sample))) for ref in refs]
     parts = (runner or Runner()).run(tasks)
     hist = LengthPass()
+    distinct = DistinctSample(int(distinct_sample))
     for p in parts:
         hist.merge(LengthPass(histogram=LengthHistogram(p.histogram.counts)))
+        if p.distinct is not None:
+            distinct.merge(p.distinct)
     return CoverageReport(
         n_chunks=sum(p.n_chunks for p in parts), horizon_steps=int(horizon_steps), action_dim=int(action_dim),
         histogram=hist.histogram,
@@ -127,8 +128,7 @@ def parallel_coverage(tok, refs: Sequence[SourceRef], horizon_steps: int, action
         capacity_mismatches=sum(p.capacity_mismatches for p in parts),
         nonfinite_chunks_dropped=sum(p.nonfinite_chunks_dropped for p in parts),
         norm_source=norm_source,
-        lengths=np.concatenate([p.lengths for p in parts]) if parts else np.zeros(0, np.int64),
-        sequences=[s for p in parts for s in p.sequences],
+        distinct=distinct,
     )
 
 

@@ -76,7 +76,7 @@ def register(app: typer.Typer) -> None:
         json_out: bool = typer.Option(False, "--json", help="One JSON object on stdout (fields: docs/json.md)."),
     ) -> None:
         from fasttok.constraints import BudgetRequest, build_tables, resolve_budget
-        from fasttok.constraints.coverage import check_admitted, token_lengths
+        from fasttok.constraints.coverage import DISTINCT_SAMPLE, check_admitted, token_lengths
         from fasttok.errors import InputError
         from fasttok.tokenizer import FastTokenizer
 
@@ -109,7 +109,7 @@ def register(app: typer.Typer) -> None:
             console.info(f"encoding {m}-step chunks of the source for coverage …")
             assert episodes is not None  # the resolver measures only with --coverage
             if run_on == Engine():
-                rep = token_lengths(tok, episodes, m, action_dim=d, stride=stride, keep_sequences=True)
+                rep = token_lengths(tok, episodes, m, action_dim=d, stride=stride, distinct_sample=DISTINCT_SAMPLE)
             else:
                 from fasttok.normstats import resolve_norm_stats
                 from fasttok.parallel.tasks import parallel_coverage, shard_refs
@@ -118,6 +118,7 @@ def register(app: typer.Typer) -> None:
                 assert coverage is not None  # the resolver measures only with --coverage
                 refs = shard_refs(coverage, opts.read_options(), episodes.count(), run_on)
                 rep = parallel_coverage(tok, refs, m, d, norm=choice.stats, stride=stride, runner=runner,
+                                        distinct_sample=DISTINCT_SAMPLE,
                                         norm_source="source (exact quantiles)" if choice.kind == "source"
                                         else "tokenizer")
             if rep.n_chunks == 0:
