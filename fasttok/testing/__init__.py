@@ -5,6 +5,8 @@
 * :mod:`fasttok.testing.rosbag_writer`: ROS1 ``.bag`` and rosbag2 writers
   (records are :class:`~fasttok.testing.rosbag_writer.LogMessage`).
 * :mod:`fasttok.testing.mcap_writer`: MCAP writers (ROS2 CDR, JSON, protobuf).
+* :mod:`fasttok.testing.rss`: peak RSS summed over a process tree (workers included), for benchmarks:
+  :func:`~fasttok.testing.rss.run_measured`, :class:`~fasttok.testing.rss.PeakRSS`, ``python -m fasttok.testing.rss -- CMD``.
 * :mod:`fasttok.testing.lerobot_v21`: the LeRobot v2.1 layout, for the v2.1 reader's tests
   (it writes through :func:`fasttok.artifacts.atomic_directory`, like the product writers).
 
