@@ -144,6 +144,7 @@ def _scan(path: Path) -> _Scan:
     with open(path, "rb") as fh:
         if fh.read(8) != MAGIC:
             raise SourceError(f"{path} is not an MCAP file (no MCAP magic at the start)")
+        fh.seek(0)  # SeekingReader checks the magic where the file stands
         try:
             summary = SeekingReader(fh).get_summary()
         except Exception:  # noqa: BLE001 - missing/garbled footer: a truncated file

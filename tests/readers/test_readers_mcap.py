@@ -373,3 +373,19 @@ def test_out_of_order_topic_is_reordered_into_a_spool_when_spilled(tmp_path: Pat
         assert isinstance(b, np.memmap) or isinstance(b.base, np.memmap)
         np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(np.concatenate(got)[:, 0], np.arange(n, dtype=float))
+
+
+def test_a_complete_mcap_is_read_through_its_summary_and_read_once(tmp_path: Path):
+    """A file with a summary: counts come from it (no linear pre-scan), messages through the index, one pass."""
+    from fasttok.readers.mcap_reader import _scan
+
+    path = write_mcap_ros2(tmp_path / "a.mcap", make_log())
+    scan = _scan(path)
+    assert not scan.truncated and not scan.first  # the summary answered: no record was parsed to count
+    assert sum(scan.counts.values()) == len(make_log())
+    eps = open_source(path)
+    for got, want in zip(eps, expected_actions()):
+        np.testing.assert_allclose(got, want)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:-200])  # the footer gone: the linear scan still recovers the log
+    assert _scan(cut).truncated
