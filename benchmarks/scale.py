@@ -22,9 +22,9 @@ Each format runs the CLI in subprocesses (``--workers``, default 2):
 --horizon 400ms --json`` and train's sampling stage (normalization stats of
 the training split and the seeded chunk sample, through the same functions
 ``fasttok train`` calls, here in a subprocess of this script). Peak RSS is
-summed over the process tree (``/proc/<pid>/status`` VmRSS of the process and
-its descendants, sampled every 0.2 s), wall seconds include the process
-start. The stats JSON results must be equal across the array formats (same
+summed over the process tree (:mod:`fasttok.testing.rss`: VmRSS of the
+process and its descendants, sampled every 0.2 s), wall seconds include the
+process start. The stats JSON results must be equal across the array formats (same
 data), or the run fails. ``--fraction`` (default 0.1) also runs every
 command on that share of the steps and prints time(full) / time(fraction)
 (1/fraction for linear cost).
@@ -41,10 +41,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -61,71 +59,22 @@ MANY_FILE_FORMATS = ("npy", "mcap")  # directories of files
 _SOURCE_KEYS = {"label", "source", "source_info", "engine", "format", "fps_source", "time_s", "elapsed_s"}
 
 
-# ---------------------------------------------------------------- process-tree RSS
+# ---------------------------------------------------------------- one measured command
 
 
-def _children(pid: int) -> list[int]:
-    out: list[int] = []
-    try:
-        for tid in os.listdir(f"/proc/{pid}/task"):
-            with open(f"/proc/{pid}/task/{tid}/children") as fh:
-                out.extend(int(c) for c in fh.read().split())
-    except OSError:
-        pass
-    return out
+def run_measured(cmd: list[str]) -> tuple[float, float, str]:
+    """Run ``cmd``; (wall seconds, peak RSS summed over its process tree in MiB, stdout). Fails loudly on an error."""
+    from fasttok.testing.rss import run_measured as measured_run
 
-
-def _rss_kib(pid: int) -> int:
-    try:
-        with open(f"/proc/{pid}/status") as fh:
-            for line in fh:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1])
-    except OSError:
-        pass
-    return 0
-
-
-def tree_rss_kib(root: int) -> int:
-    """VmRSS (KiB) summed over ``root`` and all its descendants (0 for processes already gone)."""
-    seen, todo, total = set(), [root], 0
-    while todo:
-        pid = todo.pop()
-        if pid in seen:
-            continue
-        seen.add(pid)
-        total += _rss_kib(pid)
-        todo.extend(_children(pid))
-    return total
-
-
-def run_measured(cmd: list[str], period_s: float = 0.2) -> tuple[float, int, str]:
-    """Run ``cmd``; (wall seconds, peak process-tree RSS in KiB, stdout). Fails loudly on a non-zero exit."""
     env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{ROOT / 'cli'}"}
-    t0 = time.perf_counter()
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
-        proc = subprocess.Popen(cmd, env=env, stdout=out, stderr=err, text=True)
-        peak = 0
-        done = threading.Event()
-
-        def sample() -> None:
-            nonlocal peak
-            while not done.is_set():
-                peak = max(peak, tree_rss_kib(proc.pid))
-                done.wait(period_s)
-
-        sampler = threading.Thread(target=sample, daemon=True)
-        sampler.start()
-        rc = proc.wait()
-        wall = time.perf_counter() - t0
-        done.set()
-        sampler.join()
+        m = measured_run(cmd, stdout=out, stderr=err, env=env)
         out.seek(0)
         err.seek(0)
         stdout, stderr = out.read(), err.read()
-    if rc != 0:
-        raise SystemExit(f"{' '.join(cmd)} exited {rc}:\n{stderr[-3000:]}")
-    return wall, peak, stdout
+    if m.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} exited {m.returncode}:\n{stderr[-3000:]}")
+    return m.wall_s, m.peak_sum_mib, stdout
 
 
 # ---------------------------------------------------------------- sources (cached)
@@ -242,14 +191,14 @@ def measure(fmt: str, src: Path, workers: int, out_dir: Path) -> dict[str, Any]:
     w = ["--workers", str(workers)]
     row: dict[str, Any] = {}
     wall, rss, out = run_measured(cli("stats", str(src), "--horizon", HORIZON, "--json", *w, *fps_args(fmt)))
-    row["stats"] = {"s": wall, "rss_mib": rss / 1024, "json": json.loads(out)}
+    row["stats"] = {"s": wall, "rss_mib": rss, "json": json.loads(out)}
     if fmt in MANY_FILE_FORMATS:  # build-dp and train take one dataset or file; only stats takes a directory of logs
         row["coverage"] = row["sample"] = None
     else:
         _single(row, fmt, src, w, out_dir)
     if fmt == "mcap":
         wall, rss, out = run_measured([sys.executable, str(Path(__file__).resolve()), "_bare_mcap", str(src)])
-        row["bare_mcap"] = {"s": wall, "rss_mib": rss / 1024, "json": json.loads(out)}
+        row["bare_mcap"] = {"s": wall, "rss_mib": rss, "json": json.loads(out)}
     return row
 
 
@@ -257,10 +206,10 @@ def _single(row: dict[str, Any], fmt: str, src: Path, w: list[str], out_dir: Pat
     dp = out_dir / f"dp-{fmt}"
     wall, rss, out = run_measured(cli("build-dp", "--coverage", str(src), "--auto-B", "0.99", "--horizon", HORIZON,
                                       "-o", str(dp), "--json", *w, *fps_args(fmt)))
-    row["coverage"] = {"s": wall, "rss_mib": rss / 1024, "json": json.loads(out)}
+    row["coverage"] = {"s": wall, "rss_mib": rss, "json": json.loads(out)}
     wall, rss, out = run_measured([sys.executable, str(Path(__file__).resolve()), "_sample", str(src),
                                    *w, *fps_args(fmt)])
-    row["sample"] = {"s": wall, "rss_mib": rss / 1024, "json": json.loads(out)}
+    row["sample"] = {"s": wall, "rss_mib": rss, "json": json.loads(out)}
 
 
 def comparable(stats_json: dict) -> list[dict]:
