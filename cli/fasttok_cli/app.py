@@ -88,7 +88,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         command = typer.main.get_command(app)
         set_metavars(command)
-        code = command.main(args=args, prog_name="fasttok", standalone_mode=False)
+        from fasttok.readers.decoded import run_cache
+
+        with run_cache():  # a log is decoded once per run, whatever the passes and workers
+            code = command.main(args=args, prog_name="fasttok", standalone_mode=False)
         if code == INTERRUPTED:  # typer turns KeyboardInterrupt into Exit(130) and returns its code
             raise KeyboardInterrupt
     except FasttokError as exc:

@@ -25,7 +25,7 @@ many bytes/records were readable.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
@@ -335,7 +335,17 @@ def open_mcap(path: Path, options: ReadOptions) -> Episodes:
             raise SourceError(f"{path}: cannot decode a message on {topic}: {exc}") from None
 
     skipped = Skipped() if options.skip_bad_messages else None
-    values, log_ns, header_ns = collect(stream(), extractor, topic=topic, n_hint=n_hint, skipped=skipped)
+    from fasttok.readers import decoded
+
+    cached = decoded.load(path, options, topic)  # decoded once per run (fasttok.readers.decoded)
+    if cached is not None:
+        values, log_ns, header_ns, extra = cached
+        if skipped is not None and extra.get("skipped"):
+            skipped = Skipped(**extra["skipped"])
+    else:
+        values, log_ns, header_ns = collect(stream(), extractor, topic=topic, n_hint=n_hint, skipped=skipped)
+        decoded.store(path, options, topic, values, log_ns, header_ns,
+                      {"skipped": asdict(skipped) if skipped is not None else None})
     meta: dict[str, Any] = {}
     if cut is not None:
         meta["truncated"] = {"recovered_messages": int(n_recovered), "recovered_on_topic": int(len(values)),

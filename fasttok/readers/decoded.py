@@ -1,0 +1,94 @@
+"""A run's cache of decoded log topics: each log decoded once per run, reread from disk by later passes and workers.
+
+Exact quantiles and the measuring pass read a source more than once, a
+directory of logs is scanned before it is measured, and ``--workers`` shards
+reopen a log in each process; every open of a log would decode all of its
+messages again, and per-message decoding (CDR) is what reading a log costs.
+When the environment variable ``FASTTOK_DECODED_CACHE`` names a directory,
+the first open of a log stores the decoded topic there (values (T, d)
+float64, log and header times (T,) int64 ns, as ``.npy``; the files appear
+by rename, complete or not at all) and every later open, in any process of
+the run, memory-maps them instead of decoding. Entries are keyed by the
+file's resolved path, size and modification time, the chosen topic and the
+read options, so a changed file is decoded again.
+
+:func:`run_cache` gives one command run a fresh directory (under the temp
+dir, removed when the run ends, workers inherit it through the environment);
+a directory the user set in the environment is used as it is and kept.
+Disk use is the decoded data: 8 bytes × dims + 16 bytes per message.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ENV = "FASTTOK_DECODED_CACHE"
+
+
+def _entry(path: Path, options: Any, topic: str) -> Path | None:
+    root = os.environ.get(ENV)
+    if not root:
+        return None
+    st = path.stat()
+    text = f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{topic}|{options!r}"
+    return Path(root) / hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def load(path: Path, options: Any, topic: str) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, dict] | None:
+    """(values, log_ns, header_ns, extra) stored by an earlier open in this run, memory-mapped; None when absent."""
+    entry = _entry(path, options, topic)
+    if entry is None or not (entry / "done.json").exists():
+        return None
+    extra = json.loads((entry / "done.json").read_text())
+    values = np.load(entry / "values.npy", mmap_mode="c")
+    log_ns = np.load(entry / "log_ns.npy", mmap_mode="c")
+    header = np.load(entry / "header_ns.npy", mmap_mode="c") if extra.pop("has_header") else None
+    return values, log_ns, header, extra
+
+
+def store(path: Path, options: Any, topic: str, values: np.ndarray, log_ns: np.ndarray,
+          header_ns: np.ndarray | None, extra: dict) -> None:
+    """Store one decoded topic for the rest of the run (no-op without a cache; a concurrent writer wins alike)."""
+    entry = _entry(path, options, topic)
+    if entry is None or (entry / "done.json").exists():
+        return
+    tmp = Path(tempfile.mkdtemp(prefix=entry.name + ".", dir=entry.parent))
+    try:
+        np.save(tmp / "values.npy", np.asarray(values))
+        np.save(tmp / "log_ns.npy", np.asarray(log_ns))
+        if header_ns is not None:
+            np.save(tmp / "header_ns.npy", np.asarray(header_ns))
+        (tmp / "done.json").write_text(json.dumps({**extra, "has_header": header_ns is not None}))
+        try:
+            os.rename(tmp, entry)
+        except OSError:  # another process stored it first: same content
+            pass
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextmanager
+def run_cache() -> Iterator[Path]:
+    """A decoded-log cache for one run: the directory in ``FASTTOK_DECODED_CACHE``, else a fresh one removed at exit."""
+    given = os.environ.get(ENV)
+    if given:
+        Path(given).mkdir(parents=True, exist_ok=True)
+        yield Path(given)
+        return
+    root = Path(tempfile.mkdtemp(prefix="fasttok-decoded-"))
+    os.environ[ENV] = str(root)
+    try:
+        yield root
+    finally:
+        os.environ.pop(ENV, None)
+        shutil.rmtree(root, ignore_errors=True)

@@ -1,0 +1,45 @@
+"""A log decoded once per run: later opens (passes, workers) memory-map the cached topic, with the same episodes."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+from test_readers_mcap import expected_actions, make_log
+
+from fasttok.readers import ReadOptions, open_source
+from fasttok.readers.decoded import ENV, _entry, load, run_cache
+from fasttok.testing.mcap_writer import write_mcap_ros2
+
+
+def test_a_second_open_in_a_run_reads_the_cached_topic(tmp_path: Path, monkeypatch):
+    monkeypatch.delenv(ENV, raising=False)
+    path = write_mcap_ros2(tmp_path / "a.mcap", make_log())
+    with run_cache() as root:
+        assert os.environ[ENV] == str(root)
+        first = list(open_source(path))
+        cached = load(path, ReadOptions(), "/robot/cmd")
+        assert cached is not None  # stored by the first open
+        values, _log_ns, _header, _extra = cached
+        assert isinstance(values, np.memmap) and len(values) == sum(len(a) for a in expected_actions())
+        # doubled values in the cache entry: a second open shows the cache is what it reads (no decode)
+        entry = _entry(path, ReadOptions(), "/robot/cmd")
+        assert entry is not None
+        np.save(entry / "values.npy", np.asarray(values) * 2)
+        again = list(open_source(path))
+        assert len(again) == len(first) and all(np.allclose(b, 2 * a) for a, b in zip(first, again))
+    assert ENV not in os.environ and not root.exists()  # the run's cache is gone
+
+
+def test_no_cache_outside_a_run_and_a_changed_file_is_decoded_again(tmp_path: Path, monkeypatch):
+    monkeypatch.delenv(ENV, raising=False)
+    path = write_mcap_ros2(tmp_path / "a.mcap", make_log())
+    open_source(path)
+    assert load(path, ReadOptions(), "/robot/cmd") is None
+    with run_cache():
+        open_source(path)
+        write_mcap_ros2(tmp_path / "b.mcap", make_log(n_eps=2))
+        os.replace(tmp_path / "b.mcap", path)  # other size and mtime
+        assert load(path, ReadOptions(), "/robot/cmd") is None
+        assert open_source(path).count() == 2
