@@ -25,6 +25,8 @@ from fasttok.errors import InputError
 from fasttok.normstats import EPS, NORM_FORMAT, Mode, NormStats  # noqa: F401 - re-exported
 
 DEFAULT_GATHER_LIMIT = 1_000_000  # values (8 MB of float64) gathered per streamed-quantile pass, at least
+PASS_BLOCK_ROWS = 1 << 15  # rows (of d float64) a quantile pass handles at once (episodes joined or cut)
+MOMENTS_BLOCK_ROWS = 1 << 20  # the moments pass adds an episode at once, one longer than this in such blocks
 
 
 class RunningMoments:
@@ -125,8 +127,9 @@ def compute_norm_stats(
     acc = RunningMoments(in_memory_limit)
     for ep in factory():
         a = _finite(ep)
-        if a is not None:
-            acc.add(a)
+        if a is not None:  # an episode at a time (a very long one in blocks: bounded temporaries)
+            for s in range(0, len(a), MOMENTS_BLOCK_ROWS):
+                acc.add(a[s : s + MOMENTS_BLOCK_ROWS])
     if acc.mean is None or acc.count == 0:
         raise InputError("no finite actions to compute normalization statistics from")
     mean, std = acc.mean, acc.std
@@ -348,6 +351,12 @@ def quantile_pass(episodes: Iterable[np.ndarray], gather: list, refine: list, bi
     chain's bins are returned; ``refine``: (j, chain, L, w) per node: those
     values are histogrammed into ``bins`` bins of width w from L (plus their
     count, min and max). Rows holding NaN/inf are left out.
+
+    The finite rows of consecutive episodes are processed in blocks of about
+    :data:`PASS_BLOCK_ROWS` rows (short episodes joined, a long one cut):
+    the answer does not depend on the blocking (values are selected by rank,
+    histograms add), and memory is one block and its temporaries, plus the
+    gathered values and the histograms.
     """
     parts: list[list[np.ndarray]] = [[] for _ in gather]
     seen_g = [0] * len(gather)
@@ -355,10 +364,7 @@ def quantile_pass(episodes: Iterable[np.ndarray], gather: list, refine: list, bi
     seen_r = [0] * len(refine)
     mn = [np.inf] * len(refine)
     mx = [-np.inf] * len(refine)
-    for ep in episodes:
-        a = _finite(ep)
-        if a is None:
-            continue
+    for a in _row_blocks(episodes, PASS_BLOCK_ROWS):
         for k, (j, chain) in enumerate(gather):
             x = _members(a[:, j], chain, bins)
             if x.size:
@@ -388,6 +394,35 @@ def merge_pass_results(results: Iterable[PassResult]) -> PassResult:
         for m, (hist, seen, lo, hi) in zip(merged_r, hists):
             m[0], m[1], m[2], m[3] = m[0] + hist, m[1] + seen, min(m[2], lo), max(m[3], hi)
     return [tuple(g) for g in merged_g or []], [tuple(h) for h in merged_r or []]
+
+
+def _row_blocks(episodes: Iterable[np.ndarray], rows: int) -> Iterator[np.ndarray]:
+    """The finite rows of ``episodes`` ((T_i, d) arrays) in (n, d) float64 blocks of about ``rows`` rows.
+
+    Episodes shorter than ``rows // 4`` are joined (one copy) until a block
+    holds ``rows`` rows; a longer one is a block of its own, cut into views
+    of at most ``rows`` rows; no block holds more than ``2·rows`` rows.
+    """
+    pending: list[np.ndarray] = []
+    n = 0
+    for ep in episodes:
+        a = _finite(ep)
+        if a is None:
+            continue
+        if len(a) >= rows // 4:
+            if pending:
+                yield np.concatenate(pending) if len(pending) > 1 else pending[0]
+                pending, n = [], 0
+            for s in range(0, len(a), rows):
+                yield a[s : s + rows]
+            continue
+        pending.append(a)
+        n += len(a)
+        if n >= rows:
+            yield np.concatenate(pending) if len(pending) > 1 else pending[0]
+            pending, n = [], 0
+    if pending:
+        yield np.concatenate(pending) if len(pending) > 1 else pending[0]
 
 
 def _finite(ep) -> np.ndarray | None:

@@ -51,12 +51,12 @@ class SourceRef:
     positions: tuple[int, ...] | None = None
 
     def open(self):
-        from fasttok.readers import open_source
+        """The shard's episodes; a reader that can seek (npz, npy) reads and checks only their rows."""
+        from fasttok.readers import open_source, open_subset
 
-        episodes = open_source(Path(self.path), self.options)
-        if self.positions is not None:
-            episodes = episodes.subset(list(self.positions), "shard")
-        return episodes
+        if self.positions is None:
+            return open_source(Path(self.path), self.options)
+        return open_subset(Path(self.path), self.options, self.positions)
 
 
 def shard_refs(path: str | Path, options: Any, n_episodes: int, engine: Engine) -> list[SourceRef]:

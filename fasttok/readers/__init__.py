@@ -25,7 +25,7 @@ import importlib
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 from fasttok.episodes import Episodes
 from fasttok.errors import SourceError
@@ -69,12 +69,15 @@ class ReadOptions:
 class ReaderSpec:
     """One source format: ``name`` (short, e.g. ``"npz"``), ``sniff(path)`` (cheap: True when
     this reader takes the path; reads no data), ``open(path, options)`` → :class:`Episodes`,
-    ``description`` (for "supported: ..." messages)."""
+    ``description`` (for "supported: ..." messages). Optional ``open_subset(path, options, positions)``:
+    only the episodes at those positions (0-based, iteration order), reading and checking only their data
+    (a worker's shard); without it :func:`open_subset` opens everything and filters."""
 
     name: str
     sniff: Callable[[Path], bool]
     open: Callable[[Path, ReadOptions], Episodes]
     description: str = ""
+    open_subset: Callable[[Path, ReadOptions, Sequence[int]], Episodes] | None = None
 
 
 BUILTIN_READERS: tuple[str, ...] = (
@@ -154,6 +157,21 @@ def open_source(path: str | Path, options: ReadOptions | None = None, **kwargs) 
     options = options or ReadOptions(**kwargs)
     p = Path(path)
     episodes = find_reader(p).open(p, options)
+    if options.fps is not None:
+        episodes = episodes.with_fps(options.fps)
+    return episodes
+
+
+def open_subset(path: str | Path, options: ReadOptions, positions: Sequence[int]) -> Episodes:
+    """The episodes at ``positions`` (0-based, in iteration order) of a source: the same arrays, tasks, ids
+    and labels as ``open_source(path, options).subset(positions, "shard")``; readers that can seek
+    (``ReaderSpec.open_subset``) read only those episodes' data."""
+    p = Path(path)
+    spec = find_reader(p)
+    if spec.open_subset is None:
+        episodes = spec.open(p, options).subset(list(positions), "shard")
+    else:
+        episodes = spec.open_subset(p, options, positions)
     if options.fps is not None:
         episodes = episodes.with_fps(options.fps)
     return episodes

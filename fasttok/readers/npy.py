@@ -1,9 +1,15 @@
-"""The ``.npy`` reader: a single (T, d) episode (no rate: ``--fps`` gives one)."""
+"""The ``.npy`` reader: a single (T, d) episode (no rate: ``--fps`` gives one).
+
+The array is memory-mapped through its header offset
+(:func:`fasttok.readers.rowfile.npy_array`), never loaded whole: a file cut
+short is refused when opened (one line), and float64 rows are read-only
+views of the mapping.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Iterator
+from typing import Iterator, Sequence
 
 import numpy as np
 
@@ -15,15 +21,13 @@ from fasttok.readers.arraytools import (
     select_dims,
 )
 from fasttok.readers.finite import NonFinite
+from fasttok.readers.rowfile import npy_array
 
 
-def _open_npy(path: Path, options: ReadOptions) -> Episodes:
-    try:
-        arr = np.load(path, mmap_mode="r", allow_pickle=False)
-    except (ValueError, EOFError, OSError) as exc:  # EOFError: an empty or cut file
-        why = str(exc) or "the file is empty or cut short"
-        raise SourceError(f"cannot read {path} as .npy: {why}", hint="write it with numpy.save") from None
-    if arr.ndim != 2:
+def _open_npy(path: Path, options: ReadOptions, positions: Sequence[int] | None = None) -> Episodes:
+    """The one episode of a ``.npy`` (``positions``: a shard, which can only be ``[0]``)."""
+    arr = npy_array(path)
+    if len(arr.shape) != 2:
         raise SourceError(
             f"{path}: shape {arr.shape}, expected one (T, d) episode",
             hint="save a 2-D array (a[:, None] for one dimension), or several episodes as .npz",
@@ -32,12 +36,12 @@ def _open_npy(path: Path, options: ReadOptions) -> Episodes:
         raise SourceError(f"{path}: holds {arr.dtype}, not numbers")
     t, d = arr.shape
     _refuse_empty(path, [t])
+    if positions is not None and list(positions) != [0]:
+        raise SourceError(f"{path}: holds one episode (position 0), not positions {list(positions)[:5]}")
     idx, names = select_dims(options.dims, d, [f"a{i}" for i in range(d)], str(path))
-    del arr
 
     def factory() -> Iterator[np.ndarray]:
-        a = np.load(path, allow_pickle=False).astype(np.float64, copy=False)
-        yield a if idx is None else a[:, idx]
+        return arr.iter_ranges([(0, t)], idx)
 
     nonfinite = NonFinite(str(path), options.strict)
     for a in factory():
@@ -45,8 +49,10 @@ def _open_npy(path: Path, options: ReadOptions) -> Episodes:
     ep = Episodes(
         source=str(path), fps=None, dim_names=names, iter_factory=factory,
         n_episodes=1, n_steps=int(t), format="npy", episode_labels=(0,),
+        metadata={} if positions is None else {"subset": "shard"},
     )
     return nonfinite.finish(ep)
 
 
-SPEC = ReaderSpec("npy", lambda p: p.is_file() and p.suffix == ".npy", _open_npy, ".npy (one (T, d) episode)")
+SPEC = ReaderSpec("npy", lambda p: p.is_file() and p.suffix == ".npy", _open_npy, ".npy (one (T, d) episode)",
+                  open_subset=_open_npy)

@@ -218,14 +218,14 @@ def test_npz_actions_are_decompressed_once_when_small(tmp_path, monkeypatch):
     assert loads.count("actions") == 1
     assert not next(iter(got)).flags.writeable  # the cached array is shared, so read-only
 
-    # above the cache size the array is re-read on every pass (bounded memory)
+    # above the cache size the member is streamed on every pass, never loaded whole (bounded memory)
     monkeypatch.setattr(arrays, "NPZ_CACHE_BYTES", 64)
     loads.clear()
     big = open_source(path)
     for _ in range(3):
         for a, b in zip(eps, big, strict=True):
             np.testing.assert_array_equal(a, b)
-    assert loads.count("actions") == 4
+    assert loads.count("actions") == 0
 
 
 def test_npz_per_episode_with_string_tasks_and_scalars(tmp_path):
