@@ -112,6 +112,10 @@ class Episodes:
     topic: TopicChoice | None = None
     source_stats: SourceStats | None = None
     counts: ReadCounts = field(default_factory=ReadCounts)
+    block_factory: Callable[[int], Iterator[tuple[int, np.ndarray]]] | None = None
+    """optional: ``block_factory(max_rows)`` → a fresh iterator of (episode index in ``iter_factory``'s order,
+    (n ≤ max_rows, d) rows), each episode's rows in consecutive blocks, in order (see :meth:`iter_blocks`);
+    readers that read a window at a time (npz, npy) give it, so a long episode is never in memory whole."""
     _count_cache: list[int] = field(default_factory=list, init=False, repr=False, compare=False)
     """:meth:`count`'s result when ``n_episodes`` is None (a cache, not state)."""
 
@@ -132,6 +136,29 @@ class Episodes:
         for i, ep in enumerate(self.iter_factory()):
             if i in wanted:
                 yield ep
+
+    def iter_blocks(self, max_rows: int) -> Iterator[tuple[int, np.ndarray]]:
+        """Every episode (respecting ``selected``) as consecutive blocks of at most ``max_rows`` rows.
+
+        Yields (n, (rows, d) float64): ``n`` counts the episodes yielded (0, 1, ...), an episode's blocks
+        are consecutive and in order, an episode of 0 steps is one empty block. Concatenating one episode's
+        blocks gives the array :meth:`__iter__` yields. With a ``block_factory`` the reader reads only a
+        block (or a window) at a time; without one, blocks are views of each episode.
+        """
+        max_rows = max(1, int(max_rows))
+        if self.block_factory is None:
+            for n, ep in enumerate(self):
+                for s in range(0, max(1, len(ep)), max_rows):
+                    yield n, ep[s : s + max_rows]
+            return
+        wanted = None if self.selected is None else set(int(i) for i in self.selected)
+        n, last = -1, None
+        for i, block in self.block_factory(max_rows):
+            if wanted is not None and i not in wanted:
+                continue
+            if i != last:
+                n, last = n + 1, i
+            yield n, block
 
     @property
     def state_dim(self) -> int | None:

@@ -21,8 +21,12 @@ from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
-from fasttok.chunks import normalized_windows
+from fasttok.chunks import episode_windows
 from fasttok.errors import InputError
+
+BLOCK_ROWS = 1 << 16
+"""Rows of an episode windowed at once when the source gives blocks (``Episodes.iter_blocks``): a long
+episode is normalized and cut a block at a time, the windows across a block boundary from the rows kept."""
 
 SUMMARY_KEYS = ("mean", "std", "min", "p50", "p90", "p95", "p99", "max")
 
@@ -138,6 +142,12 @@ class LengthPass:
             setattr(self, name, getattr(self, name) + getattr(other, name))
 
 
+def _blocks(episodes: Iterable[np.ndarray], h: int) -> Iterator[tuple[int, np.ndarray]]:
+    """(episode index, rows) blocks: an Episodes' own blocks of at least 4·H rows, else one per episode."""
+    blocks = getattr(episodes, "iter_blocks", None)
+    return blocks(max(BLOCK_ROWS, 4 * h)) if blocks is not None else enumerate(episodes)
+
+
 def measure_lengths(
     tok,
     episodes: Iterable[np.ndarray],
@@ -178,28 +188,56 @@ def measure_lengths(
         if on_batch is not None:
             on_batch(x, ids, lengths)
 
-    for ep in episodes:
-        a = np.asarray(ep, dtype=np.float64)
+    cur: int | None = None  # the episode being windowed (its index among the blocks)
+    steps = 0  # its rows seen so far
+    skip = False  # it is shorter than the horizon
+    next_start = 0  # the first window start (a row of the episode) not yet cut
+    buf_y: np.ndarray | None = None  # its normalized rows from buf_start on (the next window's start)
+    buf_fin: np.ndarray | None = None  # and whether they are finite
+    buf_start = 0
+    for n, block in _blocks(episodes, h):
+        a = np.asarray(block, dtype=np.float64)
         if a.ndim != 2:
             raise InputError(f"an episode has shape {a.shape}, expected (T, d)")
         if out.action_dim is None:
             out.action_dim = a.shape[1]
         elif a.shape[1] != out.action_dim:
             raise InputError(f"episodes have varying action dimension ({out.action_dim} and {a.shape[1]})")
-        out.n_episodes += 1
-        if on_episode:
-            on_episode(len(a))
-        if len(a) < h:
-            out.n_short_episodes += 1
+        if n != cur:  # a new episode (its first block holds min(T, max_rows ≥ H) rows)
+            if cur is not None and on_episode:
+                on_episode(steps)
+            cur, steps, next_start, buf_y, buf_fin, buf_start = n, 0, 0, None, None, 0
+            out.n_episodes += 1
+            skip = len(a) < h
+            if skip:
+                out.n_short_episodes += 1
+        first = steps
+        steps += len(a)
+        if skip:
             continue
-        w, clipped, dropped = normalized_windows(a, h, stride, normalize)
-        out.normalization_clipped += clipped
+        finite = np.asarray(np.isfinite(a).all(axis=1))  # (rows,) bool; non-finite rows zeroed before normalizing
+        y, clipped = normalize(a if finite.all() else np.where(finite[:, None], a, 0.0))
+        out.normalization_clipped += int(clipped)
         out.n_values += a.size
-        out.nonfinite_chunks_dropped += dropped
-        if len(w):
-            pending.append(w)
-            pending_n += len(w)
+        if buf_y is not None and buf_fin is not None and len(buf_y):  # rows of windows begun in earlier blocks
+            y, finite, first = np.concatenate((buf_y, y)), np.concatenate((buf_fin, finite)), buf_start
+        off = next_start - first
+        if off < len(y):
+            w = episode_windows(y[off:], h, stride)
+            cut = len(w)
+            if not finite[off:].all():
+                bad = episode_windows(~finite[off:, None], h, stride).any(axis=(1, 2))
+                out.nonfinite_chunks_dropped += int(bad.sum())
+                w = w[~bad]
+            next_start += cut * stride
+            if len(w):
+                pending.append(w)
+                pending_n += len(w)
+        keep = next_start - first
+        buf_y, buf_fin, buf_start = (y[keep:], finite[keep:], next_start) if keep < len(y) else (None, None, steps)
         if pending_n >= batch_chunks:
             flush()
+    if cur is not None and on_episode:
+        on_episode(steps)
     flush()
     return out

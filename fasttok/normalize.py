@@ -122,6 +122,10 @@ def compute_norm_stats(
     if mode not in ("quantile", "zscore"):
         raise InputError(f"unknown normalization '{mode}'", hint="use quantile or zscore")
     factory = episodes if callable(episodes) and not hasattr(episodes, "__iter__") else (lambda: iter(episodes))
+    rows_factory = factory
+    if hasattr(episodes, "iter_blocks"):  # Episodes: a long episode in blocks, never whole in memory
+        factory = lambda: _rows_of(episodes, MOMENTS_BLOCK_ROWS)  # noqa: E731
+        rows_factory = lambda: _rows_of(episodes, PASS_BLOCK_ROWS)  # noqa: E731
 
     # pass 1: count, moments, min/max; keep values while small
     acc = RunningMoments(in_memory_limit)
@@ -140,7 +144,7 @@ def compute_norm_stats(
         )
     if gather_limit is None:
         gather_limit = max(DEFAULT_GATHER_LIMIT, in_memory_limit // 8)
-    q01, q99 = acc.quantiles(factory, (0.01, 0.99), gather_limit=gather_limit, run_pass=run_pass)
+    q01, q99 = acc.quantiles(rows_factory, (0.01, 0.99), gather_limit=gather_limit, run_pass=run_pass)
     return NormStats(
         mode=mode, q01=np.asarray(q01), q99=np.asarray(q99), mean=mean, std=std, min=acc.lo, max=acc.hi,
         count=int(acc.count), names=names or [], source=source,
@@ -364,7 +368,7 @@ def quantile_pass(episodes: Iterable[np.ndarray], gather: list, refine: list, bi
     seen_r = [0] * len(refine)
     mn = [np.inf] * len(refine)
     mx = [-np.inf] * len(refine)
-    for a in _row_blocks(episodes, PASS_BLOCK_ROWS):
+    for a in _row_blocks(_rows_of(episodes, PASS_BLOCK_ROWS), PASS_BLOCK_ROWS):
         for k, (j, chain) in enumerate(gather):
             x = _members(a[:, j], chain, bins)
             if x.size:
@@ -394,6 +398,15 @@ def merge_pass_results(results: Iterable[PassResult]) -> PassResult:
         for m, (hist, seen, lo, hi) in zip(merged_r, hists):
             m[0], m[1], m[2], m[3] = m[0] + hist, m[1] + seen, min(m[2], lo), max(m[3], hi)
     return [tuple(g) for g in merged_g or []], [tuple(h) for h in merged_r or []]
+
+
+def _rows_of(episodes: Any, max_rows: int) -> Iterator[np.ndarray]:
+    """The (T, d) arrays of ``episodes``; from an :class:`~fasttok.episodes.Episodes`, its blocks of at most
+    ``max_rows`` rows (:meth:`~fasttok.episodes.Episodes.iter_blocks`: a long episode never whole in memory)."""
+    blocks = getattr(episodes, "iter_blocks", None)
+    if blocks is None:
+        return iter(episodes)
+    return (b for _, b in blocks(max_rows))
 
 
 def _row_blocks(episodes: Iterable[np.ndarray], rows: int) -> Iterator[np.ndarray]:

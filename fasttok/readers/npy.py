@@ -21,7 +21,7 @@ from fasttok.readers.arraytools import (
     select_dims,
 )
 from fasttok.readers.finite import NonFinite
-from fasttok.readers.rowfile import npy_array
+from fasttok.readers.rowfile import CHECK_BLOCK_ROWS, iter_blocks, npy_array
 
 
 def _open_npy(path: Path, options: ReadOptions, positions: Sequence[int] | None = None) -> Episodes:
@@ -43,11 +43,14 @@ def _open_npy(path: Path, options: ReadOptions, positions: Sequence[int] | None 
     def factory() -> Iterator[np.ndarray]:
         return arr.iter_ranges([(0, t)], idx)
 
+    def blocks(max_rows: int) -> Iterator[tuple[int, np.ndarray]]:
+        return iter_blocks(arr.iter_ranges, [(0, t)], max_rows, idx)
+
     nonfinite = NonFinite(str(path), options.strict)
-    for a in factory():
+    for _, a in blocks(CHECK_BLOCK_ROWS):  # a window at a time: a long episode is never in memory whole
         nonfinite.check(a, 0)
     ep = Episodes(
-        source=str(path), fps=None, dim_names=names, iter_factory=factory,
+        source=str(path), fps=None, dim_names=names, iter_factory=factory, block_factory=blocks,
         n_episodes=1, n_steps=int(t), format="npy", episode_labels=(0,),
         metadata={} if positions is None else {"subset": "shard"},
     )

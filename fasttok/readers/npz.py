@@ -45,7 +45,7 @@ from fasttok.readers.arraytools import (
     select_dims,
 )
 from fasttok.readers.finite import NonFinite
-from fasttok.readers.rowfile import StoredArray, npz_arrays
+from fasttok.readers.rowfile import CHECK_BLOCK_ROWS, StoredArray, iter_blocks, npz_arrays
 
 NPZ_RESERVED = {"fps", "dim_names", "episode_ends", "actions", "action"}
 NPZ_CACHE_BYTES = 64 << 20  # keep a decompressed (deflated) .npz actions/states array up to this size (float64 bytes)
@@ -251,18 +251,26 @@ def _open_npz(path: Path, options: ReadOptions, positions: Sequence[int] | None 
     chosen = list(range(len(lengths))) if positions is None else sorted(int(p) for p in positions)
     if chosen and not 0 <= chosen[0] <= chosen[-1] < len(lengths):
         raise SourceError(f"{path}: episode positions {chosen[0]}..{chosen[-1]} outside 0..{len(lengths) - 1}")
+    blocks: Callable[[int], Iterator[tuple[int, np.ndarray]]] | None = None
     if actions_key is not None:
         ranges = [(int(starts[p]), int(ends[p])) for p in chosen]
 
         def factory() -> Iterator[np.ndarray]:
             return read_actions(ranges, idx)
+
+        def blocks(max_rows: int) -> Iterator[tuple[int, np.ndarray]]:
+            return iter_blocks(read_actions, ranges, max_rows, idx)
     else:
         def factory() -> Iterator[np.ndarray]:
             return _member_episodes(path, [arrays[ep_keys[p]] for p in chosen], idx)
 
     nonfinite = NonFinite(str(path), options.strict)
-    for p, a in zip(chosen, factory()):
-        nonfinite.check(a, labels[p])
+    if blocks is not None:  # a window at a time: a long episode is never in memory whole
+        for k, a in blocks(CHECK_BLOCK_ROWS):
+            nonfinite.check(a, labels[chosen[k]])
+    else:
+        for p, a in zip(chosen, factory()):
+            nonfinite.check(a, labels[p])
     metadata: dict[str, Any] = {}
     extra_arrays = sorted(k for k in arrays if k not in NPZ_RESERVED and k not in labels and k != actions_key)
     if extra_arrays:
@@ -302,6 +310,7 @@ def _open_npz(path: Path, options: ReadOptions, positions: Sequence[int] | None 
         episode_ids=episode_ids,
         episode_labels=tuple(labels[p] for p in chosen),
         record_factory=records,
+        block_factory=blocks,
     )
     return nonfinite.finish(ep)
 

@@ -40,6 +40,9 @@ from fasttok.errors import SourceError
 WINDOW_BYTES = 32 << 20
 """Bytes of stored rows mapped (or decompressed) at once; a range larger than this is one window of its own."""
 
+CHECK_BLOCK_ROWS = 1 << 16
+"""Rows per block when a reader checks a source for NaN/inf on opening (a long episode is checked in blocks)."""
+
 _LOCAL_HEADER = struct.Struct("<4s22xHH")  # signature, (version … sizes), file name length, extra field length
 _LOCAL_MAGIC = b"PK\x03\x04"
 
@@ -257,3 +260,20 @@ def npz_arrays(path: Path) -> dict[str, StoredArray]:
     except (zipfile.BadZipFile, ValueError, EOFError, OSError, zlib.error) as exc:
         raise SourceError(f"cannot read {path} as .npz: {exc or 'cut short'}", hint="write it with numpy.savez") from None
     return out
+
+
+def iter_blocks(read, ranges: Sequence[Range], max_rows: int,
+                cols: np.ndarray | None = None) -> Iterator[tuple[int, np.ndarray]]:
+    """(k, rows) blocks of at most ``max_rows`` rows of each range k, in order (for ``Episodes.block_factory``).
+
+    ``read(ranges, cols)``: a row reader such as :meth:`StoredArray.iter_ranges`;
+    an empty range gives one empty block.
+    """
+    sub: list[Range] = []
+    owner: list[int] = []
+    for k, (s, e) in enumerate(ranges):
+        for b in range(s, max(e, s + 1), max(1, max_rows)):
+            sub.append((b, min(e, b + max_rows)))
+            owner.append(k)
+    for k, rows in zip(owner, read(sub, cols)):
+        yield k, rows
