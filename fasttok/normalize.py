@@ -27,6 +27,17 @@ from fasttok.normstats import EPS, NORM_FORMAT, Mode, NormStats  # noqa: F401 - 
 DEFAULT_GATHER_LIMIT = 1_000_000  # values (8 MB of float64) gathered per streamed-quantile pass, at least
 
 
+BlockMoments = tuple  # (n rows, mean (d,), m2 (d,), min (d,), max (d,)) of one block, float64
+
+
+def block_moments(a: np.ndarray) -> BlockMoments:
+    """The moments of one (n, d) float64 block of finite rows, n ≥ 1 (for :meth:`RunningMoments.add_moments`)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        mean_b = a.mean(axis=0)
+        m2_b = ((a - mean_b) ** 2).sum(axis=0)
+        return int(a.shape[0]), mean_b, m2_b, a.min(axis=0), a.max(axis=0)
+
+
 class RunningMoments:
     """Streaming count, mean, variance, min and max of (n, d) blocks, with the values kept while small.
 
@@ -52,29 +63,38 @@ class RunningMoments:
 
     def add(self, a: np.ndarray) -> None:
         """Add one (n, d) float64 block of finite rows (the caller drops NaN/inf rows)."""
-        n_b = a.shape[0]
-        if n_b == 0:
+        if a.shape[0] == 0:
             return
-        with np.errstate(over="ignore", invalid="ignore"):  # huge values are reported by the caller
-            mean_b = a.mean(axis=0)
-            m2_b = ((a - mean_b) ** 2).sum(axis=0)
-            if self.mean is None:
-                self.mean, self.m2, self.lo, self.hi = mean_b, m2_b, a.min(axis=0), a.max(axis=0)
-            else:
-                if a.shape[1] != self.mean.shape[0]:
-                    raise InputError(f"episodes have varying action dimension ({self.mean.shape[0]} and {a.shape[1]})")
-                assert self.m2 is not None and self.lo is not None and self.hi is not None  # set with mean
-                total = self.count + n_b
-                delta = mean_b - self.mean
-                self.mean = self.mean + delta * n_b / total
-                self.m2 = self.m2 + m2_b + delta**2 * self.count * n_b / total
-                self.lo, self.hi = np.minimum(self.lo, a.min(axis=0)), np.maximum(self.hi, a.max(axis=0))
-        self.count += n_b
+        self.add_moments(block_moments(a))
         if self.kept is not None:
             self.kept.append(a)
             self.kept_size += a.size
             if self.kept_size > self.keep_limit:
                 self.kept = None
+
+    def add_moments(self, block: "BlockMoments") -> None:
+        """Merge one block's moments (:func:`block_moments`) only; :attr:`kept` is left alone.
+
+        Merging the blocks of a source in one order gives the same floats
+        whether the blocks were computed here or in other processes (an
+        accumulator fed only this way has no kept values for :meth:`quantiles`).
+        """
+        n_b, mean_b, m2_b, lo_b, hi_b = block
+        if n_b == 0:
+            return
+        with np.errstate(over="ignore", invalid="ignore"):  # huge values are reported by the caller
+            if self.mean is None:
+                self.mean, self.m2, self.lo, self.hi = mean_b, m2_b, lo_b, hi_b
+            else:
+                if mean_b.shape[0] != self.mean.shape[0]:
+                    raise InputError(f"episodes have varying action dimension ({self.mean.shape[0]} and {mean_b.shape[0]})")
+                assert self.m2 is not None and self.lo is not None and self.hi is not None  # set with mean
+                total = self.count + n_b
+                delta = mean_b - self.mean
+                self.mean = self.mean + delta * n_b / total
+                self.m2 = self.m2 + m2_b + delta**2 * self.count * n_b / total
+                self.lo, self.hi = np.minimum(self.lo, lo_b), np.maximum(self.hi, hi_b)
+        self.count += n_b
 
     @property
     def std(self) -> np.ndarray:

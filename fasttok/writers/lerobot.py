@@ -10,17 +10,21 @@ the reference)::
     meta/stats.json       {"observation.state": {...}, "action": {min, max, mean, std,
                           count, q01, q10, q50, q90, q99}}
     meta/tasks.parquet    task_index, task (pandas index "task", as LeRobot writes it)
-    meta/episodes/chunk-000/file-000.parquet
+    meta/episodes/chunk-XXX/file-XXX.parquet
                           per episode: episode_index, tasks, length, data/chunk_index,
-                          data/file_index, dataset_from_index, dataset_to_index,
-                          stats/<feature>/* for every feature, meta/episodes/chunk_index,
-                          meta/episodes/file_index
-    data/chunk-000/file-000.parquet
+                          data/file_index, dataset_from_index, dataset_to_index (global
+                          frame indices, end exclusive), stats/<feature>/* for every
+                          feature, meta/episodes/chunk_index, meta/episodes/file_index
+    data/chunk-XXX/file-XXX.parquet
                           observation.state fixed_size_list<float32>[s] (when given),
                           action fixed_size_list<float32>[d], timestamp float32 (s),
                           frame_index, episode_index, index, task_index (int64);
-                          one row group per episode; the "huggingface" schema
-                          metadata LeRobot's ``datasets`` writer adds
+                          whole episodes per file and per row group; the "huggingface"
+                          schema metadata LeRobot's ``datasets`` writer adds
+
+Data files are split at ``data_files_size_in_mb`` (``data_file_mb``, default
+100 as LeRobot) and grouped ``chunks_size`` (1000) files per chunk directory;
+the rule and the row groups are :mod:`fasttok.writers.lerobot_files`.
 
 Actions and states are stored as float32, as LeRobot does: reading back gives
 the source values rounded to float32 (exact for sources that were float32).
@@ -34,13 +38,16 @@ quantiles (and also lists the index columns there); ``meta/info.json
 ["fasttok"]["stats"]`` says so. Rows holding NaN/inf are left out of the
 statistics.
 
-Memory: one episode at a time is converted and appended to the data file
-(one row group per episode), plus the per-episode metadata rows. For the
-exact quantiles the values (float32-rounded, held as float64) are kept while
-they number at most ``in_memory_limit`` (8M values = 64 MB) per feature;
-beyond that the source is iterated again, usually twice, to locate and gather
-the order statistics in bounded memory (see
-:func:`fasttok.normalize.streamed_quantiles`).
+Memory (bounded, whatever the source's size): episodes stream in one at a
+time and are written a row group (about 131k frames) at a time; what is kept
+is per episode: its meta/episodes row (about 1 KB at d = 8) and its block
+moments. The quantiles are computed after the files are written, from the
+files: in memory up to ``in_memory_limit`` values (8M = 64 MB) per feature,
+else in streamed passes (usually two or three) that read one row group at a
+time (see :func:`fasttok.normalize.streamed_quantiles`). With ``--workers``
+(a ``runner``) the files are written by the workers
+(:mod:`fasttok.writers.lerobot_parallel`) and the quantile passes run one
+task per data file; the output is byte-identical to one process's.
 
 The statistics are :mod:`fasttok.writers.lerobot_stats`. The v2.1 layout (a
 test fixture for the v2.1 reader) is written by
@@ -51,6 +58,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
@@ -60,11 +68,10 @@ from fasttok.artifacts import DirectoryKind, atomic_directory, read_json_or_none
 from fasttok.episodes import Episodes
 from fasttok.errors import InputError
 from fasttok.writers import ProgressCallback, WriteResult
-from fasttok.writers.lerobot_stats import GlobalStats, episode_stats
+from fasttok.writers.lerobot_files import DEFAULT_CHUNKS_SIZE, DEFAULT_DATA_FILE_MB, V3_DATA_PATH
 
 DEFAULT_TASK = "unspecified task"
 STATE_KEY = "observation.state"
-V3_DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 LEROBOT_DIR = DirectoryKind(
     what="LeRobot dataset written by fasttok",
     entries=frozenset({"meta", "data"}),
@@ -72,7 +79,6 @@ LEROBOT_DIR = DirectoryKind(
 )
 """A dataset directory fasttok wrote (its meta/info.json has a ``fasttok`` block)."""
 V21_DATA_PATH = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
-_INDEX_COLUMNS = ("frame_index", "episode_index", "index", "task_index")
 
 
 @dataclass(frozen=True)
@@ -245,6 +251,24 @@ def _write_tasks_parquet(path: Path, task_ids: dict[str, int]) -> None:
 # ---------------------------------------------------------------- v3.0
 
 
+def _episode_records(episodes: Episodes, task: str | None) -> tuple[RecordFactory, tuple[str, ...] | None]:
+    """(a factory of FrameRecords of ``episodes``, the state names or None): states when the source has them."""
+    state_names = getattr(episodes, "state_dim_names", None)
+    if state_names is not None and hasattr(episodes, "iter_records"):
+
+        def factory() -> Iterator[FrameRecord]:
+            for rec in episodes.iter_records():
+                yield FrameRecord(rec.actions, rec.states, task if task is not None else rec.task)
+
+        return factory, tuple(state_names)
+
+    def plain() -> Iterator[FrameRecord]:
+        for a, text in zip(episodes, _episode_tasks(episodes, task)):
+            yield FrameRecord(np.asarray(a), None, text)
+
+    return plain, None
+
+
 def write_lerobot(
     episodes: Episodes,
     out: str | Path,
@@ -253,6 +277,10 @@ def write_lerobot(
     robot_type: str | None = None,
     on_episode: ProgressCallback | None = None,
     in_memory_limit: int = 8_000_000,
+    data_file_mb: float = DEFAULT_DATA_FILE_MB,
+    chunks_size: int = DEFAULT_CHUNKS_SIZE,
+    runner: Any = None,
+    source_ref: Any = None,
 ) -> WriteResult:
     """Write ``episodes`` as a LeRobot v3.0 dataset directory at ``out`` (atomically).
 
@@ -260,23 +288,16 @@ def write_lerobot(
     per-episode tasks, else ``"unspecified task"``). States are written as
     ``observation.state`` when the source carries them (``iter_records()``
     with ``state_dim_names``). Needs ``episodes.fps`` (InputError otherwise:
-    pass --fps).
+    pass --fps). ``data_file_mb`` (MiB) and ``chunks_size``: the file layout
+    (:mod:`fasttok.writers.lerobot_files`). ``runner`` (a
+    :class:`fasttok.parallel.Runner` with more than one worker) and
+    ``source_ref`` (the :class:`fasttok.parallel.tasks.SourceRef` that
+    reopens ``episodes`` in a worker): the data files are written by the
+    workers, a contiguous run of whole files each; the output is the same
+    bytes as with one process (:mod:`fasttok.writers.lerobot_parallel`).
     """
     fps = _require_fps(episodes)
-    state_names = getattr(episodes, "state_dim_names", None)
-    if state_names is not None and hasattr(episodes, "iter_records"):
-
-        def factory() -> Iterator[FrameRecord]:
-            for rec in episodes.iter_records():
-                yield FrameRecord(rec.actions, rec.states, task if task is not None else rec.task)
-
-    else:
-        state_names = None
-
-        def factory() -> Iterator[FrameRecord]:
-            for a, text in zip(episodes, _episode_tasks(episodes, task)):
-                yield FrameRecord(np.asarray(a), None, text)
-
+    factory, state_names = _episode_records(episodes, task)
     return write_lerobot_records(
         factory,
         out,
@@ -289,7 +310,18 @@ def write_lerobot(
         robot_type=robot_type,
         on_episode=on_episode,
         in_memory_limit=in_memory_limit,
+        data_file_mb=data_file_mb,
+        chunks_size=chunks_size,
+        runner=runner,
+        shard_source=None if source_ref is None else (source_ref, task),
     )
+
+
+def frame_schema(d: int, s: int | None, hf_meta: bytes) -> Any:
+    """The data files' Arrow schema (with the ``huggingface`` metadata)."""
+    empty = _frame_table(np.zeros((0, d), np.float32), 0, 0, 0, 1.0, "fixed_size_list",
+                         None if s is None else np.zeros((0, s), np.float32))
+    return empty.schema.with_metadata({b"huggingface": hf_meta})
 
 
 def write_lerobot_records(
@@ -306,121 +338,112 @@ def write_lerobot_records(
     extra_info: dict[str, Any] | None = None,
     on_episode: ProgressCallback | None = None,
     in_memory_limit: int = 8_000_000,
+    data_file_mb: float = DEFAULT_DATA_FILE_MB,
+    chunks_size: int = DEFAULT_CHUNKS_SIZE,
+    runner: Any = None,
+    shard_source: tuple[Any, str | None] | None = None,
 ) -> WriteResult:
     """Write episode records (actions, optional states, task text) as a LeRobot v3.0 dataset at ``out``.
 
-    ``records()`` returns a fresh iterable each call (it is iterated again
-    only when a feature holds more than ``in_memory_limit`` values).
-    ``fps`` in Hz; ``state_names`` (one per state dimension) turns on the
-    ``observation.state`` feature. ``extra_info`` is merged into
-    ``meta/info.json["fasttok"]`` (e.g. how a recording was made). Atomic.
+    ``records()`` returns a fresh iterable each call (iterated once; twice
+    with ``runner``: a first pass reads the lengths and tasks to plan the
+    files). ``fps`` in Hz; ``state_names`` (one per state dimension) turns
+    on the ``observation.state`` feature. ``extra_info`` is merged into
+    ``meta/info.json["fasttok"]`` (e.g. how a recording was made).
+    ``data_file_mb``/``chunks_size``: the layout
+    (:mod:`fasttok.writers.lerobot_files`). ``runner`` and ``shard_source``
+    ((SourceRef, task) that reopen the records in a worker): see
+    :func:`write_lerobot`. The statistics are exact whatever the workers
+    (:mod:`fasttok.writers.lerobot_stats`). Atomic.
     """
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+    from fasttok.writers.lerobot_files import Layout, ShardStart, ShardWriter, write_episodes_meta
+    from fasttok.writers.lerobot_stats import GlobalStats, file_values
 
     if not fps or fps <= 0:
         raise InputError(f"a LeRobot dataset needs a positive fps, got {fps}")
     d = len(action_names)
     s = None if state_names is None else len(state_names)
+    layout = Layout.of(d, s, data_file_mb, chunks_size)
     features = _features(d, list(action_names), state_names)
     hf_meta = _huggingface_metadata(features)
-    stats = {"action": GlobalStats(d, in_memory_limit)}
-    if s is not None:
-        stats[STATE_KEY] = GlobalStats(s, in_memory_limit)
-    task_ids: dict[str, int] = {}
-    ep_rows: list[dict[str, Any]] = []
-    total = 0
+    schema = frame_schema(d, s, hf_meta)
+    keys = ["action"] if s is None else [STATE_KEY, "action"]
+    parallel = runner is not None and shard_source is not None and runner.engine.workers > 1
     out = Path(out)
     with atomic_directory(out, LEROBOT_DIR) as tmp:
-        data_file = tmp / V3_DATA_PATH.format(chunk_index=0, file_index=0)
-        data_file.parent.mkdir(parents=True)
-        writer = None
-        try:
-            for a32, s32, text in _iter_checked(records, d, s, source):
-                t = int(a32.shape[0])
-                if t == 0:
-                    continue
-                ep_index = len(ep_rows)
-                t_index = task_ids.setdefault(text, len(task_ids))
-                table = _frame_table(a32, ep_index, total, t_index, fps, "fixed_size_list", s32)
-                if writer is None:
-                    writer = pq.ParquetWriter(data_file, table.schema.with_metadata({b"huggingface": hf_meta}))
-                writer.write_table(table.replace_schema_metadata({b"huggingface": hf_meta}))
-                stats["action"].add(a32)
-                if s32 is not None:
-                    stats[STATE_KEY].add(s32)
-                row: dict[str, Any] = {
-                    "episode_index": ep_index,
-                    "tasks": [text],
-                    "length": t,
-                    "data/chunk_index": 0,
-                    "data/file_index": 0,
-                    "dataset_from_index": total,
-                    "dataset_to_index": total + t,
-                }
-                per_feature = {"action": a32}
-                if s32 is not None:
-                    per_feature = {STATE_KEY: s32, "action": a32}
-                per_feature["timestamp"] = np.arange(t, dtype=np.float64) / fps
-                per_feature.update(
-                    {k: table.column(k).to_numpy().astype(np.float64) for k in _INDEX_COLUMNS}
-                )
-                for key, values in per_feature.items():
-                    for k, v in episode_stats(values, quantiles=True).items():
-                        row[f"stats/{key}/{k}"] = v
-                row["meta/episodes/chunk_index"] = 0
-                row["meta/episodes/file_index"] = 0
-                ep_rows.append(row)
-                total += t
-                if on_episode is not None:
-                    on_episode(len(ep_rows))
-        finally:
-            if writer is not None:
-                writer.close()
-        if not ep_rows:
+        if parallel:
+            from fasttok.writers.lerobot_parallel import write_shards
+
+            assert shard_source is not None
+            results, task_ids = write_shards(records, tmp, layout, fps, d, s, source, schema, hf_meta, runner,
+                                             shard_source, on_episode)
+        else:
+            task_ids: dict[str, int] = {}  # type: ignore[no-redef]
+            writer = ShardWriter(tmp, layout, ShardStart(), fps, schema, hf_meta, keys)
+            try:
+                for a32, s32, text in _iter_checked(records, d, s, source):
+                    if a32.shape[0] == 0:
+                        continue
+                    writer.add(a32, s32, task_ids.setdefault(text, len(task_ids)), text)
+                    if on_episode is not None:
+                        on_episode(writer.result.n_episodes)
+            finally:
+                results = [writer.close()]
+        n_episodes = sum(r.n_episodes for r in results)
+        total = sum(r.n_frames for r in results)
+        if not n_episodes:
             raise InputError(f"{source}: no non-empty episodes to write")
-
-        episodes_file = tmp / "meta" / "episodes" / "chunk-000" / "file-000.parquet"
-        episodes_file.parent.mkdir(parents=True)
-        pq.write_table(pa.Table.from_pylist(ep_rows), episodes_file)
+        write_episodes_meta(tmp, [t for r in results for t in r.meta], layout)
         _write_tasks_parquet(tmp / "meta" / "tasks.parquet", task_ids)
-
-        def values_of(which: int) -> Callable[[], Iterator[np.ndarray]]:
-            def gen() -> Iterator[np.ndarray]:
-                for item in _iter_checked(records, d, s, source):
-                    if item[0].shape[0]:
-                        yield item[which]  # type: ignore[misc]
-
-            return gen
-
+        files = [Path(f) for r in results for f in r.files]
         stats_json: dict[str, Any] = {}
-        if s is not None:
-            stats_json[STATE_KEY] = stats[STATE_KEY].result(values_of(1), source)
-        stats_json["action"] = stats["action"].result(values_of(0), source)
+        dropped = 0
+        for key in keys:
+            acc = GlobalStats(s if key == STATE_KEY else d, in_memory_limit)  # type: ignore[arg-type]
+            for r in results:
+                for block in r.moments[key]:
+                    acc.add_block(block, 0)
+                acc.dropped_rows += r.dropped[key]
+            run_pass = None if not parallel else _file_pass_runner(files, key, runner)
+            stats_json[key] = acc.result(partial(file_values, files, key), source, run_pass=run_pass)
+            if key == "action":
+                dropped = acc.dropped_rows
         write_json_atomic(tmp / "meta" / "stats.json", stats_json)
-        dropped = stats["action"].dropped_rows
         block = _fasttok_block(source, source_format, fps_source, dropped)
         block.update(extra_info or {})
         info = {
             "codebase_version": "v3.0",
             "robot_type": robot_type,
-            "total_episodes": len(ep_rows),
+            "total_episodes": n_episodes,
             "total_frames": total,
             "total_tasks": len(task_ids),
-            "chunks_size": 1000,
-            "data_files_size_in_mb": 100,
+            "chunks_size": int(chunks_size),
+            "data_files_size_in_mb": data_file_mb,
             "video_files_size_in_mb": 200,
             "fps": fps,
-            "splits": {"train": f"0:{len(ep_rows)}"},
+            "splits": {"train": f"0:{n_episodes}"},
             "data_path": V3_DATA_PATH,
             "video_path": None,
             "features": features,
             "fasttok": block,
         }
         write_json_atomic(tmp / "meta" / "info.json", info)
-    notes = ["actions stored as float32", "meta/stats.json: exact global statistics"]
+    notes = ["actions stored as float32", "meta/stats.json: exact global statistics",
+             f"{len(files)} data file(s) of at most {data_file_mb:g} MB"]
     if s is not None:
         notes[0] = "actions and states stored as float32"
     if dropped:
         notes.append(f"{dropped} row(s) with NaN/inf kept in data, left out of stats")
-    return WriteResult(str(out), "lerobot-v3.0", len(ep_rows), total, d, fps, list(action_names), notes)
+    return WriteResult(str(out), "lerobot-v3.0", n_episodes, total, d, fps, list(action_names), notes)
+
+
+def _file_pass_runner(files: Sequence[Path], key: str, runner: Any) -> Callable:
+    """A streamed-quantile pass runner: one task per data file on ``runner``, merged exactly."""
+    from fasttok.normalize import merge_pass_results
+    from fasttok.writers.lerobot_stats import file_quantile_pass
+
+    def run_pass(gather: list, refine: list, bins: int):
+        tasks = [(file_quantile_pass, ([str(f)], key, gather, refine, bins)) for f in files]
+        return merge_pass_results(runner.run(tasks))
+
+    return run_pass

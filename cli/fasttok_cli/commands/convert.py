@@ -17,7 +17,9 @@ HELP = (
     "dataset directory or an .npz (actions + episode_ends + fps + dim_names). The format follows OUT's "
     "suffix (.npz → npz, no suffix → LeRobot; another file suffix such as .parquet is refused) unless "
     "--format says. LeRobot stores float32 actions and needs "
-    "a control rate (--fps when the source has none). Writes atomically; an existing OUT is replaced only "
+    "a control rate (--fps when the source has none). LeRobot data files are split at --data-file-size-mb "
+    "(default 100, LeRobot's data_files_size_in_mb; whole episodes per file, 1000 files per chunk directory); "
+    "--workers N writes them in N processes, with the same bytes as one. Writes atomically; an existing OUT is replaced only "
     "when fasttok wrote it. Options that do not apply to the source's format (--key on a log, --topic on "
     "an array file) are refused."
 )
@@ -29,6 +31,14 @@ def convert(
     format: Optional[str] = typer.Option(None, "--format", help="lerobot or npz (default: from OUT's suffix)."),
     opts: SourceOptions = SOURCE,
     task: Optional[str] = typer.Option(None, "--task", help="Task text for every episode (LeRobot; default: the source's)."),
+    data_file_mb: float = typer.Option(
+        100.0, "--data-file-size-mb", metavar="MB",
+        help="LeRobot: start a new data file before an episode that would take the file's frames to this many MiB "
+             "(uncompressed Arrow size; LeRobot's data_files_size_in_mb, default 100)."),
+    workers: int = typer.Option(
+        1, "--workers", "-j",
+        help="LeRobot: processes writing the data files (each a run of whole files); the output is byte-identical "
+             "for any number. Default 1; each worker reopens the source, so more pay off on large sources."),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON on stdout (fields: docs/json.md)."),
 ) -> None:
     from fasttok.outputs import check_output
@@ -49,13 +59,33 @@ def convert(
         from fasttok.writers.npz import NPZ_FILE
 
         check_output(out, "-o", file=NPZ_FILE)
+    from fasttok.parallel import Runner, check_engine
+    from fasttok.writers.lerobot_files import Layout
+
+    run_on = check_engine("local", workers)
+    if fmt == "lerobot":
+        Layout.of(1, None, data_file_mb)  # a bad size fails before any reading
+    elif workers > 1:
+        raise InputError("--workers applies to LeRobot output only (an .npz is written whole)",
+                         hint="drop --workers, or write a LeRobot directory")
     check_sources([source], opts)
 
     episodes = open_cli_source(source, opts)
     total = episodes.n_episodes
-    with console.progress() as bar:
+    with console.progress() as bar, Runner(run_on) as runner:
         job = bar.add_task("converting", total=total)
-        result = write_episodes(episodes, out, fmt, task=task, on_episode=lambda n: bar.update(job, completed=n))
+
+        def advance(n: int) -> None:
+            bar.update(job, completed=n)
+
+        if fmt == "lerobot":
+            from fasttok.parallel.tasks import SourceRef
+            from fasttok.writers.lerobot import write_lerobot
+
+            result = write_lerobot(episodes, out, task=task, on_episode=advance, data_file_mb=data_file_mb,
+                                   runner=runner, source_ref=SourceRef(str(source), opts.read_options()))
+        else:
+            result = write_episodes(episodes, out, fmt, task=task, on_episode=advance)
 
     if json_out:
         console.emit_json({"output": str(result.path), "source": episodes.summary(), "warnings": list(episodes.warnings),

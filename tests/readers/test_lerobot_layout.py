@@ -1,0 +1,132 @@
+"""LeRobot v3.0 layout written by ``convert``: data files split at a size, chunks, consistent metadata, --workers."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from conftest import LEROBOT_V3
+
+from fasttok.readers import open_source
+from fasttok.testing.data import sine_episodes
+from fasttok.writers.lerobot import write_lerobot
+from fasttok.writers.lerobot_files import Layout, next_file
+
+
+def _npz(path: Path, n: int = 40, seed: int = 0, states: bool = False) -> Path:
+    eps = sine_episodes(np.random.default_rng(seed), n, 5, lo=20, hi=120)
+    arrays = {"actions": np.concatenate(eps), "episode_ends": np.cumsum([len(e) for e in eps]), "fps": np.array(10.0),
+              "tasks": np.array([f"task {i % 3}" for i in range(n)])}
+    if states:
+        arrays["states"] = np.random.default_rng(seed + 1).normal(size=(len(arrays["actions"]), 3))
+    np.savez(path, **arrays)
+    return path
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def check_consistent(root: Path) -> list[Path]:
+    """Every meta/episodes row agrees with the data files; returns the data files in order."""
+    info = json.loads((root / "meta" / "info.json").read_text())
+    meta = sorted(root.glob("meta/episodes/chunk-*/file-*.parquet"))
+    rows = [r for m in meta for r in pq.read_table(m).to_pylist()]
+    assert [r["episode_index"] for r in rows] == list(range(info["total_episodes"]))
+    files: list[Path] = []
+    end = 0
+    for r in rows:
+        assert r["dataset_from_index"] == end and r["dataset_to_index"] == end + r["length"]
+        end = r["dataset_to_index"]
+        f = root / info["data_path"].format(chunk_index=r["data/chunk_index"], file_index=r["data/file_index"])
+        if not files or files[-1] != f:
+            assert f not in files  # an episode's file follows the previous one's: files never interleave
+            files.append(f)
+        t = pq.read_table(f, columns=["episode_index", "index", "frame_index"])
+        sel = np.asarray(t.column("episode_index")) == r["episode_index"]
+        assert int(sel.sum()) == r["length"]  # the whole episode is in its file
+        idx = np.asarray(t.column("index"))[sel]
+        np.testing.assert_array_equal(idx, np.arange(r["dataset_from_index"], r["dataset_to_index"]))
+        np.testing.assert_array_equal(np.asarray(t.column("frame_index"))[sel], np.arange(r["length"]))
+    assert end == info["total_frames"]
+    on_disk = sorted(root.glob("data/chunk-*/file-*.parquet"))
+    assert sorted(files) == on_disk
+    # numbering: file-000, 001, ... per chunk, a new chunk after chunks_size files
+    expect = [(0, 0)]
+    while len(expect) < len(files):
+        expect.append(next_file(*expect[-1], info["chunks_size"]))
+    assert [root / info["data_path"].format(chunk_index=c, file_index=i) for c, i in expect] == files
+    return files
+
+
+def test_a_small_file_size_gives_several_consistent_files_with_the_same_stats(tmp_path):
+    src = open_source(_npz(tmp_path / "a.npz"))
+    one = write_lerobot(src, tmp_path / "one")
+    many = write_lerobot(src, tmp_path / "many", data_file_mb=0.02, chunks_size=3)
+    assert len(check_consistent(tmp_path / "one")) == 1
+    files = check_consistent(tmp_path / "many")
+    assert len(files) >= 7 and any("chunk-002" in str(f) for f in files)
+    layout = Layout.of(5, None, 0.02, 3)
+    for f in files:  # within the size, except a file of one episode, which may exceed it alone
+        n = pq.read_metadata(f).num_rows
+        eps = len(set(pq.read_table(f, columns=["episode_index"]).column(0).to_pylist()))
+        assert n * layout.frame_bytes < layout.limit_bytes or eps == 1
+    assert (one.n_episodes, one.n_steps) == (many.n_episodes, many.n_steps) == (40, src.n_steps)
+    s1 = json.loads((tmp_path / "one" / "meta" / "stats.json").read_text())
+    s2 = json.loads((tmp_path / "many" / "meta" / "stats.json").read_text())
+    assert s1 == s2
+    info = json.loads((tmp_path / "many" / "meta" / "info.json").read_text())
+    assert info["data_files_size_in_mb"] == 0.02 and info["chunks_size"] == 3
+    back1, back2 = open_source(tmp_path / "one"), open_source(tmp_path / "many")
+    assert back1.tasks == back2.tasks
+    for a, b in zip(back1, back2, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_streamed_quantiles_over_the_files_equal_the_in_memory_ones(tmp_path):
+    src = open_source(_npz(tmp_path / "a.npz", states=True))
+    write_lerobot(src, tmp_path / "mem", data_file_mb=0.02)
+    write_lerobot(src, tmp_path / "streamed", data_file_mb=0.02, in_memory_limit=50)
+    a = json.loads((tmp_path / "mem" / "meta" / "stats.json").read_text())
+    b = json.loads((tmp_path / "streamed" / "meta" / "stats.json").read_text())
+    assert set(a) == {"observation.state", "action"} and a == b
+
+
+def test_the_fields_are_those_lerobot_writes(tmp_path):
+    """Column names and types of the data and meta/episodes files equal the LeRobot 0.6.1 fixture's."""
+    src = open_source(LEROBOT_V3)
+    write_lerobot(src, tmp_path / "mw", data_file_mb=0.05)
+    ours = sorted((tmp_path / "mw").glob("meta/episodes/*/*.parquet"))[0]
+    theirs = next(LEROBOT_V3.glob("meta/episodes/*/*.parquet"))
+    assert pq.read_schema(ours).names == pq.read_schema(theirs).names
+    data_ours = pq.read_schema(sorted((tmp_path / "mw").glob("data/*/*.parquet"))[0])
+    data_theirs = pq.read_schema(next(LEROBOT_V3.glob("data/*/*.parquet")))
+    assert [(f.name, f.type) for f in data_ours] == [(f.name, f.type) for f in data_theirs]
+    info = json.loads((tmp_path / "mw" / "meta" / "info.json").read_text())
+    ref = json.loads((LEROBOT_V3 / "meta" / "info.json").read_text())
+    assert set(ref) <= set(info) and info["data_path"] == ref["data_path"]
+    assert len(check_consistent(tmp_path / "mw")) > 1
+
+
+@pytest.mark.parametrize("states", [False, True])
+def test_convert_workers_2_writes_the_same_bytes_as_workers_1(run_cli, tmp_path, states):
+    src = _npz(tmp_path / "a.npz", n=60, states=states)
+    outs = {}
+    for w in (1, 2, 3):
+        out = tmp_path / f"w{w}"
+        code, _, err = run_cli("convert", src, "-o", out, "--data-file-size-mb", "0.03", "--workers", w)
+        assert code == 0, err
+        outs[w] = _files(out)
+    assert sum(1 for k in outs[1] if k.startswith("data/")) >= 5
+    assert outs[1] == outs[2] == outs[3]  # every file, byte for byte (info.json and stats.json included)
+
+
+def test_convert_size_and_workers_options_are_checked(run_cli, tmp_path):
+    src = _npz(tmp_path / "a.npz", n=3)
+    code, _, err = run_cli("convert", src, "-o", tmp_path / "o", "--data-file-size-mb", "0")
+    assert code == 2 and "--data-file-size-mb must be > 0" in err and not (tmp_path / "o").exists()
+    code, _, err = run_cli("convert", src, "-o", tmp_path / "o.npz", "--workers", "2")
+    assert code == 2 and "--workers applies to LeRobot output only" in err
