@@ -51,18 +51,25 @@ class SourceRef:
     positions: tuple[int, ...] | None = None
 
     def open(self):
-        from fasttok.readers import open_source
+        from fasttok.readers import open_positions, open_source
 
-        episodes = open_source(Path(self.path), self.options)
-        if self.positions is not None:
-            episodes = episodes.subset(list(self.positions), "shard")
-        return episodes
+        if self.positions is not None:  # only what the shard needs, where the reader can (LeRobot: its files)
+            return open_positions(Path(self.path), self.options, self.positions)
+        return open_source(Path(self.path), self.options)
 
 
 def shard_refs(path: str | Path, options: Any, n_episodes: int, engine: Engine) -> list[SourceRef]:
-    """One :class:`SourceRef` per worker (contiguous episode positions), or the whole source for one worker."""
+    """The shards of a source: its natural pieces where the reader has them and there are at least as many as
+    workers (LeRobot v3.0: one per data file), else one per worker (contiguous episode positions); the
+    whole source for one worker."""
     if engine.name == "local" and engine.workers <= 1:
         return [SourceRef(str(path), options)]
+    from fasttok.readers import find_reader
+
+    spec = find_reader(Path(path))
+    natural = spec.natural_shards(Path(path), options, n_episodes) if spec.natural_shards is not None else None
+    if natural is not None and len(natural) >= engine.workers:
+        return [SourceRef(str(path), options, tuple(p)) for p in natural]
     return [SourceRef(str(path), options, tuple(p)) for p in shard_positions(n_episodes, engine.workers)]
 
 

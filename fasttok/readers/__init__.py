@@ -25,7 +25,7 @@ import importlib
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 from fasttok.episodes import Episodes
 from fasttok.errors import SourceError
@@ -69,12 +69,20 @@ class ReadOptions:
 class ReaderSpec:
     """One source format: ``name`` (short, e.g. ``"npz"``), ``sniff(path)`` (cheap: True when
     this reader takes the path; reads no data), ``open(path, options)`` → :class:`Episodes`,
-    ``description`` (for "supported: ..." messages)."""
+    ``description`` (for "supported: ..." messages).
+
+    Optional, for sharded runs (``--workers``): ``open_positions(path, options, positions)`` →
+    the episodes at those positions, as ``open(...).subset(positions)`` yields them, reading
+    only what they need (or None: the caller opens the whole source); ``natural_shards(path,
+    options, n_episodes)`` → episode positions per natural piece of the source (LeRobot v3.0:
+    per data file), or None."""
 
     name: str
     sniff: Callable[[Path], bool]
     open: Callable[[Path, ReadOptions], Episodes]
     description: str = ""
+    open_positions: Callable[[Path, ReadOptions, Sequence[int]], Episodes | None] | None = None
+    natural_shards: Callable[[Path, ReadOptions, int], list[list[int]] | None] | None = None
 
 
 BUILTIN_READERS: tuple[str, ...] = (
@@ -157,6 +165,17 @@ def open_source(path: str | Path, options: ReadOptions | None = None, **kwargs) 
     if options.fps is not None:
         episodes = episodes.with_fps(options.fps)
     return episodes
+
+
+def open_positions(path: str | Path, options: ReadOptions, positions: Sequence[int]) -> Episodes:
+    """The episodes at ``positions`` (0-based) of a source: ``open_source(path, options).subset(positions)``,
+    opening only what they need when the reader can (``ReaderSpec.open_positions``)."""
+    p = Path(path)
+    spec = find_reader(p)
+    got = spec.open_positions(p, options, positions) if spec.open_positions is not None else None
+    if got is None:
+        return open_source(p, options).subset(list(positions), "shard")
+    return got.with_fps(options.fps) if options.fps is not None else got
 
 
 def find_reader(path: str | Path) -> ReaderSpec:

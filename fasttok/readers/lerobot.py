@@ -55,7 +55,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any, Iterator, NamedTuple, Sequence
 
 import numpy as np
 
@@ -71,6 +71,10 @@ FLOAT_DTYPES = {"float16", "float32", "float64", "bfloat16"}
 V3_DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 V2_DATA_PATH = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
 STAT_KEYS_PER_DIM = ("min", "max", "mean", "std", "q01", "q10", "q50", "q90", "q99")
+
+
+class ShardMismatch(SourceError):
+    """A shard's files do not hold what the meta says (the caller opens the whole dataset instead)."""
 
 
 def _read_json(path: Path) -> Any:
@@ -144,8 +148,21 @@ def _task_text(tasks: Any) -> str:
     return "; ".join(str(t) for t in tasks)
 
 
-def _v3_layout(root: Path, info: dict[str, Any]) -> tuple[list[Path], dict[int, int], dict[int, str]]:
-    """(data files in episode order, {episode: length} from meta, {episode: task})."""
+class Layout(NamedTuple):
+    """Where a dataset's episodes are: ``files`` (data files in episode order), ``lengths`` and ``tasks``
+    ({episode_index: ...} from the meta), and, when the meta lists the episodes, ``meta_ids`` (episode
+    indices in order) and ``meta_file`` (the position in ``files`` of each one's data file)."""
+
+    files: list[Path]
+    lengths: dict[int, int]
+    tasks: dict[int, str]
+    meta_ids: list[int] | None = None
+    meta_file: list[int] | None = None
+
+
+def _v3_layout(root: Path, info: dict[str, Any]) -> Layout:
+    """The layout from ``meta/episodes/*/*.parquet`` (columns read as arrays; the task lists as Python)."""
+    import pyarrow as pa
     import pyarrow.parquet as pq
 
     template = info.get("data_path") or V3_DATA_PATH
@@ -155,30 +172,39 @@ def _v3_layout(root: Path, info: dict[str, Any]) -> tuple[list[Path], dict[int, 
     files: list[Path] = []
     if meta_files:
         wanted = ["episode_index", "length", "tasks", "data/chunk_index", "data/file_index"]
-        rows: list[dict[str, Any]] = []
+        parts = []
         for mf in meta_files:
             with parquet_errors(mf):
                 names = pq.read_schema(mf).names
-                rows.extend(pq.read_table(mf, columns=[c for c in wanted if c in names]).to_pylist())
-        rows.sort(key=lambda r: r["episode_index"])
-        seen: set[tuple[int, int]] = set()
-        for r in rows:
-            ep = int(r["episode_index"])
-            if r.get("length") is not None:
-                lengths[ep] = int(r["length"])
-            if r.get("tasks") is not None:
-                tasks[ep] = _task_text(r["tasks"])
-            if "data/chunk_index" in r and "data/file_index" in r:
-                cf = (int(r["data/chunk_index"]), int(r["data/file_index"]))
-                if cf not in seen:
-                    seen.add(cf)
+                parts.append(pq.read_table(mf, columns=[c for c in wanted if c in names]))
+        with parquet_errors(meta_files[0]):
+            table = pa.concat_tables(parts, promote_options="default")
+        names = table.schema.names
+        ids = np.asarray(table.column("episode_index").to_numpy(zero_copy_only=False), dtype=np.int64)
+        order = np.argsort(ids, kind="stable")
+        ids = ids[order]
+        if "length" in names and table.column("length").null_count == 0:
+            lengths = dict(zip(ids.tolist(), np.asarray(table.column("length").to_numpy(zero_copy_only=False))[order].tolist()))
+        if "tasks" in names:
+            texts = table.column("tasks").to_pylist()
+            tasks = {int(e): _task_text(texts[i]) for e, i in zip(ids, order) if texts[i] is not None}
+        if "data/chunk_index" in names and "data/file_index" in names:
+            chunk = np.asarray(table.column("data/chunk_index").to_numpy(zero_copy_only=False), dtype=np.int64)[order]
+            file = np.asarray(table.column("data/file_index").to_numpy(zero_copy_only=False), dtype=np.int64)[order]
+            where: dict[tuple[int, int], int] = {}
+            meta_file = []
+            for cf in zip(chunk.tolist(), file.tolist()):
+                if cf not in where:
+                    where[cf] = len(files)
                     files.append(root / template.format(chunk_index=cf[0], file_index=cf[1]))
+                meta_file.append(where[cf])
+            return Layout(files, lengths, tasks, ids.tolist(), meta_file)
     if not files:
         files = sorted((root / "data").glob("**/*.parquet"), key=lambda p: natural_key(str(p.relative_to(root))))
-    return files, lengths, tasks
+    return Layout(files, lengths, tasks)
 
 
-def _v2_layout(root: Path, info: dict[str, Any]) -> tuple[list[Path], dict[int, int], dict[int, str]]:
+def _v2_layout(root: Path, info: dict[str, Any]) -> Layout:
     template = info.get("data_path") or V2_DATA_PATH
     chunks_size = int(info.get("chunks_size") or 1000)
     lengths: dict[int, int] = {}
@@ -193,9 +219,23 @@ def _v2_layout(root: Path, info: dict[str, Any]) -> tuple[list[Path], dict[int, 
                 lengths[ep] = int(r["length"])
             tasks[ep] = _task_text(r.get("tasks"))
             files.append(root / template.format(episode_chunk=ep // chunks_size, episode_index=ep, chunk_index=ep // chunks_size))
-        return files, lengths, tasks
+        ids = [int(r["episode_index"]) for r in rows]
+        return Layout(files, lengths, tasks, ids, list(range(len(ids))))
     files = sorted((root / "data").glob("**/*.parquet"), key=lambda p: natural_key(str(p.relative_to(root))))
-    return files, lengths, tasks
+    return Layout(files, lengths, tasks)
+
+
+def read_layout(root: Path, info: dict[str, Any]) -> tuple[str, Layout]:
+    """(codebase_version, layout) of the dataset at ``root`` with this ``info.json``; SourceError for other versions."""
+    version = str(info.get("codebase_version", ""))
+    if version.startswith("v3"):
+        return version, _v3_layout(root, info)
+    if version.startswith("v2"):
+        return version, _v2_layout(root, info)
+    raise SourceError(
+        f"{root}: LeRobot codebase_version {version or '(missing)'} is not supported",
+        hint="fasttok reads v2.0, v2.1 and v3.0; convert older datasets with LeRobot's scripts",
+    )
 
 
 def _task_table(root: Path, version: str) -> dict[int, str]:
@@ -283,20 +323,20 @@ def _dataset_stats(root: Path, keys: Sequence[str], dims: np.ndarray | None) -> 
 
 def open_lerobot(path: Path, options: ReadOptions) -> Episodes:
     """Open a local LeRobot dataset directory (v3.0 or v2.x) as :class:`Episodes`."""
-    import pyarrow.parquet as pq
-
     root = Path(path)
     info = _read_json(root / "meta" / "info.json")
-    version = str(info.get("codebase_version", ""))
-    if version.startswith("v3"):
-        files, meta_lengths, tasks = _v3_layout(root, info)
-    elif version.startswith("v2"):
-        files, meta_lengths, tasks = _v2_layout(root, info)
-    else:
-        raise SourceError(
-            f"{root}: LeRobot codebase_version {version or '(missing)'} is not supported",
-            hint="fasttok reads v2.0, v2.1 and v3.0; convert older datasets with LeRobot's scripts",
-        )
+    version, layout = read_layout(root, info)
+    return open_layout(root, options, info, version, layout)
+
+
+def open_layout(root: Path, options: ReadOptions, info: dict[str, Any], version: str, layout: Layout,
+                expect_ids: Sequence[int] | None = None) -> Episodes:
+    """The dataset's episodes in ``layout.files`` (all of them, or a shard's files: see
+    :mod:`fasttok.readers.lerobot_shards`). ``expect_ids``: the episode indices those files must hold, in
+    order (a :class:`ShardMismatch` otherwise, raised after the validation pass)."""
+    import pyarrow.parquet as pq
+
+    files, meta_lengths, tasks = layout.files, layout.lengths, layout.tasks
     features = info.get("features") or {}
     floats = _float_features(features)
     keys = tuple(options.keys) if options.keys else ("action",)
@@ -370,6 +410,8 @@ def open_lerobot(path: Path, options: ReadOptions) -> Episodes:
         episode_ids.append(label)
         lengths.append(a.shape[0])
         nonfinite.check(a if idx is None else a[:, idx], label)
+    if expect_ids is not None and list(expect_ids) != episode_ids:
+        raise ShardMismatch(f"{root}: the data files do not hold the episodes their meta lists")
     if not episode_ids or sum(lengths) == 0:
         raise SourceError(f"{root} holds no steps (empty dataset: no episodes with rows in its data files)",
                           hint="record or download some episodes first")
@@ -447,4 +489,17 @@ def _sniff(p: Path) -> bool:
     return p.is_dir() and (p / "meta" / "info.json").is_file()
 
 
-SPEC = ReaderSpec("lerobot", _sniff, open_lerobot, "LeRobot dataset directory (v3.0, v2.1)")
+def _open_positions(path: Path, options: ReadOptions, positions: Sequence[int]) -> Episodes | None:
+    from fasttok.readers.lerobot_shards import open_positions
+
+    return open_positions(path, options, positions)
+
+
+def _file_shards(path: Path, options: ReadOptions, n_episodes: int) -> list[list[int]] | None:
+    from fasttok.readers.lerobot_shards import file_shards
+
+    return file_shards(path, options, n_episodes)
+
+
+SPEC = ReaderSpec("lerobot", _sniff, open_lerobot, "LeRobot dataset directory (v3.0, v2.1)",
+                  open_positions=_open_positions, natural_shards=_file_shards)

@@ -130,3 +130,102 @@ def test_convert_size_and_workers_options_are_checked(run_cli, tmp_path):
     assert code == 2 and "--data-file-size-mb must be > 0" in err and not (tmp_path / "o").exists()
     code, _, err = run_cli("convert", src, "-o", tmp_path / "o.npz", "--workers", "2")
     assert code == 2 and "--workers applies to LeRobot output only" in err
+
+
+# ---------------------------------------------------------------- reading several files in shards
+
+
+def test_multi_file_stats_json_is_identical_for_1_2_and_3_workers(run_cli, tmp_path):
+    src = open_source(_npz(tmp_path / "a.npz", n=60))
+    write_lerobot(src, tmp_path / "ds", data_file_mb=0.03)
+    assert len(list((tmp_path / "ds").glob("data/*/*.parquet"))) >= 5
+    outs = {}
+    for w in (1, 2, 3):
+        code, out, err = run_cli("stats", tmp_path / "ds", "--horizon", "1s", "--json", "--workers", w)
+        assert code == 0, err
+        outs[w] = json.loads(out)
+        outs[w].pop("engine", None)
+    assert outs[1]["results"][0]["n_chunks"] > 0
+    assert outs[1] == outs[2] == outs[3]  # floats included
+
+
+def test_a_shard_opens_only_its_data_files(tmp_path):
+    from fasttok.parallel import Engine
+    from fasttok.parallel.tasks import shard_refs
+    from fasttok.readers import ReadOptions
+    from fasttok.readers.lerobot import SPEC
+
+    write_lerobot(open_source(_npz(tmp_path / "a.npz", n=60, states=True)), tmp_path / "ds", data_file_mb=0.03)
+    root = tmp_path / "ds"
+    files = sorted(root.glob("data/*/*.parquet"))
+    full = open_source(root)
+    refs = shard_refs(root, ReadOptions(), full.count(), Engine("local", 2))
+    assert len(refs) == len(files)  # one shard per data file
+    seen = []
+    for ref, f in zip(refs, files):
+        part = SPEC.open_positions(root, ReadOptions(), ref.positions)  # type: ignore[misc]
+        assert part is not None and part.n_steps == pq.read_metadata(f).num_rows  # that file's rows only
+        seen.extend(part.iter_records())
+    want = list(full.iter_records())
+    assert [r.episode_id for r in seen] == [r.episode_id for r in want]
+    assert [r.task for r in seen] == [r.task for r in want]
+    for a, b in zip(seen, want, strict=True):
+        np.testing.assert_array_equal(a.actions, b.actions)
+        np.testing.assert_array_equal(a.states, b.states)
+    # positions across files, not whole files: the same episodes as the subset of the whole dataset
+    picked = [0, 5, 17, 40, 59]
+    part = refs[0].__class__(str(root), ReadOptions(), tuple(picked)).open()
+    for a, b in zip(part, full.subset(picked, "x"), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_a_meta_that_disagrees_with_the_data_falls_back_to_the_whole_dataset(tmp_path):
+    from fasttok.parallel.tasks import SourceRef
+    from fasttok.readers import ReadOptions
+    from fasttok.readers.lerobot import SPEC
+
+    write_lerobot(open_source(_npz(tmp_path / "a.npz", n=30)), tmp_path / "ds", data_file_mb=0.03)
+    meta = sorted((tmp_path / "ds").glob("meta/episodes/*/*.parquet"))[0]
+    table = pq.read_table(meta)
+    lengths = table.column("length").to_pylist()
+    lengths[1] += 1  # the meta claims one frame more than the data holds
+    pq.write_table(table.set_column(table.schema.get_field_index("length"), "length",
+                                    pyarrow_array(lengths)), meta)
+    assert SPEC.open_positions(tmp_path / "ds", ReadOptions(), (0, 1, 2)) is None  # type: ignore[misc]
+    full = open_source(tmp_path / "ds")
+    got = SourceRef(str(tmp_path / "ds"), ReadOptions(), (0, 1, 2)).open()
+    for a, b in zip(got, full.subset([0, 1, 2], "x"), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def pyarrow_array(values):
+    import pyarrow as pa
+
+    return pa.array(values, pa.int64())
+
+
+def test_v21_shards_open_only_their_episode_files_and_are_not_quadratic(tmp_path):
+    import time
+
+    from fasttok.readers import ReadOptions
+    from fasttok.readers.lerobot import SPEC
+    from fasttok.testing.lerobot_v21 import write_lerobot_v21
+
+    eps = sine_episodes(np.random.default_rng(3), 400, 3, lo=5, hi=9)
+    from fasttok.episodes import from_arrays
+
+    write_lerobot_v21(from_arrays(eps, fps=10.0), tmp_path / "v21", chunks_size=100)
+    full = open_source(tmp_path / "v21")
+    part = SPEC.open_positions(tmp_path / "v21", ReadOptions(), (7, 8, 399))  # type: ignore[misc]
+    assert part is not None and part.n_episodes == 3
+    for a, b in zip(part, full.subset([7, 8, 399], "x"), strict=True):
+        np.testing.assert_array_equal(a, b)
+    # opening 4x the episodes takes about 4x the time (linear), not 16x
+    write_lerobot_v21(from_arrays(eps[:100], fps=10.0), tmp_path / "small", chunks_size=100)
+    t0 = time.perf_counter()
+    open_source(tmp_path / "small")
+    t_small = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    open_source(tmp_path / "v21")
+    t_big = time.perf_counter() - t0
+    assert t_big < 10 * t_small + 0.5
