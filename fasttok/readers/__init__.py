@@ -69,19 +69,17 @@ class ReadOptions:
 class ReaderSpec:
     """One source format: ``name`` (short, e.g. ``"npz"``), ``sniff(path)`` (cheap: True when
     this reader takes the path; reads no data), ``open(path, options)`` → :class:`Episodes`,
-    ``description`` (for "supported: ..." messages).
-
-    Optional, for sharded runs (``--workers``): ``open_positions(path, options, positions)`` →
-    the episodes at those positions, as ``open(...).subset(positions)`` yields them, reading
-    only what they need (or None: the caller opens the whole source); ``natural_shards(path,
-    options, n_episodes)`` → episode positions per natural piece of the source (LeRobot v3.0:
-    per data file), or None."""
+    ``description`` (for "supported: ..." messages). Optional ``open_subset(path, options, positions)``:
+    only the episodes at those positions (0-based, iteration order), reading and checking only their data
+    (a worker's shard); without it :func:`open_subset` opens everything and filters. Optional
+    ``natural_shards(path, options, n_episodes)``: the episode positions of each natural piece of the
+    source (LeRobot v3.0: each data file), or None; :func:`fasttok.parallel.tasks.shard_refs` uses them."""
 
     name: str
     sniff: Callable[[Path], bool]
     open: Callable[[Path, ReadOptions], Episodes]
     description: str = ""
-    open_positions: Callable[[Path, ReadOptions, Sequence[int]], Episodes | None] | None = None
+    open_subset: Callable[[Path, ReadOptions, Sequence[int]], Episodes] | None = None
     natural_shards: Callable[[Path, ReadOptions, int], list[list[int]] | None] | None = None
 
 
@@ -167,15 +165,19 @@ def open_source(path: str | Path, options: ReadOptions | None = None, **kwargs) 
     return episodes
 
 
-def open_positions(path: str | Path, options: ReadOptions, positions: Sequence[int]) -> Episodes:
-    """The episodes at ``positions`` (0-based) of a source: ``open_source(path, options).subset(positions)``,
-    opening only what they need when the reader can (``ReaderSpec.open_positions``)."""
+def open_subset(path: str | Path, options: ReadOptions, positions: Sequence[int]) -> Episodes:
+    """The episodes at ``positions`` (0-based, in iteration order) of a source: the same arrays, tasks, ids
+    and labels as ``open_source(path, options).subset(positions, "shard")``; readers that can seek
+    (``ReaderSpec.open_subset``) read only those episodes' data."""
     p = Path(path)
     spec = find_reader(p)
-    got = spec.open_positions(p, options, positions) if spec.open_positions is not None else None
-    if got is None:
-        return open_source(p, options).subset(list(positions), "shard")
-    return got.with_fps(options.fps) if options.fps is not None else got
+    if spec.open_subset is None:
+        episodes = spec.open(p, options).subset(list(positions), "shard")
+    else:
+        episodes = spec.open_subset(p, options, positions)
+    if options.fps is not None:
+        episodes = episodes.with_fps(options.fps)
+    return episodes
 
 
 def find_reader(path: str | Path) -> ReaderSpec:

@@ -489,10 +489,12 @@ def _sniff(p: Path) -> bool:
     return p.is_dir() and (p / "meta" / "info.json").is_file()
 
 
-def _open_positions(path: Path, options: ReadOptions, positions: Sequence[int]) -> Episodes | None:
+def _open_subset(path: Path, options: ReadOptions, positions: Sequence[int]) -> Episodes:
+    """The episodes at ``positions``: only their data files where the meta is trusted, else all, then the subset."""
     from fasttok.readers.lerobot_shards import open_positions
 
-    return open_positions(path, options, positions)
+    got = open_positions(path, options, positions)
+    return got if got is not None else open_lerobot(path, options).subset(list(positions), "shard")
 
 
 def _file_shards(path: Path, options: ReadOptions, n_episodes: int) -> list[list[int]] | None:
@@ -502,4 +504,4 @@ def _file_shards(path: Path, options: ReadOptions, n_episodes: int) -> list[list
 
 
 SPEC = ReaderSpec("lerobot", _sniff, open_lerobot, "LeRobot dataset directory (v3.0, v2.1)",
-                  open_positions=_open_positions, natural_shards=_file_shards)
+                  open_subset=_open_subset, natural_shards=_file_shards)

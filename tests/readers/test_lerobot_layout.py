@@ -153,7 +153,7 @@ def test_a_shard_opens_only_its_data_files(tmp_path):
     from fasttok.parallel import Engine
     from fasttok.parallel.tasks import shard_refs
     from fasttok.readers import ReadOptions
-    from fasttok.readers.lerobot import SPEC
+    from fasttok.readers.lerobot_shards import open_positions
 
     write_lerobot(open_source(_npz(tmp_path / "a.npz", n=60, states=True)), tmp_path / "ds", data_file_mb=0.03)
     root = tmp_path / "ds"
@@ -163,7 +163,7 @@ def test_a_shard_opens_only_its_data_files(tmp_path):
     assert len(refs) == len(files)  # one shard per data file
     seen = []
     for ref, f in zip(refs, files):
-        part = SPEC.open_positions(root, ReadOptions(), ref.positions)  # type: ignore[misc]
+        part = open_positions(root, ReadOptions(), ref.positions)
         assert part is not None and part.n_steps == pq.read_metadata(f).num_rows  # that file's rows only
         seen.extend(part.iter_records())
     want = list(full.iter_records())
@@ -182,7 +182,7 @@ def test_a_shard_opens_only_its_data_files(tmp_path):
 def test_a_meta_that_disagrees_with_the_data_falls_back_to_the_whole_dataset(tmp_path):
     from fasttok.parallel.tasks import SourceRef
     from fasttok.readers import ReadOptions
-    from fasttok.readers.lerobot import SPEC
+    from fasttok.readers.lerobot_shards import open_positions
 
     write_lerobot(open_source(_npz(tmp_path / "a.npz", n=30)), tmp_path / "ds", data_file_mb=0.03)
     meta = sorted((tmp_path / "ds").glob("meta/episodes/*/*.parquet"))[0]
@@ -191,7 +191,7 @@ def test_a_meta_that_disagrees_with_the_data_falls_back_to_the_whole_dataset(tmp
     lengths[1] += 1  # the meta claims one frame more than the data holds
     pq.write_table(table.set_column(table.schema.get_field_index("length"), "length",
                                     pyarrow_array(lengths)), meta)
-    assert SPEC.open_positions(tmp_path / "ds", ReadOptions(), (0, 1, 2)) is None  # type: ignore[misc]
+    assert open_positions(tmp_path / "ds", ReadOptions(), (0, 1, 2)) is None
     full = open_source(tmp_path / "ds")
     got = SourceRef(str(tmp_path / "ds"), ReadOptions(), (0, 1, 2)).open()
     for a, b in zip(got, full.subset([0, 1, 2], "x"), strict=True):
@@ -208,7 +208,7 @@ def test_v21_shards_open_only_their_episode_files_and_are_not_quadratic(tmp_path
     import time
 
     from fasttok.readers import ReadOptions
-    from fasttok.readers.lerobot import SPEC
+    from fasttok.readers.lerobot_shards import open_positions
     from fasttok.testing.lerobot_v21 import write_lerobot_v21
 
     eps = sine_episodes(np.random.default_rng(3), 400, 3, lo=5, hi=9)
@@ -216,7 +216,7 @@ def test_v21_shards_open_only_their_episode_files_and_are_not_quadratic(tmp_path
 
     write_lerobot_v21(from_arrays(eps, fps=10.0), tmp_path / "v21", chunks_size=100)
     full = open_source(tmp_path / "v21")
-    part = SPEC.open_positions(tmp_path / "v21", ReadOptions(), (7, 8, 399))  # type: ignore[misc]
+    part = open_positions(tmp_path / "v21", ReadOptions(), (7, 8, 399))
     assert part is not None and part.n_episodes == 3
     for a, b in zip(part, full.subset([7, 8, 399], "x"), strict=True):
         np.testing.assert_array_equal(a, b)
