@@ -8,7 +8,8 @@ dataset's *frame size*: the bytes one frame takes in Arrow's memory layout
 ``timestamp``, 8 for each of the four int64 index columns). The rule uses
 only the episode lengths, so the files are the same however many processes
 write them; on disk a file is somewhat smaller (snappy compression, as
-LeRobot writes). Files are numbered ``file-000``, ``file-001``, … inside
+LeRobot writes; dictionary encoding only for ``episode_index`` and
+``task_index``, where values repeat). Files are numbered ``file-000``, ``file-001``, … inside
 ``chunk-000`` until ``chunks_size`` files, then ``chunk-001`` (LeRobot's
 ``update_chunk_file_indices``). Row groups hold whole episodes, about
 :data:`ROW_GROUP_ROWS` rows each (LeRobot writes one per episode, which costs
@@ -173,7 +174,9 @@ class ShardWriter:
             self.chunk, self.file = next_file(self.chunk, self.file, self.layout.chunks_size)
         path = self.root / V3_DATA_PATH.format(chunk_index=self.chunk, file_index=self.file)
         path.parent.mkdir(parents=True, exist_ok=True)
-        self.writer = pq.ParquetWriter(path, self.schema, compression="snappy")
+        # dictionary encoding only where values repeat (it costs a failed attempt on float and unique columns)
+        self.writer = pq.ParquetWriter(path, self.schema, compression="snappy",
+                                       use_dictionary=["episode_index", "task_index"])
         self.result.files.append(str(path))
         self.rows_in_file = 0
 
