@@ -12,7 +12,10 @@ Decoding, per schema (each decoder built once and cached):
 The action topic is chosen by :func:`fasttok.readers.topics.rank_topics`
 (``ReadOptions.topic`` overrides; ``ReadOptions.field`` picks a field), only
 that topic's messages are read, flattened into one (T, d) float64 array, timed
-by header stamps (else log time) and split at gaps into episodes.
+by header stamps (else log time) and split at gaps into episodes. A complete
+file is counted from its summary and read through its chunk index (one parse
+of its records); within a CLI run the decoded topic is stored once and later
+opens memory-map it (:mod:`fasttok.readers.decoded`).
 
 Truncated files (a crash while recording): the summary is missing, so the
 file is scanned linearly and every complete record before the cut is used —
