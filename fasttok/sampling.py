@@ -124,4 +124,5 @@ def sample_part(
         part.n_windows += len(w)
         if len(w):
             part.add(keys, int(position), index, w)
+    part.prune()  # at most max_chunks go back to the caller
     return part
