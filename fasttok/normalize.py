@@ -25,6 +25,19 @@ from fasttok.errors import InputError
 from fasttok.normstats import EPS, NORM_FORMAT, Mode, NormStats  # noqa: F401 - re-exported
 
 DEFAULT_GATHER_LIMIT = 1_000_000  # values (8 MB of float64) gathered per streamed-quantile pass, at least
+PASS_BLOCK_ROWS = 1 << 15  # rows (of d float64) a quantile pass handles at once (episodes joined or cut)
+MOMENTS_BLOCK_ROWS = 1 << 20  # the moments pass adds an episode at once, one longer than this in such blocks
+
+
+BlockMoments = tuple  # (n rows, mean (d,), m2 (d,), min (d,), max (d,)) of one block, float64
+
+
+def block_moments(a: np.ndarray) -> BlockMoments:
+    """The moments of one (n, d) float64 block of finite rows, n ≥ 1 (for :meth:`RunningMoments.add_moments`)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        mean_b = a.mean(axis=0)
+        m2_b = ((a - mean_b) ** 2).sum(axis=0)
+        return int(a.shape[0]), mean_b, m2_b, a.min(axis=0), a.max(axis=0)
 
 
 class RunningMoments:
@@ -52,29 +65,38 @@ class RunningMoments:
 
     def add(self, a: np.ndarray) -> None:
         """Add one (n, d) float64 block of finite rows (the caller drops NaN/inf rows)."""
-        n_b = a.shape[0]
-        if n_b == 0:
+        if a.shape[0] == 0:
             return
-        with np.errstate(over="ignore", invalid="ignore"):  # huge values are reported by the caller
-            mean_b = a.mean(axis=0)
-            m2_b = ((a - mean_b) ** 2).sum(axis=0)
-            if self.mean is None:
-                self.mean, self.m2, self.lo, self.hi = mean_b, m2_b, a.min(axis=0), a.max(axis=0)
-            else:
-                if a.shape[1] != self.mean.shape[0]:
-                    raise InputError(f"episodes have varying action dimension ({self.mean.shape[0]} and {a.shape[1]})")
-                assert self.m2 is not None and self.lo is not None and self.hi is not None  # set with mean
-                total = self.count + n_b
-                delta = mean_b - self.mean
-                self.mean = self.mean + delta * n_b / total
-                self.m2 = self.m2 + m2_b + delta**2 * self.count * n_b / total
-                self.lo, self.hi = np.minimum(self.lo, a.min(axis=0)), np.maximum(self.hi, a.max(axis=0))
-        self.count += n_b
+        self.add_moments(block_moments(a))
         if self.kept is not None:
             self.kept.append(a)
             self.kept_size += a.size
             if self.kept_size > self.keep_limit:
                 self.kept = None
+
+    def add_moments(self, block: "BlockMoments") -> None:
+        """Merge one block's moments (:func:`block_moments`) only; :attr:`kept` is left alone.
+
+        Merging the blocks of a source in one order gives the same floats
+        whether the blocks were computed here or in other processes (an
+        accumulator fed only this way has no kept values for :meth:`quantiles`).
+        """
+        n_b, mean_b, m2_b, lo_b, hi_b = block
+        if n_b == 0:
+            return
+        with np.errstate(over="ignore", invalid="ignore"):  # huge values are reported by the caller
+            if self.mean is None:
+                self.mean, self.m2, self.lo, self.hi = mean_b, m2_b, lo_b, hi_b
+            else:
+                if mean_b.shape[0] != self.mean.shape[0]:
+                    raise InputError(f"episodes have varying action dimension ({self.mean.shape[0]} and {mean_b.shape[0]})")
+                assert self.m2 is not None and self.lo is not None and self.hi is not None  # set with mean
+                total = self.count + n_b
+                delta = mean_b - self.mean
+                self.mean = self.mean + delta * n_b / total
+                self.m2 = self.m2 + m2_b + delta**2 * self.count * n_b / total
+                self.lo, self.hi = np.minimum(self.lo, lo_b), np.maximum(self.hi, hi_b)
+        self.count += n_b
 
     @property
     def std(self) -> np.ndarray:
@@ -120,13 +142,18 @@ def compute_norm_stats(
     if mode not in ("quantile", "zscore"):
         raise InputError(f"unknown normalization '{mode}'", hint="use quantile or zscore")
     factory = episodes if callable(episodes) and not hasattr(episodes, "__iter__") else (lambda: iter(episodes))
+    rows_factory = factory
+    if hasattr(episodes, "iter_blocks"):  # Episodes: a long episode in blocks, never whole in memory
+        factory = lambda: _rows_of(episodes, MOMENTS_BLOCK_ROWS)  # noqa: E731
+        rows_factory = lambda: _rows_of(episodes, PASS_BLOCK_ROWS)  # noqa: E731
 
     # pass 1: count, moments, min/max; keep values while small
     acc = RunningMoments(in_memory_limit)
     for ep in factory():
         a = _finite(ep)
-        if a is not None:
-            acc.add(a)
+        if a is not None:  # an episode at a time (a very long one in blocks: bounded temporaries)
+            for s in range(0, len(a), MOMENTS_BLOCK_ROWS):
+                acc.add(a[s : s + MOMENTS_BLOCK_ROWS])
     if acc.mean is None or acc.count == 0:
         raise InputError("no finite actions to compute normalization statistics from")
     mean, std = acc.mean, acc.std
@@ -137,7 +164,7 @@ def compute_norm_stats(
         )
     if gather_limit is None:
         gather_limit = max(DEFAULT_GATHER_LIMIT, in_memory_limit // 8)
-    q01, q99 = acc.quantiles(factory, (0.01, 0.99), gather_limit=gather_limit, run_pass=run_pass)
+    q01, q99 = acc.quantiles(rows_factory, (0.01, 0.99), gather_limit=gather_limit, run_pass=run_pass)
     return NormStats(
         mode=mode, q01=np.asarray(q01), q99=np.asarray(q99), mean=mean, std=std, min=acc.lo, max=acc.hi,
         count=int(acc.count), names=names or [], source=source,
@@ -348,6 +375,12 @@ def quantile_pass(episodes: Iterable[np.ndarray], gather: list, refine: list, bi
     chain's bins are returned; ``refine``: (j, chain, L, w) per node: those
     values are histogrammed into ``bins`` bins of width w from L (plus their
     count, min and max). Rows holding NaN/inf are left out.
+
+    The finite rows of consecutive episodes are processed in blocks of about
+    :data:`PASS_BLOCK_ROWS` rows (short episodes joined, a long one cut):
+    the answer does not depend on the blocking (values are selected by rank,
+    histograms add), and memory is one block and its temporaries, plus the
+    gathered values and the histograms.
     """
     parts: list[list[np.ndarray]] = [[] for _ in gather]
     seen_g = [0] * len(gather)
@@ -355,10 +388,7 @@ def quantile_pass(episodes: Iterable[np.ndarray], gather: list, refine: list, bi
     seen_r = [0] * len(refine)
     mn = [np.inf] * len(refine)
     mx = [-np.inf] * len(refine)
-    for ep in episodes:
-        a = _finite(ep)
-        if a is None:
-            continue
+    for a in _row_blocks(_rows_of(episodes, PASS_BLOCK_ROWS), PASS_BLOCK_ROWS):
         for k, (j, chain) in enumerate(gather):
             x = _members(a[:, j], chain, bins)
             if x.size:
@@ -388,6 +418,44 @@ def merge_pass_results(results: Iterable[PassResult]) -> PassResult:
         for m, (hist, seen, lo, hi) in zip(merged_r, hists):
             m[0], m[1], m[2], m[3] = m[0] + hist, m[1] + seen, min(m[2], lo), max(m[3], hi)
     return [tuple(g) for g in merged_g or []], [tuple(h) for h in merged_r or []]
+
+
+def _rows_of(episodes: Any, max_rows: int) -> Iterator[np.ndarray]:
+    """The (T, d) arrays of ``episodes``; from an :class:`~fasttok.episodes.Episodes`, its blocks of at most
+    ``max_rows`` rows (:meth:`~fasttok.episodes.Episodes.iter_blocks`: a long episode never whole in memory)."""
+    blocks = getattr(episodes, "iter_blocks", None)
+    if blocks is None:
+        return iter(episodes)
+    return (b for _, b in blocks(max_rows))
+
+
+def _row_blocks(episodes: Iterable[np.ndarray], rows: int) -> Iterator[np.ndarray]:
+    """The finite rows of ``episodes`` ((T_i, d) arrays) in (n, d) float64 blocks of about ``rows`` rows.
+
+    Episodes shorter than ``rows // 4`` are joined (one copy) until a block
+    holds ``rows`` rows; a longer one is a block of its own, cut into views
+    of at most ``rows`` rows; no block holds more than ``2·rows`` rows.
+    """
+    pending: list[np.ndarray] = []
+    n = 0
+    for ep in episodes:
+        a = _finite(ep)
+        if a is None:
+            continue
+        if len(a) >= rows // 4:
+            if pending:
+                yield np.concatenate(pending) if len(pending) > 1 else pending[0]
+                pending, n = [], 0
+            for s in range(0, len(a), rows):
+                yield a[s : s + rows]
+            continue
+        pending.append(a)
+        n += len(a)
+        if n >= rows:
+            yield np.concatenate(pending) if len(pending) > 1 else pending[0]
+            pending, n = [], 0
+    if pending:
+        yield np.concatenate(pending) if len(pending) > 1 else pending[0]
 
 
 def _finite(ep) -> np.ndarray | None:

@@ -51,18 +51,26 @@ class SourceRef:
     positions: tuple[int, ...] | None = None
 
     def open(self):
-        from fasttok.readers import open_source
+        """The shard's episodes; a reader that can seek (npz, npy) reads and checks only their rows."""
+        from fasttok.readers import open_source, open_subset
 
-        episodes = open_source(Path(self.path), self.options)
-        if self.positions is not None:
-            episodes = episodes.subset(list(self.positions), "shard")
-        return episodes
+        if self.positions is None:
+            return open_source(Path(self.path), self.options)
+        return open_subset(Path(self.path), self.options, self.positions)
 
 
 def shard_refs(path: str | Path, options: Any, n_episodes: int, engine: Engine) -> list[SourceRef]:
-    """One :class:`SourceRef` per worker (contiguous episode positions), or the whole source for one worker."""
+    """The shards of a source: its natural pieces where the reader has them and there are at least as many as
+    workers (LeRobot v3.0: one per data file), else one per worker (contiguous episode positions); the
+    whole source for one worker."""
     if engine.name == "local" and engine.workers <= 1:
         return [SourceRef(str(path), options)]
+    from fasttok.readers import find_reader
+
+    spec = find_reader(Path(path))
+    natural = spec.natural_shards(Path(path), options, n_episodes) if spec.natural_shards is not None else None
+    if natural is not None and len(natural) >= engine.workers:
+        return [SourceRef(str(path), options, tuple(p)) for p in natural]
     return [SourceRef(str(path), options, tuple(p)) for p in shard_positions(n_episodes, engine.workers)]
 
 
@@ -91,34 +99,35 @@ def parallel_stats(tok, refs: Sequence[SourceRef], horizon_steps: int, *, norm: 
 
 
 def coverage_task(ref: SourceRef, tok: TokenizerRef, horizon_steps: int, action_dim: int, norm: Any,
-                  stride: int):
-    """Token lengths of one shard (a :class:`~fasttok.constraints.coverage.CoverageReport`, sequences kept)."""
+                  stride: int, distinct_sample: int):
+    """Token lengths of one shard (a :class:`~fasttok.constraints.coverage.CoverageReport` with its distinct sample)."""
     from fasttok.constraints.coverage import token_lengths
 
     return token_lengths(tok.load(), ref.open(), horizon_steps, action_dim=action_dim, norm_stats=norm,
-                         stride=stride, keep_sequences=True)
+                         stride=stride, distinct_sample=distinct_sample)
 
 
 def parallel_coverage(tok, refs: Sequence[SourceRef], horizon_steps: int, action_dim: int, *, norm: Any,
-                      norm_source: str, stride: int = 1, runner: Runner | None = None):
-    """:func:`~fasttok.constraints.coverage.token_lengths` over the shards, merged in shard order.
+                      norm_source: str, stride: int = 1, runner: Runner | None = None,
+                      distinct_sample: int = 200_000):
+    """:func:`~fasttok.constraints.coverage.token_lengths` over the shards, merged.
 
-    Histograms and counts add; the per-chunk lengths and sequences are
-    concatenated in shard order, which is the episodes' order (contiguous
-    shards), so the report equals the one-process report.
+    Histograms and counts add; the distinct samples merge into the sample one
+    pass keeps (smallest hashes), so the report equals the one-process report.
     """
-    import numpy as np
-
-    from fasttok.constraints.coverage import CoverageReport
+    from fasttok.constraints.coverage import CoverageReport, DistinctSample
     from fasttok.lengths import LengthHistogram, LengthPass
 
     tref = TokenizerRef.of(tok)
-    tasks: list[Task] = [(coverage_task, (ref, tref, int(horizon_steps), int(action_dim), norm, int(stride)))
-                         for ref in refs]
+    tasks: list[Task] = [(coverage_task, (ref, tref, int(horizon_steps), int(action_dim), norm, int(stride),
+                                          int(distinct_sample))) for ref in refs]
     parts = (runner or Runner()).run(tasks)
     hist = LengthPass()
+    distinct = DistinctSample(int(distinct_sample))
     for p in parts:
         hist.merge(LengthPass(histogram=LengthHistogram(p.histogram.counts)))
+        if p.distinct is not None:
+            distinct.merge(p.distinct)
     return CoverageReport(
         n_chunks=sum(p.n_chunks for p in parts), horizon_steps=int(horizon_steps), action_dim=int(action_dim),
         histogram=hist.histogram,
@@ -127,9 +136,37 @@ def parallel_coverage(tok, refs: Sequence[SourceRef], horizon_steps: int, action
         capacity_mismatches=sum(p.capacity_mismatches for p in parts),
         nonfinite_chunks_dropped=sum(p.nonfinite_chunks_dropped for p in parts),
         norm_source=norm_source,
-        lengths=np.concatenate([p.lengths for p in parts]) if parts else np.zeros(0, np.int64),
-        sequences=[s for p in parts for s in p.sequences],
+        distinct=distinct,
     )
+
+
+def subset_refs(path: str | Path, options: Any, positions: Sequence[int], n_shards: int) -> list[SourceRef]:
+    """``positions`` (episode positions in the source at ``path``) cut into at most ``n_shards`` contiguous shards."""
+    chosen = sorted(int(p) for p in positions)
+    return [SourceRef(str(path), options, tuple(chosen[i] for i in shard))
+            for shard in shard_positions(len(chosen), n_shards)]
+
+
+def sample_task(ref: SourceRef, horizon_steps: int, norm: Any, stride: int, max_chunks: int, seed: int):
+    """Train's chunk-sample candidates of one shard (a :class:`~fasttok.sampling.SamplePart`)."""
+    from fasttok.sampling import sample_part
+
+    episodes = ref.open()
+    positions = ref.positions if ref.positions is not None else range(episodes.count())
+    return sample_part(episodes, positions, horizon_steps, norm, stride=stride, max_chunks=max_chunks, seed=seed)
+
+
+def parallel_sample(refs: Sequence[SourceRef], horizon_steps: int, *, norm: Any, stride: int = 1,
+                    max_chunks: int = 200_000, seed: int = 0, runner: Runner | None = None):
+    """:func:`~fasttok.sampling.sample_part` over the shards, merged: the same sample as one pass."""
+    from fasttok.sampling import SamplePart
+
+    tasks: list[Task] = [(sample_task, (ref, int(horizon_steps), norm, int(stride), int(max_chunks), int(seed)))
+                         for ref in refs]
+    total = SamplePart(int(max_chunks))
+    for part in (runner or Runner()).run(tasks):
+        total.merge(part)
+    return total
 
 
 def quantile_pass_task(ref: SourceRef, gather: list, refine: list, bins: int):

@@ -12,7 +12,10 @@ Decoding, per schema (each decoder built once and cached):
 The action topic is chosen by :func:`fasttok.readers.topics.rank_topics`
 (``ReadOptions.topic`` overrides; ``ReadOptions.field`` picks a field), only
 that topic's messages are read, flattened into one (T, d) float64 array, timed
-by header stamps (else log time) and split at gaps into episodes.
+by header stamps (else log time) and split at gaps into episodes. A complete
+file is counted from its summary and read through its chunk index (one parse
+of its records); within a CLI run the decoded topic is stored once and later
+opens memory-map it (:mod:`fasttok.readers.decoded`).
 
 Truncated files (a crash while recording): the summary is missing, so the
 file is scanned linearly and every complete record before the cut is used —
@@ -25,7 +28,7 @@ many bytes/records were readable.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
@@ -144,6 +147,7 @@ def _scan(path: Path) -> _Scan:
     with open(path, "rb") as fh:
         if fh.read(8) != MAGIC:
             raise SourceError(f"{path} is not an MCAP file (no MCAP magic at the start)")
+        fh.seek(0)  # SeekingReader checks the magic where the file stands
         try:
             summary = SeekingReader(fh).get_summary()
         except Exception:  # noqa: BLE001 - missing/garbled footer: a truncated file
@@ -334,7 +338,17 @@ def open_mcap(path: Path, options: ReadOptions) -> Episodes:
             raise SourceError(f"{path}: cannot decode a message on {topic}: {exc}") from None
 
     skipped = Skipped() if options.skip_bad_messages else None
-    values, log_ns, header_ns = collect(stream(), extractor, topic=topic, n_hint=n_hint, skipped=skipped)
+    from fasttok.readers import decoded
+
+    cached = decoded.load(path, options, topic)  # decoded once per run (fasttok.readers.decoded)
+    if cached is not None:
+        values, log_ns, header_ns, extra = cached
+        if skipped is not None and extra.get("skipped"):
+            skipped = Skipped(**extra["skipped"])
+    else:
+        values, log_ns, header_ns = collect(stream(), extractor, topic=topic, n_hint=n_hint, skipped=skipped)
+        decoded.store(path, options, topic, values, log_ns, header_ns,
+                      {"skipped": asdict(skipped) if skipped is not None else None})
     meta: dict[str, Any] = {}
     if cut is not None:
         meta["truncated"] = {"recovered_messages": int(n_recovered), "recovered_on_topic": int(len(values)),
