@@ -36,6 +36,19 @@ class ExactSum:
         # [sign (0: +, 1: −), limb (high → low), column, exponent bucket]
         self.acc = np.zeros((2, 3, self.d, _N_EXP), dtype=np.int64)
 
+    def __getstate__(self) -> dict:
+        """Pickle only the band of exponent buckets in use (a few dozen of 2100): a shard's partial sums
+        cross a process boundary in kilobytes, not the 0.8 MB of the full accumulator."""
+        used = np.flatnonzero(self.acc.any(axis=(0, 1, 2)))
+        lo, hi = (int(used[0]), int(used[-1]) + 1) if used.size else (0, 0)
+        return {"d": self.d, "lo": lo, "band": np.ascontiguousarray(self.acc[..., lo:hi])}
+
+    def __setstate__(self, state: dict) -> None:
+        self.d = int(state["d"])
+        self.acc = np.zeros((2, 3, self.d, _N_EXP), dtype=np.int64)
+        band = state["band"]
+        self.acc[..., state["lo"]:state["lo"] + band.shape[-1]] = band
+
     def add(self, values: np.ndarray) -> None:
         """Add an (n, d) block (column j into sum j); every value must be finite."""
         v = np.asarray(values, dtype=np.float64).reshape(-1, self.d)

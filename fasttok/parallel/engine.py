@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from typing import Any
@@ -113,39 +113,86 @@ class Runner:
         ``on_done(index, result)`` is called in this process as each task
         finishes (progress). The first task to fail stops the run: its
         exception is raised here (a :class:`~fasttok.errors.FasttokError`
-        keeps its one-line message).
+        keeps its one-line message). Every result is held until the end: for
+        many tasks whose results are merged, use :meth:`imap`.
+        """
+        return list(self.imap(tasks, on_done))
+
+    def imap(self, tasks: Sequence[Task], on_done: Callable[[int, Any], None] | None = None) -> Iterator[Any]:
+        """The results of ``tasks`` one at a time, in task order, with a bounded number of tasks in flight.
+
+        At most ``window`` tasks (4 per worker) are submitted ahead of the
+        result being waited for, so a caller that merges each result as it
+        comes holds a bounded number of them (a directory of 10,000 files
+        never has 10,000 partial results alive). Errors as in :meth:`run`.
         """
         if self.engine.name == "ray":
             from fasttok.parallel.ray_engine import RaySession
 
             if self._ray is None:
                 self._ray = RaySession(self.engine)
-            return self._ray.run(tasks, on_done)
+            yield from self._ray.imap(tasks, on_done, window=self.window)
+            return
         if self.engine.workers <= 1 or len(tasks) <= 1:
-            results = []
             for i, (fn, args) in enumerate(tasks):
-                results.append(fn(*args))
+                result = fn(*args)
                 if on_done:
-                    on_done(i, results[-1])
-            return results
+                    on_done(i, result)
+                yield result
+            return
         if self._pool is None:
             self._pool = ProcessPoolExecutor(max_workers=self.engine.workers, mp_context=mp_context(),
                                              initializer=_worker_init)
-        out: list[Any] = [None] * len(tasks)
-        futures = {self._pool.submit(fn, *args): i for i, (fn, args) in enumerate(tasks)}
-        pending = set(futures)
-        try:
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_EXCEPTION)
-                for fut in done:
-                    out[futures[fut]] = fut.result()  # raises the task's exception
+        pool = self._pool
+        yield from ordered_window(len(tasks), lambda i: pool.submit(tasks[i][0], *tasks[i][1]), _wait_local,
+                                  _cancel_local, self.window, on_done)
+
+    @property
+    def window(self) -> int:
+        """Tasks kept in flight ahead of the next result: 4 per worker (workers stay busy while one lags)."""
+        return 4 * max(1, self.engine.workers)
+
+
+def _wait_local(pending: set) -> tuple[list[tuple[Any, Any]], set]:
+    done, rest = wait(pending, return_when=FIRST_EXCEPTION)
+    return [(fut, fut.result()) for fut in done], rest  # result() raises the task's exception
+
+
+def _cancel_local(pending: set) -> None:
+    for fut in pending:
+        fut.cancel()
+
+
+def ordered_window(n: int, submit: Callable[[int], Any], wait_some: Callable[[set], tuple[list, set]],
+                   cancel: Callable[[set], None], window: int,
+                   on_done: Callable[[int, Any], None] | None = None) -> Iterator[Any]:
+    """Results of tasks 0..n−1 in order: at most ``window`` submitted ahead of the next one to yield.
+
+    ``submit(i)`` returns a handle; ``wait_some(pending)`` returns ([(handle, result), ...] finished, still
+    pending) and raises a task's error; ``cancel(pending)`` drops the rest on an error or an early close.
+    """
+    index: dict[Any, int] = {}
+    ready: dict[int, Any] = {}
+    pending: set = set()
+    submitted = 0
+    try:
+        for want in range(n):
+            while submitted < n and submitted < want + window:
+                handle = submit(submitted)
+                index[handle] = submitted
+                pending.add(handle)
+                submitted += 1
+            while want not in ready:
+                done, pending = wait_some(pending)
+                for handle, result in done:
+                    i = index.pop(handle)
+                    ready[i] = result
                     if on_done:
-                        on_done(futures[fut], out[futures[fut]])
-        except BaseException:
-            for fut in pending:
-                fut.cancel()
-            raise
-        return out
+                        on_done(i, result)
+            yield ready.pop(want)
+    finally:  # an error, or the caller stopped early (generator closed): drop what is still queued
+        if pending:
+            cancel(pending)
 
 
 def run_tasks(tasks: Sequence[Task], engine: Engine | None = None,

@@ -14,7 +14,7 @@ traceback does not).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 from fasttok.errors import FasttokError, require_extra
@@ -55,26 +55,33 @@ class RaySession:
         self.remote = _REMOTE
 
     def run(self, tasks: Sequence[tuple], on_done: Callable[[int, Any], None] | None = None) -> list[Any]:
-        """Submit every task, collect results in task order (``on_done`` as each finishes); the first error stops."""
-        refs = [self.remote.remote(fn, tuple(args)) for fn, args in tasks]
-        index = {ref: i for i, ref in enumerate(refs)}
-        out: list[Any] = [None] * len(refs)
-        pending = list(refs)
-        try:
-            while pending:
-                done, pending = self.ray.wait(pending, num_returns=1)
-                for ref in done:
-                    reply = self.ray.get(ref)
-                    if reply[0] == "error":
-                        raise reply[1]
-                    out[index[ref]] = reply[1]
-                    if on_done:
-                        on_done(index[ref], reply[1])
-        except BaseException:
+        """Every task's result in task order (``on_done`` as each finishes); the first error stops."""
+        return list(self.imap(tasks, on_done, window=len(tasks) or 1))
+
+    def imap(self, tasks: Sequence[tuple], on_done: Callable[[int, Any], None] | None = None,
+             window: int = 8) -> Iterator[Any]:
+        """Results in task order, one at a time, at most ``window`` tasks submitted ahead (see
+        :func:`fasttok.parallel.engine.ordered_window`)."""
+        from fasttok.parallel.engine import ordered_window
+
+        ray = self.ray
+
+        def wait_some(pending: set) -> tuple[list, set]:
+            done, rest = ray.wait(list(pending), num_returns=1)
+            out = []
+            for ref in done:
+                reply = ray.get(ref)
+                if reply[0] == "error":
+                    raise reply[1]
+                out.append((ref, reply[1]))
+            return out, set(rest)
+
+        def cancel(pending: set) -> None:
             for ref in pending:
-                self.ray.cancel(ref)
-            raise
-        return out
+                ray.cancel(ref)
+
+        yield from ordered_window(len(tasks), lambda i: self.remote.remote(tasks[i][0], tuple(tasks[i][1])),
+                                  wait_some, cancel, window, on_done)
 
     def close(self) -> None:
         if self.started:

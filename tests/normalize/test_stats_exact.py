@@ -65,3 +65,20 @@ def test_exact_sum_is_independent_of_order_and_partition():
         parts.merge(p)
     expect = np.array([math.fsum(v[:, j]) for j in range(4)])
     assert np.array_equal(whole.value(), expect) and np.array_equal(parts.value(), expect)
+
+
+def test_exact_sum_pickles_only_its_band_and_round_trips():
+    import pickle
+
+    from fasttok.exactsum import ExactSum
+
+    rng = np.random.default_rng(3)
+    s = ExactSum(8)
+    s.add(rng.normal(0, 1e-3, (5000, 8)) ** 2)
+    blob = pickle.dumps(s)
+    assert len(blob) < 50_000  # the full accumulator is 2·3·8·2100 int64 = 806 kB
+    back = pickle.loads(blob)
+    assert np.array_equal(back.acc, s.acc)
+    assert np.array_equal(back.value(), s.value())
+    back.add(np.ones((3, 8)))  # the restored accumulator is writable
+    assert np.array_equal(pickle.loads(pickle.dumps(ExactSum(2))).value(), np.zeros(2))
