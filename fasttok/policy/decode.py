@@ -49,7 +49,7 @@ except ImportError as exc:  # pragma: no cover - depends on the environment
     raise MissingExtraError("policy", "jax") from exc
 
 from fasttok.policy import constraints_jax as cj
-from fasttok.policy.model import decode_step, init_decode_cache, output_head, prefill, unstack_layers
+from fasttok.policy.model import decode_step, init_decode_cache, output_head, prefill, shared_prefix, unstack_layers
 
 
 @dataclass(frozen=True)
@@ -119,6 +119,7 @@ def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state,
     terminators = terminators.astype(jnp.int32)
     params = unstack_layers(params)  # per-layer weights sliced once per call, not on every step (no-op if done)
     last, prefix = prefill(params, cfg, tokens, ar_mask, valid, state)
+    prefix = shared_prefix(prefix)  # head-major, once per call: the loop reads it, never copies it per trajectory
     head = output_head(params, cfg, jnp.concatenate([support, terminators]))  # only the ids a step can emit
     chunk = jnp.zeros((b, N), jnp.int32)
     sup0 = support_logits(jnp.broadcast_to(last[:, None, :], (b, N, last.shape[-1])), support, terminators[chunk])
@@ -131,15 +132,16 @@ def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state,
     k_grid = jnp.arange(K)[None, None, :]
     j_grid = jnp.arange(B)[None, None, None, :]
     carry = dict(
-        t=jnp.int32(0), sup=sup0, cache=cache, dec=dec, chunk=chunk, done=jnp.zeros((b, N), bool),
-        valid=jnp.zeros((b, N, K), bool), clen=jnp.zeros((b, N, K), jnp.int32),
+        t=jnp.int32(0), sup=sup0, tok=jnp.zeros((b, N), jnp.int32), cache=cache, dec=dec, chunk=chunk,
+        done=jnp.zeros((b, N), bool), valid=jnp.zeros((b, N, K), bool), clen=jnp.zeros((b, N, K), jnp.int32),
         fast=jnp.full((b, N, K, B), -1, jnp.int32), score=score, ntok=jnp.zeros((b, N), jnp.int32),
     )
 
     def cond(c):
         return (c["t"] < max_steps) & ((c["t"] < min_steps) | ~jnp.all(c["done"]))
 
-    def body(c):
+    def choose(c):
+        """Emit token t of every trajectory from the support logits ``c["sup"]`` (t → t + 1)."""
         dec, done, chunk = c["dec"], c["done"], c["chunk"]
         mask = support_mask(tables, dec, n_fast, B).reshape(b, N, S)
         masked = jnp.where(mask, c["sup"], -jnp.inf)
@@ -189,20 +191,19 @@ def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state,
         chunk = chunk + nxt.astype(jnp.int32)
         dec = cj.reset_rows(dec, _flat(nxt))
         ntok = ntok + active.astype(jnp.int32)
-        t = c["t"]
+        return dict(t=c["t"] + 1, sup=c["sup"], tok=tok, cache=cache, dec=dec, chunk=chunk, done=done,
+                    valid=valid_k, clen=clen, fast=fast, score=score, ntok=ntok)
 
-        def run_step(args):
-            cache_in, _ = args
-            lg, cache_out = decode_step(params, cfg, prefix, cache_in, tok, t, head)  # (b, N, n_fast + K)
-            term = jnp.take_along_axis(lg[..., n_fast:], chunk[..., None], axis=-1)
-            return cache_out, jnp.concatenate([lg[..., :n_fast], term], axis=-1)
+    def feed(c):
+        """Run the model on the tokens just emitted (decode index t − 1): the next support logits."""
+        lg, cache = decode_step(params, cfg, prefix, c["cache"], c["tok"], c["t"] - 1, head)  # (b, N, n_fast + K)
+        term = jnp.take_along_axis(lg[..., n_fast:], c["chunk"][..., None], axis=-1)
+        return dict(c, cache=cache, sup=jnp.concatenate([lg[..., :n_fast], term], axis=-1))
 
-        skip = jnp.all(done) & (t + 1 >= min_steps)  # nothing left to feed (profiling may ask for more steps)
-        cache, sup = jax.lax.cond(skip, lambda a: a, run_step, (cache, c["sup"]))
-        return dict(t=t + 1, sup=sup, cache=cache, dec=dec, chunk=chunk, done=done, valid=valid_k, clen=clen,
-                    fast=fast, score=score, ntok=ntok)
-
-    c = jax.lax.while_loop(cond, body, carry)
+    # the first token comes from the prefill's logits; every later iteration feeds the last token, then chooses,
+    # so no model step runs for a token nobody reads (and the loop body holds no conditional)
+    carry = jax.lax.cond(max_steps > 0, choose, lambda c: c, carry)
+    c = jax.lax.while_loop(cond, lambda c: choose(feed(c)), carry)
     all_valid = jnp.all(c["valid"], axis=-1)
     best = jnp.argmax(jnp.where(all_valid, c["score"], -jnp.inf), axis=-1)
     best = jnp.where(all_valid.any(axis=-1), best, jnp.argmax(c["score"], axis=-1)).astype(jnp.int32)

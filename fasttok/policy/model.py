@@ -58,8 +58,17 @@ class PrefixCache(NamedTuple):
     length: Any
 
 
+class SharedPrefix(NamedTuple):
+    """A :class:`PrefixCache` laid out head-major for decoding: ``k``, ``v`` (n_layers, B, H, P, Dh)."""
+
+    k: Any
+    v: Any
+    valid: Any
+    length: Any
+
+
 class DecodeCache(NamedTuple):
-    """Keys/values of the decoded tokens, per trajectory: ``k``, ``v`` (n_layers, B, N, max_new, H, Dh)."""
+    """Keys/values of the decoded tokens, per trajectory: ``k``, ``v`` (n_layers, B, N, H, max_new, Dh)."""
 
     k: Any
     v: Any
@@ -242,45 +251,63 @@ def prefill(params: Params, cfg: ModelConfig, tokens: JaxTokens, ar_mask: JaxMas
 
 
 def init_decode_cache(cfg: ModelConfig, batch: int, n: int, max_new: int) -> DecodeCache:
-    """Zeroed per-trajectory cache for up to ``max_new`` decoded tokens: (L, batch, n, max_new, H, Dh)."""
-    shape = (cfg.n_layers, batch, n, max_new, cfg.n_heads, cfg.head_dim)
+    """Zeroed per-trajectory cache for up to ``max_new`` decoded tokens: (L, batch, n, H, max_new, Dh).
+
+    Head-major (heads before token slots), so that each layer's attention
+    over its own tokens is a batched matmul over (batch, n, H) without a
+    transpose of the cache on every step.
+    """
+    shape = (cfg.n_layers, batch, n, cfg.n_heads, max_new, cfg.head_dim)
     z = jnp.zeros(shape, _compute_dtype(cfg))
     return DecodeCache(z, z)
 
 
-def decode_step(params: Params, cfg: ModelConfig, prefix: PrefixCache, cache: DecodeCache, tokens: JaxTokens,
-                step: Any, head: Any = None) -> tuple[Any, DecodeCache]:
+def shared_prefix(prefix: PrefixCache) -> SharedPrefix:
+    """The prompt's cache laid out for :func:`decode_step`: k, v (n_layers, B, H, P, Dh), one copy per prompt.
+
+    Call it once per prompt (outside the decode loop); :func:`decode_step`
+    also accepts the :class:`PrefixCache` itself and converts it.
+    """
+    return SharedPrefix(jnp.swapaxes(prefix.k, 2, 3), jnp.swapaxes(prefix.v, 2, 3), prefix.valid, prefix.length)
+
+
+def decode_step(params: Params, cfg: ModelConfig, prefix: PrefixCache | SharedPrefix, cache: DecodeCache,
+                tokens: JaxTokens, step: Any, head: Any = None) -> tuple[Any, DecodeCache]:
     """Feed one token per trajectory: tokens int32 (B, N) at decode index ``step`` (int32 scalar, 0-based).
 
     The token's position is ``prefix.length + step``; it attends to every
-    valid prompt token (broadcast over N, never copied) and to the decoded
-    tokens 0…step of its own trajectory. Returns (logits float32 (B, N, V),
-    the cache with index ``step`` written); with ``head`` (D, V') from
-    :func:`output_head`, the logits of those V' ids only.
+    valid prompt token and to the decoded tokens 0…step of its own
+    trajectory. The prompt part is one batched matmul per (prompt, head)
+    with the N queries as its rows, against the one shared copy of the
+    prompt's keys and values (never broadcast to N copies). Returns (logits
+    float32 (B, N, V), the cache with index ``step`` written); with ``head``
+    (D, V') from :func:`output_head`, the logits of those V' ids only.
     """
+    if isinstance(prefix, PrefixCache):
+        prefix = shared_prefix(prefix)
     dt = _compute_dtype(cfg)
     tokens = tokens.astype(jnp.int32)
     step = jnp.asarray(step, jnp.int32)
     positions = prefix.length[:, None] + step  # (B, N) by broadcasting
     positions = jnp.broadcast_to(positions, tokens.shape)
     x = _embed(params, cfg, tokens, positions, None, dt, prompt=False)  # decoded tokens are never state slots
-    max_new = cache.k.shape[3]
-    own_ok = (jnp.arange(max_new) <= step)[None, None, None, :]  # (1, 1, 1, max_new)
-    pre_ok = prefix.valid[:, None, None, :]  # (B, 1, 1, P)
+    max_new = cache.k.shape[4]
+    P = prefix.k.shape[3]
+    ok = jnp.concatenate([  # (B, 1, 1, P + max_new): valid prompt tokens, then own tokens 0…step
+        jnp.broadcast_to(prefix.valid[:, None, None, :], (tokens.shape[0], 1, 1, P)),
+        jnp.broadcast_to((jnp.arange(max_new) <= step)[None, None, None, :], (tokens.shape[0], 1, 1, max_new)),
+    ], axis=-1)
     scale = 1.0 / math.sqrt(cfg.head_dim)
     ck, cv = cache.k, cache.v
     for i in range(cfg.n_layers):
         lp = _layer(params, i, dt)
         q, k, v = _qkv(lp, x, cfg)  # (B, N, H, Dh)
-        ck = jax.lax.dynamic_update_slice(ck, k[None, :, :, None].astype(ck.dtype), (i, 0, 0, step, 0, 0))
-        cv = jax.lax.dynamic_update_slice(cv, v[None, :, :, None].astype(cv.dtype), (i, 0, 0, step, 0, 0))
-        kp, vp = prefix.k[i].astype(dt), prefix.v[i].astype(dt)  # (B, P, H, Dh): shared by all N
-        s_pre = jnp.einsum("bnhd,bphd->bnhp", q, kp) * scale
-        s_own = jnp.einsum("bnhd,bnjhd->bnhj", q, ck[i]) * scale
-        w = _softmax_masked(jnp.concatenate([s_pre, s_own], axis=-1), jnp.concatenate(
-            [jnp.broadcast_to(pre_ok, s_pre.shape), jnp.broadcast_to(own_ok, s_own.shape)], axis=-1)).astype(dt)
-        P = kp.shape[1]
-        attn = jnp.einsum("bnhp,bphd->bnhd", w[..., :P], vp) + jnp.einsum("bnhj,bnjhd->bnhd", w[..., P:], cv[i])
+        ck = jax.lax.dynamic_update_slice(ck, k[None, :, :, :, None].astype(ck.dtype), (i, 0, 0, 0, step, 0))
+        cv = jax.lax.dynamic_update_slice(cv, v[None, :, :, :, None].astype(cv.dtype), (i, 0, 0, 0, step, 0))
+        kp, vp = prefix.k[i].astype(dt), prefix.v[i].astype(dt)  # (B, H, P, Dh): shared by all N
+        s_pre = jnp.einsum("bnhd,bhpd->bnhp", q, kp) * scale  # rows: the N queries of one (prompt, head)
+        s_own = jnp.einsum("bnhd,bnhjd->bnhj", q, ck[i]) * scale
+        w = _softmax_masked(jnp.concatenate([s_pre, s_own], axis=-1), ok).astype(dt)
+        attn = jnp.einsum("bnhp,bhpd->bnhd", w[..., :P], vp) + jnp.einsum("bnhj,bnhjd->bnhd", w[..., P:], cv[i])
         x = _mlp_out(lp, x, attn)
     return _logits(params, cfg, x, head), DecodeCache(ck, cv)
-
