@@ -118,8 +118,8 @@ def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state,
     S = n_fast + 1
     terminators = terminators.astype(jnp.int32)
     params = unstack_layers(params)  # per-layer weights sliced once per call, not on every step (no-op if done)
-    last, prefix = prefill(params, cfg, tokens, ar_mask, valid, state)
-    prefix = shared_prefix(prefix)  # head-major, once per call: the loop reads it, never copies it per trajectory
+    last, prompt_cache = prefill(params, cfg, tokens, ar_mask, valid, state)
+    prefix = shared_prefix(prompt_cache)  # head-major, once per call: the loop reads it, never copies it per trajectory
     head = output_head(params, cfg, jnp.concatenate([support, terminators]))  # only the ids a step can emit
     chunk = jnp.zeros((b, N), jnp.int32)
     sup0 = support_logits(jnp.broadcast_to(last[:, None, :], (b, N, last.shape[-1])), support, terminators[chunk])
@@ -145,8 +145,12 @@ def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state,
         dec, done, chunk = c["dec"], c["done"], c["chunk"]
         mask = support_mask(tables, dec, n_fast, B).reshape(b, N, S)
         masked = jnp.where(mask, c["sup"], -jnp.inf)
-        logp = jax.nn.log_softmax(masked, axis=-1)
+        shifted = masked - jnp.max(masked, axis=-1, keepdims=True)
+        e = jnp.exp(shifted)  # one exp pass serves the log-likelihood and, at τ = 1, the sampling
+        z = jnp.sum(e, axis=-1)  # (b, N): partition function of the shifted support logits
+        log_z = jnp.log(z)
         if spec.beam:
+            logp = shifted - log_z[..., None]
             stay = jnp.where(jnp.arange(S) == n_fast, 0.0, -jnp.inf)
             cand = jnp.where(done[..., None], stay, logp)
             total = (c["score"][..., None] + cand).reshape(b, N * S)
@@ -162,11 +166,12 @@ def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state,
             if spec.temperature == 0.0:
                 choice = jnp.argmax(masked, axis=-1).astype(jnp.int32)
             else:  # inverse-CDF sampling: one uniform per row (Gumbel-max would draw b·N·S numbers per step)
-                p = jax.nn.softmax(masked / spec.temperature, axis=-1)
+                p = e / z[..., None] if spec.temperature == 1.0 else jax.nn.softmax(
+                    masked / spec.temperature, axis=-1)
                 cdf = jnp.cumsum(p, axis=-1)
                 u = uniforms[c["t"]] * cdf[..., -1]  # (b, N), in (0, total]: lands on an id with p > 0
                 choice = jnp.minimum(jnp.sum(cdf < u[..., None], axis=-1), S - 1).astype(jnp.int32)
-            step_lp = jnp.take_along_axis(logp, choice[..., None], axis=-1)[..., 0]
+            step_lp = jnp.take_along_axis(shifted, choice[..., None], axis=-1)[..., 0] - log_z
             score = c["score"] + jnp.where(done, 0.0, step_lp)
             valid_k, clen, fast, ntok, cache = c["valid"], c["clen"], c["fast"], c["ntok"], c["cache"]
         active = ~done
@@ -197,6 +202,8 @@ def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state,
     def feed(c):
         """Run the model on the tokens just emitted (decode index t − 1): the next support logits."""
         lg, cache = decode_step(params, cfg, prefix, c["cache"], c["tok"], c["t"] - 1, head)  # (b, N, n_fast + K)
+        if K == 1:  # the head's columns are already the support: the action ids, then the one terminator
+            return dict(c, cache=cache, sup=lg)
         term = jnp.take_along_axis(lg[..., n_fast:], c["chunk"][..., None], axis=-1)
         return dict(c, cache=cache, sup=jnp.concatenate([lg[..., :n_fast], term], axis=-1))
 

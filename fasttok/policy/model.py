@@ -7,6 +7,7 @@ hashable)::
     logits = forward(params, cfg, tokens, ar_mask, valid, state)        # training, (B, T, V)
     params = unstack_layers(params)                                      # for decoding (same values)
     last, prefix = prefill(params, cfg, tokens, ar_mask, valid, state)   # once per prompt
+    prefix = shared_prefix(prefix)                                       # head-major, once (optional)
     cache = init_decode_cache(cfg, batch=B, n=N, max_new=B_tokens)
     logits, cache = decode_step(params, cfg, prefix, cache, tok, step)   # tok (B, N): one token per trajectory
 
@@ -16,9 +17,12 @@ the bidirectional prefix, 1 on the causal rest). Positions are
 ``cumsum(valid) − 1`` (padding may sit on either side).
 
 Sharing: the prompt's cache (:class:`PrefixCache`, one copy per prompt) is
-read by all N trajectories of :func:`decode_step` through a broadcasting
-einsum; only the decoded tokens' keys and values live per trajectory
-(:class:`DecodeCache`). Nothing of the prefix is copied per trajectory.
+read by all N trajectories of :func:`decode_step`: per layer and head, the N
+queries are the rows of one matmul against the single copy of the prompt's
+keys (and values), so the prompt is read once per step whatever N; only the
+decoded tokens' keys and values live per trajectory (:class:`DecodeCache`,
+head-major so that no step transposes it). Nothing of the prefix is copied
+per trajectory.
 
 Compact state: tokens ``state_slot_base … + n_state_slots − 1`` get the
 learned projection of the normalized state vector added to their embedding

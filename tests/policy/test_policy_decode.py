@@ -77,6 +77,69 @@ def _replay_loglik(ctx, mode, seq):
     return total
 
 
+def _reference_decode(ctx, mode, n, tau, key):
+    """A straightforward decode: per trajectory and token, the full forward pass, numpy masks, the same uniforms.
+
+    Returns each trajectory's emitted model ids (terminators included) and summed log-likelihood.
+    """
+    tables, cfg, params, tokens, ar, valid, terms = ctx
+    tables = tables.with_mode(mode) if mode != "none" else None
+    B, K, P, n_fast = ctx[0].B, len(terms), tokens.shape[1], 2048
+    width = 2 * B + 2  # as _replay_loglik: one compilation
+    uniforms = 1.0 - np.asarray(jax.random.uniform(key, (K * (B + 1), 1, n)), np.float64)
+    seqs, logliks = [], []
+    for j in range(n):
+        seq, chunk, step, total = [], 0, 0, 0.0
+        state = None if tables is None else tables.initial_state(1)
+        for t in range(K * (B + 1)):
+            full = np.zeros((1, P + width), np.int32)
+            full[0, :P], full[0, P : P + len(seq)] = tokens[0], seq
+            ok = np.zeros(full.shape, bool)
+            ok[0, : P + len(seq)] = True
+            lg = np.asarray(_forward(params, cfg, full, np.concatenate([ar, np.ones((1, width), np.int32)], 1), ok))
+            lg = lg[0, P - 1 + len(seq)].astype(np.float64)
+            sup = np.concatenate([lg[BASE : BASE + n_fast], lg[[terms[chunk]]]])
+            if tables is None:
+                mask = np.concatenate([np.full(n_fast, step < B), [True]])
+            else:
+                complete = tables.is_complete(state)[0]
+                act = tables.allowed(state)[0] & ~complete
+                mask = np.concatenate([act, [complete or not act.any()]])
+            x = np.where(mask, sup, -np.inf)
+            logp = x - (x.max() + np.log(np.exp(x - x.max()).sum()))
+            p = np.exp((x - x.max()) / tau)
+            cdf = np.cumsum(p / p.sum())
+            choice = min(int(np.sum(cdf < uniforms[t, 0, j] * cdf[-1])), n_fast)
+            total += logp[choice]
+            if choice == n_fast:
+                seq.append(terms[chunk])
+                if chunk == K - 1:
+                    break
+                chunk, step = chunk + 1, 0
+                state = None if tables is None else tables.initial_state(1)
+            else:
+                seq.append(BASE + choice)
+                step += 1
+                if tables is not None:
+                    state = tables.advance(state, np.array([choice]), check=False)
+        seqs.append(seq)
+        logliks.append(total)
+    return seqs, np.asarray(logliks)
+
+
+@pytest.mark.parametrize("mode,tau,n_chunks", [("exact", 1.0, 1), ("exact", 1.0, 2), ("capacity", 0.7, 1),
+                                               ("none", 1.0, 1)])
+def test_decoded_ids_equal_a_straightforward_reference_decode(mode, tau, n_chunks):
+    """The optimized loop (shared prompt cache, restricted head, one loop body) samples exactly the ids a
+    per-token full-forward decode with the same uniforms samples, with the same log-likelihoods."""
+    for seed in (0, 2):
+        out, ctx = _run(mode=mode, n=4, tau=tau, n_chunks=n_chunks, seed=seed)
+        seqs, ll = _reference_decode(ctx, mode, 4, tau, jax.random.key(seed))
+        for j in range(4):
+            assert _emitted(out, j, ctx[-1]) == seqs[j]
+        np.testing.assert_allclose(out.loglik[0], ll, rtol=1e-4, atol=1e-3)
+
+
 @pytest.mark.parametrize("n_chunks", [1, 2])
 def test_exact_mode_random_weights_always_gives_valid_chunks_within_B(n_chunks):
     tok = FastTokenizer.load("fast-plus")
