@@ -418,7 +418,7 @@ def write_lerobot_records(
             "total_frames": total,
             "total_tasks": len(task_ids),
             "chunks_size": int(chunks_size),
-            "data_files_size_in_mb": data_file_mb,
+            "data_files_size_in_mb": int(data_file_mb) if float(data_file_mb).is_integer() else data_file_mb,
             "video_files_size_in_mb": 200,
             "fps": fps,
             "splits": {"train": f"0:{n_episodes}"},

@@ -80,6 +80,9 @@ def test_a_small_file_size_gives_several_consistent_files_with_the_same_stats(tm
     assert s1 == s2
     info = json.loads((tmp_path / "many" / "meta" / "info.json").read_text())
     assert info["data_files_size_in_mb"] == 0.02 and info["chunks_size"] == 3
+    info = json.loads((tmp_path / "one" / "meta" / "info.json").read_text())
+    assert info["data_files_size_in_mb"] == 100 and isinstance(info["data_files_size_in_mb"], int)  # as LeRobot
+    assert info["chunks_size"] == 1000
     back1, back2 = open_source(tmp_path / "one"), open_source(tmp_path / "many")
     assert back1.tasks == back2.tasks
     for a, b in zip(back1, back2, strict=True):
