@@ -93,7 +93,7 @@ def parallel_stats(tok, refs: Sequence[SourceRef], horizon_steps: int, *, norm: 
     from fasttok.stats import StatsPartial
 
     total = StatsPartial(LengthPass())
-    for part in (runner or Runner()).run(tasks, on_done):
+    for part in (runner or Runner()).imap(tasks, on_done):
         total.merge(part)
     return total
 
@@ -164,7 +164,7 @@ def parallel_sample(refs: Sequence[SourceRef], horizon_steps: int, *, norm: Any,
     tasks: list[Task] = [(sample_task, (ref, int(horizon_steps), norm, int(stride), int(max_chunks), int(seed)))
                          for ref in refs]
     total = SamplePart(int(max_chunks))
-    for part in (runner or Runner()).run(tasks):
+    for part in (runner or Runner()).imap(tasks):
         total.merge(part)
     return total
 
@@ -181,7 +181,7 @@ def pass_runner(refs: Sequence[SourceRef], runner: Runner) -> Callable:
     from fasttok.normalize import merge_pass_results
 
     def run_pass(gather: list, refine: list, bins: int):
-        return merge_pass_results(runner.run([(quantile_pass_task, (ref, gather, refine, bins)) for ref in refs]))
+        return merge_pass_results(runner.imap([(quantile_pass_task, (ref, gather, refine, bins)) for ref in refs]))
 
     return run_pass
 

@@ -444,6 +444,6 @@ def _file_pass_runner(files: Sequence[Path], key: str, runner: Any) -> Callable:
 
     def run_pass(gather: list, refine: list, bins: int):
         tasks = [(file_quantile_pass, ([str(f)], key, gather, refine, bins)) for f in files]
-        return merge_pass_results(runner.run(tasks))
+        return merge_pass_results(runner.imap(tasks))
 
     return run_pass
