@@ -114,6 +114,14 @@ class TrainingData:
     def state_dim(self) -> int:
         return 0 if self.states is None else int(self.states.shape[1])
 
+    def first_target(self) -> int:
+        """Index (in the shifted frame: logits[:, :-1] against tokens[:, 1:]) of the earliest possible loss target.
+
+        Targets start at the ``Action:`` header, right after the bidirectional prefix; the shortest prefix of the
+        training instructions, minus one, is the first logit position any batch needs (training skips the others).
+        """
+        return min(self.spec.task_prefix_len(self.vocab, t) for t in self.task_texts) - 1
+
     def chunk_token_lengths(self) -> np.ndarray:
         """(N · n_chunks,) token count of every clean chunk."""
         return np.array([len(c) for ids in self.chunk_ids for c in ids], dtype=np.int64)

@@ -223,10 +223,14 @@ def _full(params: Params, cfg: ModelConfig, tokens, ar_mask, valid, state):
 
 # ---------------------------------------------------------------------- public
 def forward(params: Params, cfg: ModelConfig, tokens: JaxTokens, ar_mask: JaxMask, valid: JaxMask,
-            state: JaxState | None = None) -> JaxLogits:
-    """logits float32 (B, T, V) for tokens int32 (B, T), ar_mask int32 (B, T), valid bool (B, T), state (B, S) | None."""
+            state: JaxState | None = None, *, start: int = 0) -> JaxLogits:
+    """logits float32 (B, T − start, V) for tokens int32 (B, T), ar_mask int32 (B, T), valid bool (B, T), state (B, S) | None.
+
+    ``start`` (static): the first position whose logits are computed (training skips the prompt's, which carry no
+    target; the output projection over the whole vocabulary is the costliest part of the head).
+    """
     x, _, _ = _full(params, cfg, tokens, ar_mask, valid, state)
-    return _logits(params, cfg, x)
+    return _logits(params, cfg, x[:, start:] if start else x)
 
 
 def prefill(params: Params, cfg: ModelConfig, tokens: JaxTokens, ar_mask: JaxMask, valid: JaxMask,

@@ -75,6 +75,11 @@ class PromptSpec:
         """Longest bidirectional prefix: BOS Task: words , State: state ;"""
         return 1 + 1 + self.max_task_tokens + 1 + 1 + self.n_state_tokens(vocab) + 1
 
+    def task_prefix_len(self, vocab: Vocabulary, task: str | None) -> int:
+        """Length of the bidirectional prefix of one instruction (``task``'s words, cut at ``max_task_tokens``)."""
+        words = min(len(vocab.encode_task(task)), self.max_task_tokens)
+        return 1 + 1 + words + 1 + 1 + self.n_state_tokens(vocab) + 1
+
     def max_len(self, vocab: Vocabulary) -> int:
         """Longest full training sequence (the model's max_len must be at least this)."""
         return self.prefix_len(vocab) + self.n_chunks * (1 + self.max_chunk_tokens) + 1

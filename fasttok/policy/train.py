@@ -80,12 +80,17 @@ class TrainResult:
 
 
 # ---------------------------------------------------------------------- the step
-def loss_fn(params: Any, cfg: ModelConfig, batch: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
-    """Mean next-token NLL over ``loss_mask`` targets of the batch; aux: target count and accuracy."""
-    logits = model_lib.forward(params, cfg, batch["tokens"], batch["ar_mask"], batch["valid"], batch.get("state"))
+def loss_fn(params: Any, cfg: ModelConfig, batch: dict[str, Any], start: int = 0) -> tuple[Any, dict[str, Any]]:
+    """Mean next-token NLL over ``loss_mask`` targets of the batch; aux: target count and accuracy.
+
+    ``start`` (static): logits are computed from position ``start`` on only (:meth:`TrainingData.first_target`:
+    no target lies before it; the loss is the same as with 0, at ~10 % less compute per step).
+    """
+    logits = model_lib.forward(params, cfg, batch["tokens"], batch["ar_mask"], batch["valid"], batch.get("state"),
+                               start=start)
     logits = logits[:, :-1]
-    targets = batch["tokens"][:, 1:]
-    mask = batch["loss_mask"][:, 1:].astype(jnp.float32)
+    targets = batch["tokens"][:, start + 1:]
+    mask = batch["loss_mask"][:, start + 1:].astype(jnp.float32)
     logp = jax.nn.log_softmax(logits, axis=-1)
     nll = -jnp.take_along_axis(logp, targets[..., None], axis=-1)[..., 0]
     n = jnp.maximum(mask.sum(), 1.0)
@@ -94,11 +99,11 @@ def loss_fn(params: Any, cfg: ModelConfig, batch: dict[str, Any]) -> tuple[Any, 
     return loss, {"n_targets": mask.sum(), "accuracy": acc}
 
 
-def make_train_step(cfg: ModelConfig, optimizer: optax.GradientTransformation, ema: float) -> Callable:
-    """A jitted ``train_step(state, batch) -> (state, metrics)`` (state donated)."""
+def make_train_step(cfg: ModelConfig, optimizer: optax.GradientTransformation, ema: float, start: int = 0) -> Callable:
+    """A jitted ``train_step(state, batch) -> (state, metrics)`` (state donated); ``start`` as :func:`loss_fn`'s."""
 
     def train_step(state: TrainState, batch: dict[str, Any]):
-        (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, cfg, batch)
+        (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, cfg, batch, start)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         new_ema = ema_update(state.ema, params, state.step, ema)
@@ -109,10 +114,10 @@ def make_train_step(cfg: ModelConfig, optimizer: optax.GradientTransformation, e
 
 
 @functools.lru_cache(maxsize=8)
-def _compiled(cfg: ModelConfig, lr: float, total: int, wd: float, warmup: float, clip: float, ema: float):
+def _compiled(cfg: ModelConfig, lr: float, total: int, wd: float, warmup: float, clip: float, ema: float, start: int = 0):
     """(optimizer, jitted train_step) for one setting; cached so that runs in one process (resume) compile once."""
     optimizer = make_optimizer(lr, total, weight_decay=wd, warmup_frac=warmup, clip_norm=clip)
-    return optimizer, make_train_step(cfg, optimizer, ema)
+    return optimizer, make_train_step(cfg, optimizer, ema, start)
 
 
 def data_mesh() -> Mesh:
@@ -279,8 +284,9 @@ def main(config: TrainConfig, on_progress: Callable[[Progress], None] | None = N
     if config.batch_size % n_dev:
         raise InputError(f"--batch-size {config.batch_size} is not divisible by the {n_dev} devices",
                          hint=f"use a multiple of {n_dev}")
+    start_pos = data.first_target()
     optimizer, train_step = _compiled(cfg, config.learning_rate, total, config.weight_decay, config.warmup_frac,
-                                      config.clip_norm, config.ema)
+                                      config.clip_norm, config.ema, start_pos)
     schedule = lr_schedule(config.learning_rate, total, config.warmup_frac)
     replicated = NamedSharding(mesh, PartitionSpec())
     state = init_state(prep.params, optimizer, mesh)
@@ -308,6 +314,8 @@ def main(config: TrainConfig, on_progress: Callable[[Progress], None] | None = N
     try:
         for step in range(start, total):
             arrays = batch_arrays(data.sample(step, config.batch_size, config.seed))
+            if arrays["loss_mask"][:, : start_pos + 1].any():  # the skipped positions never hold a target
+                raise AssertionError(f"a loss target lies before position {start_pos + 1}")
             state, m = train_step(state, shard_batch(arrays, mesh))
             done = step + 1
             if done == timed_from:

@@ -221,8 +221,9 @@ def test_two_device_mesh_gives_the_loss_of_one(demo):
 
 
 def test_sampling_is_deterministic_and_buckets_cover_every_window(fast_plus):
-    from fasttok.policy.data import build_training_data
     from conftest import LEROBOT_V3
+
+    from fasttok.policy.data import build_training_data
     from fasttok.readers import open_source
 
     data = build_training_data(open_source(LEROBOT_V3), fast_plus, "realfast", 8)
@@ -255,3 +256,32 @@ def test_state_formats_and_state_free_policies_prepare(demo, tmp_path):
     free = prepare(tiny(bare, tmp_path / "y", allow_no_state=True, allow_no_task=True))
     assert free.data.states is None and free.model_config.state_dim == 0 and free.data.vocab.words == ()
     assert free.data.sample(0, 4).states is None
+
+
+def test_loss_from_the_first_target_equals_the_full_loss(demo, fast_plus):
+    """Training computes logits only from TrainingData.first_target on: same loss and gradients, no target lost."""
+    import jax
+    import jax.numpy as jnp
+
+    from fasttok.policy.data import PrefixNoise, build_training_data
+    from fasttok.policy.train import batch_arrays, loss_fn, prepare
+    from fasttok.readers import open_source
+
+    # instructions of different lengths: the shortest prefix sets the start
+    data = build_training_data(open_source(demo), fast_plus, "realfast", 4, noise=PrefixNoise(prob=0.5, std=0.3))
+    start = data.first_target()
+    v = data.vocab
+    arrays = batch_arrays(data.sample(0, 16, seed=2))
+    first_header = (arrays["tokens"] == v.action_id).argmax(axis=1)  # position of Action:, the first target
+    assert first_header.min() == start + 1 and first_header.max() > start + 1
+    assert not arrays["loss_mask"][:, : start + 1].any()
+    prep = prepare(replace(tiny(demo, "unused"), template="realfast"))
+    batch = {k: jnp.asarray(x) for k, x in batch_arrays(prep.data.sample(0, 16, seed=2)).items()}
+    s = prep.data.first_target()
+    assert s > 0
+    (full, aux_f), g_full = jax.value_and_grad(loss_fn, has_aux=True)(prep.params, prep.model_config, batch)
+    (cut, aux_c), g_cut = jax.value_and_grad(loss_fn, has_aux=True)(prep.params, prep.model_config, batch, s)
+    assert float(aux_f["n_targets"]) == float(aux_c["n_targets"]) > 0
+    np.testing.assert_allclose(float(cut), float(full), rtol=1e-5)
+    for a, b in zip(jax.tree_util.tree_leaves(g_full), jax.tree_util.tree_leaves(g_cut)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6)
