@@ -21,6 +21,9 @@ from fasttok.sim.protocols import DelayModel, ProtocolConfig, run_episode
 REPORT_FORMAT = 1
 REPORT_KIND = "fasttok-eval-report"
 DEFAULT_EXPERT_HORIZON = 8
+DEFAULT_POLICY_SAMPLES = 4
+"""N of a policy's decode when none is given: beam search with 4 beams at τ = 0 (greedy N = 1 succeeded less often:
+69/90 and 71/90 against 80/90 and 79/90 on two seed ranges of a default ``small`` run, 0 decode failures either way)."""
 
 
 @dataclass(frozen=True)
@@ -53,7 +56,8 @@ class EvalConfig:
     perturb: str | None = None
     constraints: str | None = None
     constraint_mode: str = "exact"
-    n_samples: int = 1
+    n_samples: int | None = None
+    """N trajectories per inference (policy only); None: :data:`DEFAULT_POLICY_SAMPLES` (beam search at τ = 0)."""
     temperature: float = 0.0
     video_dir: str | None = None
     video_size: int = 320
@@ -107,9 +111,9 @@ def _check_config(c: EvalConfig) -> None:
             raise InputError(f"{name} must be ≥ 1 step, got {v}")
     if c.measure_delay and c.delay_steps is not None:
         raise InputError("--delay-steps d fixes the delay; it cannot also be measured", hint="pass one of them")
-    if c.planner == "expert" and (c.constraints is not None or c.n_samples != 1 or c.temperature != 0.0):
+    if c.planner == "expert" and (c.constraints is not None or c.n_samples not in (None, 1) or c.temperature != 0.0):
         raise InputError("--constraints, --samples and --temperature apply to a policy run, not to 'expert'")
-    if c.n_samples < 1 or c.temperature < 0:
+    if (c.n_samples is not None and c.n_samples < 1) or c.temperature < 0:
         raise InputError(f"--samples must be ≥ 1 and --temperature ≥ 0, got {c.n_samples} and {c.temperature}")
     if c.task_text not in ("instruction", "name"):
         raise InputError(f"unknown --task-text '{c.task_text}'", hint="use instruction or name (e.g. pick-place-v3)")
@@ -177,7 +181,9 @@ def _policy_setup(c: EvalConfig, fps: float) -> tuple[Any, dict[str, Any]]:
     info["constraint_mode"] = mode
     from fasttok.sim.planners import load_policy_planner
 
-    planner = load_policy_planner(str(run), n_samples=c.n_samples, temperature=c.temperature,
+    n_samples = c.n_samples or DEFAULT_POLICY_SAMPLES
+    info.update(samples=n_samples, temperature=c.temperature)
+    planner = load_policy_planner(str(run), n_samples=n_samples, temperature=c.temperature,
                                   constraint_mode=mode, tables=tables)
     pol = planner.policy
     _check_horizon(c, planner.horizon_steps, planner.first_steps)

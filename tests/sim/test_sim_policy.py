@@ -31,6 +31,7 @@ def test_eval_runs_a_trained_policy_under_realfast_and_sync(run, run_cli):
     doc = json.loads(out)
     o = doc["overall"]
     assert doc["planner"] == "policy" and doc["horizon_steps"] == 4 and doc["constraint_mode"] == "exact"
+    assert doc["samples"] == 4 and doc["temperature"] == 0.0  # the default decode: beam search, 4 beams
     assert o["initial_wait_steps"] == 2.0 and o["pauses"] == 0.0  # d = 2 ≤ m = 4 keeps the queue fed
     assert o["inferences"] == 12 and o["tokens_per_inference"] > 0 and o["latency_ms"]["max"] > 0
     # sync executes s ≤ the 2m steps of a no-prefix plan; a larger --horizon is refused in one line
@@ -38,6 +39,10 @@ def test_eval_runs_a_trained_policy_under_realfast_and_sync(run, run_cli):
                              "--protocol", "sync", "--horizon", "6steps", "--delay-steps", "1", "--json")
     assert code == 0, err
     assert json.loads(out)["execute_steps"] == 6
+    code, out, err = run_cli("eval", run, "--tasks", "reach", "--episodes", "1", "--max-steps", "12",
+                             "--protocol", "realfast", "--delay-steps", "2", "--samples", "1", "--json")
+    assert code == 0, err
+    assert json.loads(out)["samples"] == 1  # greedy on request
     code, _, err = run_cli("eval", run, "--tasks", "reach", "--protocol", "realfast", "--horizon", "5steps")
     assert code == 2 and "larger than the policy's horizon m = 4" in err
     code, _, err = run_cli("eval", run, "--tasks", "reach", "--protocol", "sync", "--horizon", "9steps")

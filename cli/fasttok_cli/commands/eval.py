@@ -98,7 +98,9 @@ def eval_cmd(
     ),
     constraints: Optional[str] = typer.Option(None, "--constraints", help="Tables DIR or 'none' (default: the run's)."),
     constraint_mode: str = typer.Option("exact", "--constraint-mode", help="exact or capacity."),
-    samples: int = typer.Option(1, "--samples", help="N trajectories decoded per inference (policy)."),
+    samples: Optional[int] = typer.Option(
+        None, "--samples", help="N trajectories decoded per inference (policy; default 4: beam search at τ = 0, 1: greedy)."
+    ),
     temperature: float = typer.Option(0.0, "--temperature", help="τ for sampling (0: greedy)."),
     task_text: str = typer.Option("instruction", "--task-text",
                                   help="What the policy is told: the instruction (as recorded) or the name."),
