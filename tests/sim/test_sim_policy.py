@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import json
 
-import pytest
-
 import jax  # noqa: F401  the policy extra: a missing one must fail, not skip
+import pytest
 
 from fasttok.sim.record import RecordConfig, record
 
