@@ -203,12 +203,14 @@ def _policy_setup(c: EvalConfig, fps: float) -> tuple[Any, dict[str, Any]]:
     planner, info = _POLICIES[key]
     info = dict(info)
     pol = planner.policy
+    n_samples = int(c.n_samples or DEFAULT_POLICY_SAMPLES)
+    info.update(samples=n_samples, temperature=c.temperature)
     if hasattr(pol, "n_samples"):  # the loaded policy, set to this evaluation's N and τ
-        pol.n_samples, pol.temperature = int(c.n_samples), float(c.temperature)
+        pol.n_samples, pol.temperature = n_samples, float(c.temperature)
     _check_horizon(c, planner.horizon_steps, planner.first_steps)
-    if hasattr(pol, "warmup") and (c.n_samples, c.temperature) not in planner.warmed:
+    if hasattr(pol, "warmup") and (n_samples, c.temperature) not in planner.warmed:
         pol.warmup()  # compile every decode path now, so no measured latency holds a compilation
-        planner.warmed.add((c.n_samples, c.temperature))
+        planner.warmed.add((n_samples, c.temperature))
     if getattr(pol, "fps", None) and abs(float(pol.fps) - fps) > 1e-6:
         raise InputError(f"the policy was trained at {float(pol.fps):g} Hz, Meta-World runs at {fps:g} Hz",
                          hint="train on demonstrations recorded by `fasttok record`")
