@@ -26,7 +26,7 @@ from fasttok.normstats import EPS, NORM_FORMAT, Mode, NormStats  # noqa: F401 - 
 
 DEFAULT_GATHER_LIMIT = 1_000_000  # values (8 MB of float64) gathered per streamed-quantile pass, at least
 PASS_BLOCK_ROWS = 1 << 15  # rows (of d float64) a quantile pass handles at once (episodes joined or cut)
-MOMENTS_BLOCK_ROWS = 1 << 20  # the moments pass adds an episode at once, one longer than this in such blocks
+MOMENTS_BLOCK_ROWS = 1 << 18  # the moments pass adds an episode at once, one longer than this in such blocks
 
 
 class RunningMoments:

@@ -287,3 +287,27 @@ def test_dimension_count_message_names_the_file(tmp_path):
     assert str(path) in str(err.value) and "3 dimension(s)" in str(err.value) and "has 4" in str(err.value)
     with pytest.raises(InputError, match=str(path)):
         st.normalize(np.zeros((2, 4)))
+
+
+def test_streamed_quantile_memory_does_not_grow_with_the_number_of_values():
+    """Exact q01/q99 over 4x the values: the passes stream (peak traced memory about the same), still exact."""
+    import tracemalloc
+
+    def source(n_eps: int):
+        def factory():
+            rng = np.random.default_rng(11)
+            for _ in range(n_eps):  # generated on the fly: nothing of the source is held between episodes
+                yield np.cumsum(rng.standard_normal((4000, 4)), axis=0)
+        return factory
+
+    peaks, exact = [], []
+    for n_eps in (50, 200):  # 0.8M and 3.2M values
+        tracemalloc.start()
+        st = compute_norm_stats(source(n_eps), in_memory_limit=1000, gather_limit=20_000)
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+        allv = np.concatenate(list(source(n_eps)()))
+        exact.append(np.array_equal(st.q01, np.quantile(allv, 0.01, axis=0))
+                     and np.array_equal(st.q99, np.quantile(allv, 0.99, axis=0)))
+    assert exact == [True, True]
+    assert peaks[1] < 1.3 * peaks[0] and peaks[1] < 0.25 * (200 * 4000 * 4 * 8)  # 6 MB of 26 MB, at both sizes
