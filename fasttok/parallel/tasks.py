@@ -4,7 +4,9 @@ What crosses a process boundary: :class:`SourceRef` (path + ReadOptions +
 episode positions), :class:`TokenizerRef` (the tokenizer's JSON and config,
 loaded once per process), the :class:`~fasttok.normalize.NormStats` and plain
 numbers; what comes back: a :class:`~fasttok.stats.StatsPartial` (or a
-coverage partial), merged in the caller.
+coverage partial), merged in the caller. A shard is opened with
+:func:`fasttok.readers.open_subset`: readers that can seek (npz, npy) read and
+check only the shard's rows, the others open everything and filter.
 """
 
 from __future__ import annotations
