@@ -174,3 +174,17 @@ def test_stored_offset_follows_the_local_header_extra_field(tmp_path):
     arrays = npz_arrays(path)
     assert arrays["actions"].mapped
     np.testing.assert_array_equal(next(iter(open_source(path))), a)
+
+
+def test_one_array_per_episode_stored_and_deflated(tmp_path):
+    eps = _eps(n=5, seed=6)
+    np.savez(tmp_path / "s.npz", **{f"ep{i}": e for i, e in enumerate(eps)})
+    np.savez_compressed(tmp_path / "c.npz", **{f"ep{i}": e for i, e in enumerate(eps)})
+    stored, packed = open_source(tmp_path / "s.npz"), open_source(tmp_path / "c.npz")
+    assert isinstance(next(iter(stored)), np.memmap) and not isinstance(next(iter(packed)), np.memmap)
+    for a, b, e in zip(stored, packed, eps, strict=True):
+        np.testing.assert_array_equal(a, e)
+        np.testing.assert_array_equal(b, e)
+    shard = open_subset(tmp_path / "c.npz", ReadOptions(), [3, 1])
+    assert shard.episode_labels == ("ep1", "ep3") and shard.episode_ids == (1, 3)
+    np.testing.assert_array_equal(list(shard)[1], eps[3])
