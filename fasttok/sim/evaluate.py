@@ -177,9 +177,7 @@ def _load_policy(c: EvalConfig, run: Path) -> tuple[Any, dict[str, Any]]:
     info["constraint_mode"] = mode
     from fasttok.sim.planners import load_policy_planner
 
-    n_samples = c.n_samples or DEFAULT_POLICY_SAMPLES
-    info.update(samples=n_samples, temperature=c.temperature)
-    planner = load_policy_planner(str(run), n_samples=n_samples, temperature=c.temperature,
+    planner = load_policy_planner(str(run), n_samples=c.n_samples or DEFAULT_POLICY_SAMPLES, temperature=c.temperature,
                                   constraint_mode=mode, tables=tables)
     return planner, info
 
