@@ -12,7 +12,7 @@ The mapping is trusted only where it is checked: the episodes are in file
 order, every meta length is positive, for v3.0 every data file's row count
 (its parquet footer) equals its episodes' meta lengths, and the opened files'
 episode runs equal the meta's episodes (else
-:class:`~fasttok.readers.lerobot.ShardMismatch`). Where a check fails
+:class:`~fasttok.readers.lerobot_meta.ShardMismatch`). Where a check fails
 :func:`open_positions` returns None and the caller opens the whole dataset
 and takes the subset, which is always right, only slower.
 """
@@ -26,7 +26,8 @@ import numpy as np
 
 from fasttok.episodes import Episodes
 from fasttok.readers import ReadOptions
-from fasttok.readers.lerobot import Layout, ShardMismatch, _read_json, open_layout, read_layout
+from fasttok.readers.lerobot import open_layout
+from fasttok.readers.lerobot_meta import Layout, ShardMismatch, _read_json, read_layout
 
 
 def _checked(root: Path, layout: Layout) -> bool:
