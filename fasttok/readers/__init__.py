@@ -22,8 +22,9 @@ skipped with a :class:`ReaderPluginWarning` naming it; it never stops fasttok.
 from __future__ import annotations
 
 import importlib
+import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -160,9 +161,7 @@ def open_source(path: str | Path, options: ReadOptions | None = None, **kwargs) 
     options = options or ReadOptions(**kwargs)
     p = Path(path)
     episodes = find_reader(p).open(p, options)
-    if options.fps is not None:
-        episodes = episodes.with_fps(options.fps)
-    return episodes
+    return given_fps(episodes, options.fps)
 
 
 def open_subset(path: str | Path, options: ReadOptions, positions: Sequence[int]) -> Episodes:
@@ -175,9 +174,32 @@ def open_subset(path: str | Path, options: ReadOptions, positions: Sequence[int]
         episodes = spec.open(p, options).subset(list(positions), "shard")
     else:
         episodes = spec.open_subset(p, options, positions)
-    if options.fps is not None:
-        episodes = episodes.with_fps(options.fps)
-    return episodes
+    return given_fps(episodes, options.fps)
+
+
+def given_fps(episodes: Episodes, fps: float | None) -> Episodes:
+    """``episodes`` at the rate ``--fps`` gives (Hz), refusing a conflict with a rate the source records.
+
+    A source without a rate (``.npy``) takes ``fps``. A rate the file records
+    (npz ``fps``, parquet metadata, LeRobot ``meta/info.json``) must agree
+    with ``fps`` (relative 1e-6), else SourceError naming both rates: the
+    file's rate is never silently replaced. A log's rate is estimated from its
+    timestamps (``episodes.rate``); ``fps`` overrides the estimate, and a
+    difference above 2 % is named in the source's warnings.
+    """
+    if fps is None:
+        return episodes
+    own = episodes.fps
+    if own is not None and episodes.rate is None and not math.isclose(own, fps, rel_tol=1e-6):
+        raise SourceError(
+            f"{episodes.source}: --fps {fps:g} Hz conflicts with the rate the source records, {own:g} Hz "
+            f"({episodes.fps_source})",
+            hint="drop --fps to use the recorded rate; if the recorded rate is wrong, correct it in the source")
+    out = episodes.with_fps(fps)
+    if own is not None and episodes.rate is not None and abs(own - fps) > 0.02 * fps:
+        note = f"{episodes.source}: --fps {fps:g} Hz overrides the {own:g} Hz its timestamps give ({episodes.fps_source})"
+        out = replace(out, warnings=[*out.warnings, note])
+    return out
 
 
 def find_reader(path: str | Path) -> ReaderSpec:

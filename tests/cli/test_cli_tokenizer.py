@@ -80,7 +80,9 @@ def test_train_bad_inputs(run_cli, tmp_path):
     np.savez(bad, episode_0=a, fps=np.array(10.0))
     code, _, err = run_cli("train", bad, "--horizon", "4steps", "--strict", "-o", tmp_path / "x")
     assert code == 2 and one_line_error(err) and "nan" in err.lower()
-    code, _, err = run_cli("train", bad, "--horizon", "400ms", "--fps", "16", "-o", tmp_path / "x")
+    rateless = tmp_path / "rateless.npz"  # --fps gives a rate only where the file records none
+    np.savez(rateless, episode_0=np.zeros((100, 3)))
+    code, _, err = run_cli("train", rateless, "--horizon", "400ms", "--fps", "16", "-o", tmp_path / "x")
     assert code == 2 and "6.4 steps" in err
     assert not (tmp_path / "x").exists()  # nothing half-written
 
