@@ -112,6 +112,10 @@ class Episodes:
     topic: TopicChoice | None = None
     source_stats: SourceStats | None = None
     counts: ReadCounts = field(default_factory=ReadCounts)
+    episode_lengths: tuple[int, ...] | None = None
+    """optional: the steps of each yielded episode, in iteration order, when the reader knows them without
+    reading the rows again (npz ``episode_ends``, a LeRobot or parquet open pass); ``convert --workers`` plans
+    its files from them instead of a pass over the data."""
     block_factory: Callable[[int], Iterator[tuple[int, np.ndarray]]] | None = None
     """optional: ``block_factory(max_rows)`` → a fresh iterator of (episode index in ``iter_factory``'s order,
     (n ≤ max_rows, d) rows), each episode's rows in consecutive blocks, in order (see :meth:`iter_blocks`);
@@ -199,6 +203,7 @@ class Episodes:
         tasks = None if self.tasks is None else tuple(self.tasks[p] for p in rel)
         ids = None if self.episode_ids is None else tuple(self.episode_ids[p] for p in rel)
         labels = None if self.episode_labels is None else tuple(self.episode_labels[p] for p in rel)
+        lengths = None if self.episode_lengths is None else tuple(self.episode_lengths[p] for p in rel)
         if self.selected is not None:
             positions = [int(self.selected[p]) for p in positions]
         return replace(
@@ -207,6 +212,7 @@ class Episodes:
             tasks=tasks,
             episode_ids=ids,
             episode_labels=labels,
+            episode_lengths=lengths,
             n_episodes=len(positions),
             n_steps=None,
             metadata={**self.metadata, "subset": label},

@@ -240,6 +240,7 @@ def open_layout(root: Path, options: ReadOptions, info: dict[str, Any], version:
         state_dim_names=state_names,
         episode_ids=tuple(episode_ids),
         episode_labels=tuple(episode_ids),
+        episode_lengths=tuple(int(n) for n in lengths),
         record_factory=records,
         source_stats=None if stats is None else SourceStats(stats, stats_source or "meta/stats.json"),
     )

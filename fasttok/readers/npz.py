@@ -309,6 +309,7 @@ def _open_npz(path: Path, options: ReadOptions, positions: Sequence[int] | None 
         state_dim_names=state_names,
         episode_ids=episode_ids,
         episode_labels=tuple(labels[p] for p in chosen),
+        episode_lengths=tuple(int(lengths[p]) for p in chosen),
         record_factory=records,
         block_factory=blocks,
     )

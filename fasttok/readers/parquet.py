@@ -195,6 +195,7 @@ def _open_parquet(path: Path, options: ReadOptions) -> Episodes:
         fps_source="parquet metadata 'fps'" if fps is not None else "unknown",
         n_episodes=len(lengths), n_steps=int(sum(lengths)), format="parquet",
         metadata={"keys": list(keys), "files": len(files)}, episode_labels=tuple(labels),
+        episode_lengths=tuple(int(n) for n in lengths),
     )
     return nonfinite.finish(ep)
 

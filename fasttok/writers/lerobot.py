@@ -269,6 +269,17 @@ def _episode_records(episodes: Episodes, task: str | None) -> tuple[RecordFactor
     return plain, None
 
 
+def planned_episodes(episodes: Episodes, task: str | None) -> tuple[list[int], list[str]] | None:
+    """(steps, task text) of each episode from what the reader already knows (``Episodes.episode_lengths``,
+    ``Episodes.tasks``), so ``convert --workers`` plans its files without reading the rows; None when unknown."""
+    lengths = episodes.episode_lengths
+    if lengths is None and episodes.n_episodes == 1 and episodes.n_steps is not None:
+        lengths = (int(episodes.n_steps),)  # one episode (a .npy): its steps are the source's
+    if lengths is None:
+        return None
+    return [int(n) for n in lengths], [text for _, text in zip(lengths, _episode_tasks(episodes, task))]
+
+
 def write_lerobot(
     episodes: Episodes,
     out: str | Path,
@@ -314,6 +325,7 @@ def write_lerobot(
         chunks_size=chunks_size,
         runner=runner,
         shard_source=None if source_ref is None else (source_ref, task),
+        plan=planned_episodes(episodes, task),
     )
 
 
@@ -342,12 +354,14 @@ def write_lerobot_records(
     chunks_size: int = DEFAULT_CHUNKS_SIZE,
     runner: Any = None,
     shard_source: tuple[Any, str | None] | None = None,
+    plan: tuple[list[int], list[str]] | None = None,
 ) -> WriteResult:
     """Write episode records (actions, optional states, task text) as a LeRobot v3.0 dataset at ``out``.
 
     ``records()`` returns a fresh iterable each call (iterated once; twice
     with ``runner``: a first pass reads the lengths and tasks to plan the
-    files). ``fps`` in Hz; ``state_names`` (one per state dimension) turns
+    files, unless ``plan`` gives each episode's steps and task text, as
+    :func:`planned_episodes` does). ``fps`` in Hz; ``state_names`` (one per state dimension) turns
     on the ``observation.state`` feature. ``extra_info`` is merged into
     ``meta/info.json["fasttok"]`` (e.g. how a recording was made).
     ``data_file_mb``/``chunks_size``: the layout
@@ -376,7 +390,7 @@ def write_lerobot_records(
 
             assert shard_source is not None
             results, task_ids = write_shards(records, tmp, layout, fps, d, s, source, schema, hf_meta, runner,
-                                             shard_source, on_episode)
+                                             shard_source, on_episode, plan)
         else:
             task_ids: dict[str, int] = {}  # type: ignore[no-redef]
             writer = ShardWriter(tmp, layout, ShardStart(), fps, schema, hf_meta, keys)

@@ -1,7 +1,8 @@
 """``convert --workers N`` to LeRobot v3.0: the data files written by N processes, the same bytes as one.
 
-A first pass over the records (in this process) reads each episode's length
-and task text; the files are then planned with the size rule of
+Each episode's length and task text come from what the reader already knows
+(``Episodes.episode_lengths`` and ``tasks``: npz ``episode_ends``, a LeRobot
+or parquet open pass), else from a first pass over the records; the files are then planned with the size rule of
 :class:`~fasttok.writers.lerobot_files.Layout` (lengths only), the tasks
 numbered in order of first use, and the files cut into at most N contiguous
 runs of about equal frames. Each run is one task: it reopens the source
@@ -74,18 +75,19 @@ def shard_task(ref: Any, spec: ShardSpec) -> ShardResult:
 
 def write_shards(records: Callable, root: Path, layout: Layout, fps: float, d: int, s: int | None, source: str,
                  schema: Any, hf_meta: bytes, runner: Any, shard_source: tuple[Any, str | None],
-                 on_episode: Callable[[int], None] | None) -> tuple[list[ShardResult], dict[str, int]]:
-    """Plan the files, write them in ``runner``'s workers; (results in episode order, task ids)."""
-    from fasttok.writers.lerobot import DEFAULT_TASK
+                 on_episode: Callable[[int], None] | None,
+                 plan: tuple[list[int], list[str]] | None = None) -> tuple[list[ShardResult], dict[str, int]]:
+    """Plan the files, write them in ``runner``'s workers; (results in episode order, task ids).
 
+    ``plan``: each episode's steps and task text, known without reading the rows (see
+    :func:`fasttok.writers.lerobot.planned_episodes`); without it a pass over ``records`` finds them.
+    """
     ref, task = shard_source
-    lengths: list[int] = []
+    lengths, texts = plan if plan is not None else _read_plan(records)
     task_ids: dict[str, int] = {}
-    for rec in records():
-        t = int(getattr(rec.actions, "shape", (len(rec.actions),))[0])
-        lengths.append(t)
+    for t, text in zip(lengths, texts):
         if t:
-            task_ids.setdefault(str(rec.task) if rec.task else DEFAULT_TASK, len(task_ids))
+            task_ids.setdefault(text, len(task_ids))
     starts = layout.file_starts(lengths)
     if not starts:
         raise InputError(f"{source}: no non-empty episodes to write")
@@ -123,6 +125,18 @@ def write_shards(records: Callable, root: Path, layout: Layout, fps: float, d: i
 
     results = runner.run([(shard_task, (r, sp)) for r, sp in specs], progress)
     return results, task_ids
+
+
+def _read_plan(records: Callable) -> tuple[list[int], list[str]]:
+    """(steps, task text) of each record, by a pass over them (the source's rows are read)."""
+    from fasttok.writers.lerobot import DEFAULT_TASK
+
+    lengths: list[int] = []
+    texts: list[str] = []
+    for rec in records():
+        lengths.append(int(getattr(rec.actions, "shape", (len(rec.actions),))[0]))
+        texts.append(str(rec.task) if rec.task else DEFAULT_TASK)
+    return lengths, texts
 
 
 def _sub_ref(ref: Any, first: int, stop: int) -> Any:

@@ -232,3 +232,37 @@ def test_v21_shards_open_only_their_episode_files_and_are_not_quadratic(tmp_path
     open_source(tmp_path / "v21")
     t_big = time.perf_counter() - t0
     assert t_big < 10 * t_small + 0.5
+
+
+def test_convert_workers_plans_from_the_readers_counts_without_reading_the_rows(tmp_path):
+    from dataclasses import replace
+
+    from fasttok.parallel import Engine, Runner
+    from fasttok.parallel.tasks import SourceRef
+    from fasttok.readers import ReadOptions
+    from fasttok.writers.lerobot import _episode_records, planned_episodes
+    from fasttok.writers.lerobot_parallel import _read_plan
+
+    src = _npz(tmp_path / "a.npz", n=30, states=True)
+    episodes = open_source(src)
+    for task in (None, "pick"):  # the plan equals the one a pass over the records finds
+        assert planned_episodes(episodes, task) == _read_plan(_episode_records(episodes, task)[0])
+    reads = []
+
+    def counted(factory):
+        def wrapped(*args):
+            reads.append(1)
+            return factory(*args)
+        return wrapped
+
+    watched = replace(episodes, iter_factory=counted(episodes.iter_factory),
+                      record_factory=counted(episodes.record_factory), block_factory=None)
+    with Runner(Engine("local", 2)) as runner:
+        write_lerobot(watched, tmp_path / "w2", data_file_mb=0.01, runner=runner,
+                      source_ref=SourceRef(str(src), ReadOptions()))
+    assert reads == []  # the workers reopen the file; this process read no row to plan the files
+    write_lerobot(episodes, tmp_path / "w1", data_file_mb=0.01)
+    assert _files(tmp_path / "w1") == _files(tmp_path / "w2")
+    for other in (LEROBOT_V3, tmp_path / "w1"):  # LeRobot's open pass knows its lengths too
+        eps = open_source(other)
+        assert planned_episodes(eps, None) == _read_plan(_episode_records(eps, None)[0])
