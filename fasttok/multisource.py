@@ -19,15 +19,17 @@ from __future__ import annotations
 
 import glob
 import math
+from bisect import bisect_right
 from collections import Counter
-from collections.abc import Iterator
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field, replace
 from itertools import chain
 from pathlib import Path
 from typing import Any
 
 from fasttok.episodes import Episodes
 from fasttok.errors import SourceError
+from fasttok.sourceinfo import ReadCounts
 
 GLOB_CHARS = "*?["
 
@@ -45,6 +47,12 @@ class FileScan:
     fps: float | None = None
     fps_source: str = "unknown"
     error: str | None = None
+    tasks: tuple[str, ...] | None = None
+    state_dim_names: tuple[str, ...] | None = None
+    lengths: tuple[int, ...] | None = None
+    """steps of each episode, in order"""
+    warnings: tuple[str, ...] = ()
+    nonfinite: int = 0
 
 
 @dataclass
@@ -104,14 +112,16 @@ def scan_file(path: str, options: Any) -> FileScan:
     try:
         fmt = find_reader(Path(path)).name
         eps = open_source(Path(path), options)
-        n_eps = n_steps = 0
+        lengths = []
         d = eps.action_dim
         for a in eps:
-            n_eps += 1
-            n_steps += len(a)
+            lengths.append(len(a))
             if a.ndim != 2 or a.shape[1] != d:
                 raise SourceError(f"an episode has shape {a.shape}, expected (T, {d})")
-        return FileScan(path, fmt, n_eps, n_steps, d, tuple(eps.dim_names), eps.fps, eps.fps_source)
+        facts = _facts(eps)
+        return FileScan(path, fmt, len(lengths), int(sum(lengths)), d, tuple(eps.dim_names), eps.fps, eps.fps_source,
+                        tasks=facts.tasks, state_dim_names=facts.state_dim_names, lengths=tuple(lengths),
+                        warnings=facts.warnings, nonfinite=facts.nonfinite)
     except Exception as exc:  # noqa: BLE001 - a corrupt file can fail in any reader library; it is named, not hidden
         text = str(exc).splitlines()[0] if str(exc) else ""
         return FileScan(path, fmt, error=f"{type(exc).__name__}: {text}" if not hasattr(exc, "hint") else str(exc))
@@ -161,19 +171,157 @@ def refuse(many: ManyFiles, *, skip_bad: bool) -> None:
         raise SourceError(f"no file of {many.text} can be used (each named above)")
 
 
-def combined_episodes(many: ManyFiles, options: Any) -> Episodes:
-    """One :class:`Episodes` over the used files, in order (each file reopened per pass)."""
-    from fasttok.readers import open_source
+def open_many(text: str, options: Any, runner: Any = None, *, skip_bad: bool = False,
+              precheck: Callable[[Path], None] | None = None, on_warning: Callable[[str], None] | None = None,
+              on_scan: Callable[[int], Callable[[int, Any], None]] | None = None) -> tuple[Episodes, Any]:
+    """A directory or glob of files as one source (the module docstring): expand, scan, check, combine.
 
-    first = many.used[0]
-    paths = [s.path for s in many.used]
+    Returns (the episodes, ``options`` naming the used files: :func:`with_files`,
+    with which ``open_source(text, ...)`` or a worker's shard reopens them).
 
-    def iterate() -> Iterator:
-        return chain.from_iterable(open_source(Path(p), options) for p in paths)
+    ``runner`` (a :class:`fasttok.parallel.Runner`) scans the files in its
+    workers. ``precheck(file)`` (the CLI's magic-byte and option checks)
+    raising a FasttokError marks a file bad without opening it.
+    ``on_warning`` gets one line per bad file ("skipped …" with
+    ``skip_bad``), before :func:`refuse` stops the run or the files are
+    skipped. ``on_scan(n_files)`` returns the per-file progress callback.
+    """
+    from fasttok.errors import FasttokError
+
+    files = expand(text)
+    early: dict[Path, str] = {}
+    for f in files:
+        try:
+            if precheck is not None:
+                precheck(f)
+        except FasttokError as exc:
+            early[f] = str(exc)
+    todo = [f for f in files if f not in early]
+    tasks = [(scan_file, (str(f), options)) for f in todo]
+    done = on_scan(len(todo)) if on_scan is not None else None
+    if runner is None:
+        from fasttok.parallel import Runner
+
+        runner = Runner()
+    by_path = {Path(s.path): s for s in runner.run(tasks, on_done=done)}
+    scans = [by_path[f] if f in by_path else FileScan(str(f), error=early[f]) for f in files]
+    many, lines = check_files(text, scans)
+    for line in lines:
+        if on_warning is not None:
+            on_warning(("skipped " if skip_bad else "") + line)
+    refuse(many, skip_bad=skip_bad)
+    return combined_episodes(many, options), with_files(options, many)
+
+
+def with_files(options: Any, many: ManyFiles) -> Any:
+    """``options`` (a ReadOptions) naming the used files and their episode counts: opens them without a scan."""
+    return replace(options, files=tuple((s.path, s.n_episodes) for s in many.used))
+
+
+def _member_positions(files: Sequence[tuple[str, int]], positions: Sequence[int] | None) -> list[tuple[str, list[int] | None]]:
+    """(file, its local positions or None for all) for each file holding some of ``positions`` (global, sorted)."""
+    if positions is None:
+        return [(f, None) for f, _ in files]
+    starts = [0]
+    for _, n in files:
+        starts.append(starts[-1] + int(n))
+    chosen = sorted(int(p) for p in positions)
+    if chosen and not 0 <= chosen[0] <= chosen[-1] < starts[-1]:
+        raise SourceError(f"episode positions {chosen[0]}..{chosen[-1]} outside 0..{starts[-1] - 1}")
+    out: dict[int, list[int]] = {}
+    for p in chosen:
+        i = bisect_right(starts, p) - 1
+        out.setdefault(i, []).append(p - starts[i])
+    return [(files[i][0], local) for i, local in sorted(out.items())]
+
+
+def open_files(text: str, options: Any, positions: Sequence[int] | None = None,
+               scans: Sequence[FileScan] | None = None) -> Episodes:
+    """One :class:`Episodes` over ``options.files`` (in order), or over the episodes at ``positions`` (0-based,
+    across the files): each file is reopened per pass, and only the files holding ``positions`` are opened.
+
+    The facts a pass does not give (tasks, state names, per-episode steps,
+    warnings) come from ``scans`` (the main process, after :func:`scan_file`),
+    else from opening the files once here (a worker's shard).
+    """
+    from fasttok.readers import open_source, open_subset
+
+    member = replace(options, files=None)
+    parts = _member_positions(options.files, positions)
+
+    def open_part(path: str, local: list[int] | None) -> Episodes:
+        return open_source(Path(path), member) if local is None else open_subset(Path(path), member, local)
+
+    if scans is None or positions is not None:
+        opened = [open_part(f, local) for f, local in parts]  # once: the facts, and reused by every pass
+        facts = [_facts(e) for e in opened]
+
+        def members() -> Iterator[Episodes]:
+            return iter(opened)
+    else:
+        facts = [FileFacts(s.tasks, s.state_dim_names, s.lengths, s.warnings, s.nonfinite) for s in scans]
+
+        def members() -> Iterator[Episodes]:
+            return (open_part(f, local) for f, local in parts)
+
+    first = scans[0] if scans else None
+    head = opened[0] if (scans is None or positions is not None) and opened else None
+    fps = first.fps if first is not None else (head.fps if head is not None else None)
+    names = list(first.dim_names) if first is not None else (head.dim_names if head is not None else [])
+    n_eps = sum(int(n) for _, n in options.files) if positions is None else len(positions)
+    lengths = None if any(f.lengths is None for f in facts) else tuple(n for f in facts for n in f.lengths)  # type: ignore[union-attr]
+    task_lists = [f.tasks for f in facts]
+    tasks = None if all(t is None for t in task_lists) else tuple(
+        x for f, t in zip(facts, task_lists) for x in (t if t is not None else ("",) * len(f.lengths or ())))
+    states = {f.state_dim_names for f in facts}
+    state_names = states.pop() if len(states) == 1 else None
+
+    def blocks(max_rows: int) -> Iterator[tuple[int, Any]]:
+        offset = 0
+        for eps in members():
+            last = -1
+            for i, block in eps.iter_blocks(max_rows):
+                last = i
+                yield offset + i, block
+            offset += last + 1
 
     return Episodes(
-        source=many.text, fps=first.fps, dim_names=list(first.dim_names), iter_factory=iterate,
-        fps_source=first.fps_source, n_episodes=sum(s.n_episodes for s in many.used),
-        n_steps=sum(s.n_steps for s in many.used), format=first.format or "unknown",
-        metadata={"files": many.summary()},
+        source=text, fps=fps, dim_names=names,
+        iter_factory=lambda: chain.from_iterable(members()),
+        fps_source=first.fps_source if first is not None else (head.fps_source if head is not None else "unknown"),
+        n_episodes=n_eps, n_steps=None if lengths is None else int(sum(lengths)),
+        format=(first.format if first is not None else (head.format if head is not None else None)) or "unknown",
+        metadata={} if positions is None else {"subset": "shard"},
+        warnings=[w for f in facts for w in f.warnings],
+        tasks=tasks, state_dim_names=state_names, episode_lengths=lengths,
+        record_factory=lambda: chain.from_iterable(e.iter_records() for e in members()),
+        block_factory=blocks,
+        counts=ReadCounts(nonfinite_values=sum(f.nonfinite for f in facts)),
     )
+
+
+@dataclass(frozen=True)
+class FileFacts:
+    """What a file's open pass knows besides its rows: tasks, state names, steps per episode, warnings, NaN/inf."""
+
+    tasks: tuple[str, ...] | None
+    state_dim_names: tuple[str, ...] | None
+    lengths: tuple[int, ...] | None
+    warnings: tuple[str, ...]
+    nonfinite: int
+
+
+def _facts(eps: Episodes) -> FileFacts:
+    lengths = eps.episode_lengths
+    if lengths is None and eps.n_episodes == 1 and eps.n_steps is not None:
+        lengths = (int(eps.n_steps),)
+    return FileFacts(None if eps.tasks is None else tuple(str(x) for x in eps.tasks),
+                     None if eps.state_dim_names is None else tuple(eps.state_dim_names), lengths,
+                     tuple(eps.warnings), int(eps.counts.nonfinite_values))
+
+
+def combined_episodes(many: ManyFiles, options: Any) -> Episodes:
+    """One :class:`Episodes` over the used files, in order (each file reopened per pass; facts from the scans),
+    with ``metadata["files"]`` (the scan's summary, for ``--json``'s ``source_info.files``)."""
+    eps = open_files(many.text, with_files(options, many), scans=many.used)
+    return replace(eps, metadata={"files": many.summary()})

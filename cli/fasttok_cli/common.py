@@ -52,6 +52,11 @@ PUBLISHER_OPTION = typer.Option(
     None, "--publisher", metavar="NAME",
     help="ROS1 bags: read only this publisher's messages on the topic (callerid; stderr lists them when several).")
 
+SKIP_BAD_FILES_OPTION = typer.Option(
+    False, "--skip-bad",
+    help="A directory or glob of files: skip (and count) the files that cannot be read or differ in action "
+         "dimension, format or rate, each named on stderr; without it they stop the run before any output.")
+
 WORKERS_OPTION = typer.Option(
     1, "--workers", "-j",
     help="Processes (local engine) or shards (ray) to measure the episodes in; results are identical for any "

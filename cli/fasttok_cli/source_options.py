@@ -31,6 +31,7 @@ Errors are :class:`fasttok.errors.FasttokError` (the app prints one line, exit 2
 
 from __future__ import annotations
 
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -257,3 +258,75 @@ def open_cli_source(source: Path, options: SourceOptions | None = None, *, annou
     episodes = open_source(Path(source), opts.read_options())
     report_source(episodes, announce=announce)
     return episodes
+
+
+@dataclass(frozen=True)
+class CliSource:
+    """A source as every data command opens it (:func:`open_data`): one file or dataset, or a directory/glob.
+
+    ``episodes``: all of it. ``options``: the ReadOptions that reopen it
+    (``options.files`` names a directory's or glob's used files), for
+    ``SourceRef(str(path), options, positions)`` in a worker. ``many``: a
+    directory or glob read as one source.
+    """
+
+    path: Path
+    episodes: Episodes
+    options: ReadOptions
+    many: bool = False
+
+    def refs(self, engine: Any) -> list:
+        """The shards a command maps over with ``engine``: each used file of a directory or glob, else the
+        source's natural pieces or one per worker (:func:`fasttok.parallel.tasks.shard_refs`)."""
+        from fasttok.parallel.tasks import SourceRef, shard_refs
+
+        if engine.name == "local" and engine.workers <= 1:
+            return [SourceRef(str(self.path), self.options)]
+        if self.many and self.options.files is not None:
+            member = replace(self.options, files=None)
+            return [SourceRef(f, member) for f, _ in self.options.files]
+        return shard_refs(self.path, self.options, self.episodes.count(), engine)
+
+
+def check_data_sources(sources: list[Path] | tuple[Path, ...], options: SourceOptions) -> None:
+    """:func:`check_sources` for commands that also take a directory or quoted glob of files (one line, exit 2).
+
+    A directory or glob must name some readable file (its files are checked
+    when it is opened); ``--skip-bad`` applies to those only.
+    """
+    from fasttok.multisource import expand, is_many
+
+    many = [src for src in sources if is_many(src)]
+    for src in many:
+        expand(src)
+    if options.skip_bad and not many:
+        raise InputError("--skip-bad applies to a directory or glob of files",
+                         hint="drop --skip-bad, or give a directory or a quoted glob ('logs/*.mcap')")
+    check_sources([src for src in sources if src not in many], options)
+
+
+def open_data(source: Path, options: SourceOptions, runner: Any = None, *, announce: bool = True) -> CliSource:
+    """Open a source for a data command: a file or dataset (:func:`open_cli_source`), or a directory or glob
+    of files of one format aggregated as one source (:func:`fasttok.multisource.open_many`: each file
+    scanned, in ``runner``'s workers; bad files named in one line each, skipped with ``--skip-bad``, else
+    the run stops before any output)."""
+    from fasttok.multisource import is_many, open_many
+
+    if not is_many(source):
+        episodes = open_cli_source(source, options, announce=announce)
+        return CliSource(Path(source), episodes, options.read_options())
+    with console.progress() as bar:
+        def on_scan(n: int) -> Any:
+            job = bar.add_task(f"scanning {n} file(s) of {source}", total=n)
+            return lambda *_: bar.advance(job)
+
+        def precheck(f: Path) -> None:
+            check_sources([f], options)
+
+        episodes, read = open_many(str(source), options.read_options(), runner, skip_bad=options.skip_bad,
+                                   precheck=precheck, on_warning=lambda line: console.warn(escape(line)),
+                                   on_scan=on_scan)
+    files = episodes.metadata["files"]
+    console.info(escape(f"{source}: {files['n_used']} file(s) used, {files['n_skipped']} skipped"))
+    report_source(episodes, announce=announce)
+    return CliSource(Path(source), episodes, read, many=True)

@@ -37,6 +37,7 @@ from fasttok_cli.common import (
     JOINTS_OPTION,
     KEY_OPTION,
     PUBLISHER_OPTION,
+    SKIP_BAD_FILES_OPTION,
     SKIP_BAD_OPTION,
     STRICT_OPTION,
     TOPIC_OPTION,
@@ -54,6 +55,9 @@ FPS_OPTION = typer.Option(None, "--fps", help=FPS_HELP)
 class SourceOptions:
     """The source options as given (``key`` comma-separated, ``dims`` in ``0:7,8`` syntax, ``fps`` in Hz).
 
+    ``skip_bad``: a directory or glob of files: skip the bad files (:mod:`fasttok.multisource`); it is no
+    :class:`~fasttok.readers.ReadOptions` field (each file is read the same way).
+
     ``given``: the flags typed on the command line (``--key``…); None outside
     a command, where "given" means a value other than the default.
     """
@@ -68,6 +72,7 @@ class SourceOptions:
     skip_bad_messages: bool = False
     publisher: Optional[str] = None
     joints: Optional[str] = None
+    skip_bad: bool = False
     given: Optional[frozenset] = None
 
     def values(self) -> dict[str, Any]:
@@ -123,6 +128,7 @@ SOURCE_PARAMS: tuple[tuple[str, Any, Any], ...] = (
     ("skip_bad_messages", bool, SKIP_BAD_OPTION),
     ("publisher", Optional[str], PUBLISHER_OPTION),
     ("joints", Optional[str], JOINTS_OPTION),
+    ("skip_bad", bool, SKIP_BAD_FILES_OPTION),
 )
 SOURCE_FLAGS = {name: option.param_decls[0] for name, _, option in SOURCE_PARAMS}
 """Parameter name → its flag (``gap_factor`` → ``--gap-factor``)."""

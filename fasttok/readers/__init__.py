@@ -64,6 +64,10 @@ class ReadOptions:
     publisher: str | None = None
     joints: tuple[str, ...] | None = None
     state_key: str | None = None
+    files: tuple[tuple[str, int], ...] | None = None
+    """A many-file source (:mod:`fasttok.multisource`): its files, in order, and each one's episode count, set
+    after the scan so that the source (or a shard of its episode positions, in a worker) opens those files
+    without scanning them again. None for a single source."""
 
 
 @dataclass(frozen=True)
@@ -159,6 +163,10 @@ def open_source(path: str | Path, options: ReadOptions | None = None, **kwargs) 
     ``kwargs`` are :class:`ReadOptions` fields, for convenience.
     """
     options = options or ReadOptions(**kwargs)
+    if options.files is not None:  # a directory or glob whose files were scanned (fasttok.multisource)
+        from fasttok.multisource import open_files
+
+        return open_files(str(path), options)
     p = Path(path)
     episodes = find_reader(p).open(p, options)
     return given_fps(episodes, options.fps)
@@ -167,7 +175,12 @@ def open_source(path: str | Path, options: ReadOptions | None = None, **kwargs) 
 def open_subset(path: str | Path, options: ReadOptions, positions: Sequence[int]) -> Episodes:
     """The episodes at ``positions`` (0-based, in iteration order) of a source: the same arrays, tasks, ids
     and labels as ``open_source(path, options).subset(positions, "shard")``; readers that can seek
-    (``ReaderSpec.open_subset``) read only those episodes' data."""
+    (``ReaderSpec.open_subset``) read only those episodes' data; a many-file source opens only the files
+    that hold them."""
+    if options.files is not None:
+        from fasttok.multisource import open_files
+
+        return open_files(str(path), options, positions)
     p = Path(path)
     spec = find_reader(p)
     if spec.open_subset is None:

@@ -24,7 +24,7 @@ def test_every_source_command_lists_every_source_option(run_cli, command):
 
 def test_the_shared_set_is_the_issue_list():
     assert set(SOURCE_FLAGS.values()) == {"--key", "--dims", "--topic", "--field", "--fps", "--gap-factor", "--strict",
-                                          "--joints", "--publisher", "--skip-bad-messages"}
+                                          "--joints", "--publisher", "--skip-bad-messages", "--skip-bad"}
 
 
 def test_per_command_help_text(run_cli):

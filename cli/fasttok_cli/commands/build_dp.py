@@ -87,10 +87,9 @@ def register(app: typer.Typer) -> None:
 
         run_on = check_engine(engine, workers, address)
         check_fps(opts.fps)
-        if coverage is not None:
-            from fasttok_cli.source_options import check_sources
+        from fasttok_cli.source_options import check_data_sources, open_data
 
-            check_sources([coverage], opts)
+        check_data_sources([coverage] if coverage is not None else [], opts)  # a file, directory or glob
         request = BudgetRequest(B=B, auto_B=auto_B, latency_profile=latency_profile, horizon=horizon, steps=steps,
                                 fps=opts.fps, action_dim=action_dim, control_period=control_period,
                                 external_latency=external_latency, has_coverage=coverage is not None)
@@ -100,10 +99,7 @@ def register(app: typer.Typer) -> None:
         profile = request.load_profile()  # before reading data
 
         episodes = None
-        if coverage is not None:
-            from fasttok_cli.source_options import open_cli_source
-
-            episodes = open_cli_source(coverage, opts)
+        opened = None
 
         def measure(m: int, d: int):
             console.info(f"encoding {m}-step chunks of the source for coverage …")
@@ -112,11 +108,11 @@ def register(app: typer.Typer) -> None:
                 rep = token_lengths(tok, episodes, m, action_dim=d, stride=stride, distinct_sample=DISTINCT_SAMPLE)
             else:
                 from fasttok.normstats import resolve_norm_stats
-                from fasttok.parallel.tasks import parallel_coverage, shard_refs
+                from fasttok.parallel.tasks import parallel_coverage
 
                 choice = resolve_norm_stats("auto", episodes=episodes, tokenizer_stats=tok.norm_stats)
-                assert coverage is not None  # the resolver measures only with --coverage
-                refs = shard_refs(coverage, opts.read_options(), episodes.count(), run_on)
+                assert opened is not None  # the resolver measures only with --coverage
+                refs = opened.refs(run_on)
                 rep = parallel_coverage(tok, refs, m, d, norm=choice.stats, stride=stride, runner=runner,
                                         distinct_sample=DISTINCT_SAMPLE,
                                         norm_source="source (exact quantiles)" if choice.kind == "source"
@@ -128,6 +124,9 @@ def register(app: typer.Typer) -> None:
             return rep
 
         with Runner(run_on) as runner:
+            if coverage is not None:
+                opened = open_data(coverage, opts, runner)
+                episodes = opened.episodes
             spec = resolve_budget(
                 request, tok, source_fps=episodes.fps if episodes is not None else None,
                 source_dim=episodes.action_dim if episodes is not None else None,
@@ -167,6 +166,8 @@ def register(app: typer.Typer) -> None:
         }
         if "coverage" in man:
             result["coverage"] = man["coverage"]
+        if opened is not None and opened.many:  # a directory or glob: the files used and skipped
+            result["files"] = opened.episodes.metadata["files"]
         if latency_choice is not None:
             result["latency"] = {k: extra["latency"][k] for k in ("deadline_ms", "chain")}
         if json_out:

@@ -26,7 +26,9 @@ HELP = (
 
 
 def convert(
-    source: Path = typer.Argument(..., help="Dataset directory, log or array file."),
+    source: Path = typer.Argument(
+        ..., help="Dataset directory, log or array file; or a directory or quoted glob ('logs/*.mcap') of files of "
+                  "one format, written as one dataset."),
     out: Path = typer.Option(..., "-o", "--out", "--output", help="Output: a directory (LeRobot v3.0) or a .npz file."),
     format: Optional[str] = typer.Option(None, "--format", help="lerobot or npz (default: from OUT's suffix)."),
     opts: SourceOptions = SOURCE,
@@ -42,8 +44,8 @@ def convert(
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON on stdout (fields: docs/json.md)."),
 ) -> None:
     from fasttok.outputs import check_output
-    from fasttok.writers import FORMATS, infer_format, write_episodes
-    from fasttok_cli.source_options import check_sources, open_cli_source
+    from fasttok.writers import FORMATS, infer_format
+    from fasttok_cli.source_options import check_data_sources, open_data
 
     fmt = (format or infer_format(out)).lower()
     if fmt not in FORMATS:
@@ -68,12 +70,32 @@ def convert(
     elif workers > 1:
         raise InputError("--workers applies to LeRobot output only (an .npz is written whole)",
                          hint="drop --workers, or write a LeRobot directory")
-    check_sources([source], opts)
+    check_data_sources([source], opts)
 
-    episodes = open_cli_source(source, opts)
-    total = episodes.n_episodes
-    with console.progress() as bar, Runner(run_on) as runner:
-        job = bar.add_task("converting", total=total)
+    with Runner(run_on) as runner:
+        opened = open_data(source, opts, runner)  # a file, dataset, directory or glob (its files scanned)
+        episodes = opened.episodes
+        result = _write(episodes, opened, out, fmt, task, data_file_mb, runner)
+
+    if json_out:
+        files = {"files": episodes.metadata["files"]} if opened.many else {}  # a directory or glob: used/skipped
+        console.emit_json({"output": str(result.path), "source": {**episodes.summary(), **files},
+                           "warnings": list(episodes.warnings), "result": result.to_dict()})
+        return
+    fps_txt = f"{result.fps:g} Hz" if result.fps is not None else "fps unknown"
+    console.out.print(
+        f"wrote {result.path} [{result.format}]: {result.n_episodes} episode(s), {result.n_steps} step(s), "
+        f"d={result.action_dim}, {fps_txt}",
+        markup=False,
+    )
+
+
+def _write(episodes, opened, out: Path, fmt: str, task: Optional[str], data_file_mb: float, runner):
+    """Write ``episodes`` as ``fmt`` with a progress bar (LeRobot files by ``runner``'s workers)."""
+    from fasttok.writers import write_episodes
+
+    with console.progress() as bar:
+        job = bar.add_task("converting", total=episodes.n_episodes)
 
         def advance(n: int) -> None:
             bar.update(job, completed=n)
@@ -82,21 +104,9 @@ def convert(
             from fasttok.parallel.tasks import SourceRef
             from fasttok.writers.lerobot import write_lerobot
 
-            result = write_lerobot(episodes, out, task=task, on_episode=advance, data_file_mb=data_file_mb,
-                                   runner=runner, source_ref=SourceRef(str(source), opts.read_options()))
-        else:
-            result = write_episodes(episodes, out, fmt, task=task, on_episode=advance)
-
-    if json_out:
-        console.emit_json({"output": str(result.path), "source": episodes.summary(), "warnings": list(episodes.warnings),
-                           "result": result.to_dict()})
-        return
-    fps_txt = f"{result.fps:g} Hz" if result.fps is not None else "fps unknown"
-    console.out.print(
-        f"wrote {result.path} [{result.format}]: {result.n_episodes} episode(s), {result.n_steps} step(s), "
-        f"d={result.action_dim}, {fps_txt}",
-        markup=False,
-    )
+            return write_lerobot(episodes, out, task=task, on_episode=advance, data_file_mb=data_file_mb,
+                                 runner=runner, source_ref=SourceRef(str(opened.path), opened.options))
+        return write_episodes(episodes, out, fmt, task=task, on_episode=advance)
 
 
 def register(app: typer.Typer) -> None:

@@ -32,7 +32,7 @@ def register(app: typer.Typer) -> None:
         horizon: str = typer.Option(..., "--horizon", "-H", help="New chunk length m. " + HORIZON_HELP),
         out: Path = typer.Option(..., "-o", "--out", "--output", help="Output tokenizer directory (written atomically)."),
         action_dim: Optional[int] = typer.Option(None, "--action-dim", help="Action dimension d to record (default: the data's); must agree with --on and the tokenizer's norm stats."),
-        on: Optional[Path] = typer.Option(None, "--on", help="Episodes to measure token lengths and MSE on, at the old and the new horizon."),
+        on: Optional[Path] = typer.Option(None, "--on", help="Episodes to measure token lengths and MSE on, at the old and the new horizon (a file, dataset, directory or quoted glob)."),
         retrain: bool = typer.Option(False, "--retrain", help="Refit the merges on the new horizon's chunks (needs --on); DIR gets the retrained tokenizer."),
         vocab_size: Optional[int] = typer.Option(None, "--vocab-size", help="Vocab size for --retrain (default: the old tokenizer's)."),
         stride: int = typer.Option(1, "--stride", help="Steps between consecutive measured windows."),
@@ -67,18 +67,15 @@ def register(app: typer.Typer) -> None:
         check_output(out, "-o", directory=TOKENIZER_DIR)  # before any work
         check_fps(opts.fps)
         parse_horizon(horizon)  # its syntax; the steps may need the source's rate
-        if on is not None:
-            from fasttok_cli.source_options import check_sources
+        from fasttok_cli.source_options import check_data_sources, open_data
 
-            check_sources([on], opts)
+        check_data_sources([on] if on is not None else [], opts)  # a file, dataset, directory or glob
         check_rehorizon_options(retrain=retrain, has_data=on is not None, val_fraction=val_episodes,
                                 code_start=code_start, stride=stride)
         tok = load_tokenizer(tokenizer)
         episodes = None
         if on is not None:
-            from fasttok_cli.source_options import open_cli_source
-
-            episodes = open_cli_source(on, opts)
+            episodes = open_data(on, opts).episodes
         rate = episodes.fps if episodes is not None else opts.fps
         new_steps = resolve_steps(horizon, rate)
         with console.progress() as bar:

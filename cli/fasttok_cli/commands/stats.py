@@ -40,62 +40,15 @@ def source_info(episodes) -> dict:
     return info
 
 
-def _open_many(src: Path, opts: SourceOptions, runner, skip_bad: bool):
-    """A directory or glob of files as one source: (Episodes, one SourceRef per used file); bad files named."""
-    from fasttok.errors import FasttokError
-    from fasttok.multisource import (
-        FileScan,
-        check_files,
-        combined_episodes,
-        expand,
-        refuse,
-        scan_file,
-    )
-    from fasttok.parallel.tasks import SourceRef
-    from fasttok_cli.source_options import check_sources, report_source
-
-    files = expand(src)
-    read = opts.read_options()
-    early: dict[Path, str] = {}
-    for f in files:  # the options must apply to each file's format; magic bytes
-        try:
-            check_sources([f], opts)
-        except FasttokError as exc:
-            early[f] = str(exc)
-    todo = [f for f in files if f not in early]
-    with console.progress() as bar:
-        task = bar.add_task(f"scanning {len(todo)} file(s) of {src}", total=len(todo))
-        scanned = runner.run([(scan_file, (str(f), read)) for f in todo], on_done=lambda *_: bar.advance(task))
-    by_path = {Path(s.path): s for s in scanned}
-    scans = [by_path[f] if f in by_path else FileScan(str(f), error=early[f]) for f in files]
-    many, lines = check_files(str(src), scans)
-    for line in lines:
-        console.warn(("skipped " if skip_bad else "") + line)
-    refuse(many, skip_bad=skip_bad)
-    episodes = combined_episodes(many, read)
-    console.info(f"{src}: {len(many.used)} file(s) used, {len(many.skipped)} skipped")
-    report_source(episodes)
-    return episodes, [SourceRef(s.path, read) for s in many.used]
-
-
 def _measure_all(sources, opts, horizons, tok, tokenizer, norm_spec, stride, robot_units, run_on, runner,
-                 results: list, labels: list, skip_bad: bool = False) -> None:
+                 results: list, labels: list) -> None:
     """Measure every source at every horizon into ``results``/``labels`` (warnings on stderr)."""
-    from fasttok.multisource import is_many
-    from fasttok_cli.source_options import open_cli_source
+    from fasttok_cli.source_options import open_data
 
     for src in sources:
-        if is_many(src):
-            episodes, refs = _open_many(src, opts, runner, skip_bad)
-        else:
-            episodes = open_cli_source(src, opts)
-            refs = None
-            if run_on.name != "local" or run_on.workers > 1:
-                from fasttok.parallel.tasks import shard_refs
-
-                refs = shard_refs(src, opts.read_options(), episodes.count(), run_on)
-        if run_on.name == "local" and run_on.workers <= 1:
-            refs = None
+        opened = open_data(src, opts, runner)
+        episodes = opened.episodes
+        refs = None if run_on.name == "local" and run_on.workers <= 1 else opened.refs(run_on)
         steps_per_horizon = [horizon_to_steps(h, episodes.fps) for h in horizons]  # fail fast, before any work
         run_pass = None
         if refs is not None:
@@ -162,11 +115,6 @@ def register(app: typer.Typer) -> None:
             help="Write a histogram of token lengths (p99 and B marked): .png, .svg or .pdf by the extension; "
             "replaces only a plot fasttok wrote.",
         ),
-        skip_bad: bool = typer.Option(
-            False, "--skip-bad",
-            help="A directory or glob of files: skip (and count) the files that cannot be read or differ in "
-                 "action dimension, format or rate, each named on stderr; without it they stop the run before "
-                 "any output."),
         workers: int = WORKERS_OPTION,
         engine: str = ENGINE_OPTION,
         address: str | None = ADDRESS_OPTION,
@@ -181,7 +129,7 @@ def register(app: typer.Typer) -> None:
         share of chunks ≤ B tokens), reconstruction MSE on normalized actions
         (overall, per dim) and max |error|, compression H·d/mean tokens, decode
         failures and clipped values. Progress and warnings go to stderr."""
-        from fasttok_cli.source_options import check_sources
+        from fasttok_cli.source_options import check_data_sources
 
         if stride < 1:  # token_stats checks it too, but only once a source is read
             raise InputError(f"--stride must be ≥ 1, got {stride}")
@@ -199,12 +147,7 @@ def register(app: typer.Typer) -> None:
         horizons = parse_horizon_list(horizon)
         read = SourceOptions(key=opts.key, dims=opts.dims).read_options()  # the keys and dims a stats file is for
         norm_spec = norm_stats_from_spec(norm_stats, read.keys, read.dims) or norm_stats
-        from fasttok.multisource import expand, is_many
-
-        many = [src for src in sources if is_many(src)]
-        for src in many:  # before any work: each path, glob or directory
-            expand(src)
-        check_sources([src for src in sources if src not in many], opts)
+        check_data_sources(sources, opts)  # before any work: each path, glob or directory
         tok = load_tokenizer(tokenizer)
         check_norm_spec(norm_spec, tok.norm_stats, tokenizer)
         results: list[Any] = []
@@ -213,7 +156,7 @@ def register(app: typer.Typer) -> None:
 
         with Runner(run_on) as runner:
             _measure_all(sources, opts, horizons, tok, tokenizer, norm_spec, stride, robot_units, run_on, runner,
-                         results, labels, skip_bad)
+                         results, labels)
         if not any(r.n_chunks for r in results):
             raise InputError(
                 f"no source has a full chunk at {horizon}", hint="use a shorter --horizon"

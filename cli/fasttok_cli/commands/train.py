@@ -21,7 +21,9 @@ def register(app: typer.Typer) -> None:
     @app.command("train")
     @source_options()
     def train_cmd(
-        source: Path = typer.Argument(..., help="Episodes: LeRobot dir, MCAP, ROS bag, .npz/.npy/.parquet."),
+        source: Path = typer.Argument(
+            ..., help="Episodes: LeRobot dir, MCAP, ROS bag, .npz/.npy/.parquet; or a directory or quoted glob "
+                      "('logs/*.mcap') of files of one format, read as one source."),
         horizon: str = typer.Option("1s", "--horizon", "-H", help=HORIZON_HELP),
         out: Path = typer.Option(..., "-o", "--out", "--output", help="Output tokenizer directory (written atomically)."),
         vocab_size: int = typer.Option(1024, "--vocab-size", help="Target vocab size (256 byte symbols + merges)."),
@@ -64,7 +66,7 @@ def register(app: typer.Typer) -> None:
         training AND the held-out episodes. DIR holds tokenizer.json,
         processor_config.json (with the fasttok version, command line and seed) and
         norm_stats.json (which openpi reads too with --export-norm-stats openpi)."""
-        from fasttok_cli.source_options import check_sources, open_cli_source
+        from fasttok_cli.source_options import check_data_sources, open_data
 
         if norm not in ("quantile", "zscore"):
             raise InputError(f"--norm must be quantile or zscore, got '{norm}'")
@@ -87,15 +89,16 @@ def register(app: typer.Typer) -> None:
 
         run_on = check_engine(engine, workers, address)
         parse_horizon(horizon)  # its syntax; the steps need the source's rate
-        check_sources([source], opts)
-        episodes = open_cli_source(source, opts)
-        steps = resolve_steps(horizon, episodes.fps)
+        check_data_sources([source], opts)
         with Runner(run_on) as runner:
+            opened = open_data(source, opts, runner)  # a file, dataset, directory or glob
+            episodes = opened.episodes
+            steps = resolve_steps(horizon, episodes.fps)
             evaluate = None
             if run_on != Engine():
                 from fasttok.parallel.tasks import stats_evaluator
 
-                evaluate = stats_evaluator(source, opts.read_options(), runner, run_on.workers)
+                evaluate = stats_evaluator(source, opened.options, runner, run_on.workers)
             result = train_tokenizer(
                 episodes, steps, vocab_size=vocab_size, scale=scale, val_fraction=val_episodes,
                 seed=seed, stride=stride, min_frequency=min_frequency,
@@ -105,7 +108,7 @@ def register(app: typer.Typer) -> None:
                 norm_mode=cast(Any, norm), alphabet=cast(Any, alphabet), code_start=cast(Any, code_start),
                 show_progress=console.verbosity() >= 0 and console.err.is_terminal, evaluate=evaluate,
                 **({} if run_on == Engine() else
-                   {"runner": runner, "source_path": source, "read_options": opts.read_options()}),
+                   {"runner": runner, "source_path": source, "read_options": opened.options}),
             )
         tok = result.tokenizer
         tok.norm_stats.export_openpi = export_norm_stats == "openpi"
@@ -128,6 +131,8 @@ def register(app: typer.Typer) -> None:
             "min_coefficient": tok.min_coefficient,
             "max_token": tok.max_token,
         }
+        if opened.many:  # a directory or glob: the files used and skipped
+            summary["files"] = episodes.metadata["files"]
         results = [result.train] + ([result.val] if result.val else [])
         labels = ["train episodes"] + (["held-out episodes"] if result.val else [])
         if json_out:
