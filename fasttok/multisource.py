@@ -118,10 +118,11 @@ def scan_file(path: str, options: Any) -> FileScan:
             lengths.append(len(a))
             if a.ndim != 2 or a.shape[1] != d:
                 raise SourceError(f"an episode has shape {a.shape}, expected (T, {d})")
-        facts = _facts(eps)
         return FileScan(path, fmt, len(lengths), int(sum(lengths)), d, tuple(eps.dim_names), eps.fps, eps.fps_source,
-                        tasks=facts.tasks, state_dim_names=facts.state_dim_names, lengths=tuple(lengths),
-                        warnings=facts.warnings, nonfinite=facts.nonfinite)
+                        tasks=None if eps.tasks is None else tuple(str(x) for x in eps.tasks),
+                        state_dim_names=None if eps.state_dim_names is None else tuple(eps.state_dim_names),
+                        lengths=tuple(lengths), warnings=tuple(eps.warnings),
+                        nonfinite=int(eps.counts.nonfinite_values))
     except Exception as exc:  # noqa: BLE001 - a corrupt file can fail in any reader library; it is named, not hidden
         text = str(exc).splitlines()[0] if str(exc) else ""
         return FileScan(path, fmt, error=f"{type(exc).__name__}: {text}" if not hasattr(exc, "hint") else str(exc))
@@ -259,22 +260,17 @@ def open_files(text: str, options: Any, positions: Sequence[int] | None = None,
         def members() -> Iterator[Episodes]:
             return iter(opened)
     else:
-        facts = [FileFacts(s.tasks, s.state_dim_names, s.lengths, s.warnings, s.nonfinite) for s in scans]
+        facts = [FileFacts(s.n_episodes, s.fps, s.fps_source, s.dim_names, s.format or "unknown", s.tasks,
+                           s.state_dim_names, s.lengths, s.warnings, s.nonfinite) for s in scans]
 
         def members() -> Iterator[Episodes]:
             return (open_part(f, local) for f, local in parts)
 
-    first = scans[0] if scans else None
-    head = opened[0] if (scans is None or positions is not None) and opened else None
-    fps = first.fps if first is not None else (head.fps if head is not None else None)
-    names = list(first.dim_names) if first is not None else (head.dim_names if head is not None else [])
-    n_eps = sum(int(n) for _, n in options.files) if positions is None else len(positions)
-    lengths = None if any(f.lengths is None for f in facts) else tuple(n for f in facts for n in f.lengths)  # type: ignore[union-attr]
-    task_lists = [f.tasks for f in facts]
-    tasks = None if all(t is None for t in task_lists) else tuple(
-        x for f, t in zip(facts, task_lists) for x in (t if t is not None else ("",) * len(f.lengths or ())))
+    head = facts[0] if facts else FileFacts(0, None, "unknown", (), "unknown", None, None, (), (), 0)
+    lengths = None if any(f.lengths is None for f in facts) else tuple(n for f in facts for n in f.lengths or ())
+    tasks = None if all(f.tasks is None for f in facts) else tuple(
+        x for f in facts for x in (f.tasks if f.tasks is not None else ("",) * f.n_episodes))
     states = {f.state_dim_names for f in facts}
-    state_names = states.pop() if len(states) == 1 else None
 
     def blocks(max_rows: int) -> Iterator[tuple[int, Any]]:
         offset = 0
@@ -286,14 +282,13 @@ def open_files(text: str, options: Any, positions: Sequence[int] | None = None,
             offset += last + 1
 
     return Episodes(
-        source=text, fps=fps, dim_names=names,
+        source=text, fps=head.fps, dim_names=list(head.dim_names),
         iter_factory=lambda: chain.from_iterable(members()),
-        fps_source=first.fps_source if first is not None else (head.fps_source if head is not None else "unknown"),
-        n_episodes=n_eps, n_steps=None if lengths is None else int(sum(lengths)),
-        format=(first.format if first is not None else (head.format if head is not None else None)) or "unknown",
+        fps_source=head.fps_source, n_episodes=sum(f.n_episodes for f in facts),
+        n_steps=None if lengths is None else int(sum(lengths)), format=head.format,
         metadata={} if positions is None else {"subset": "shard"},
         warnings=[w for f in facts for w in f.warnings],
-        tasks=tasks, state_dim_names=state_names, episode_lengths=lengths,
+        tasks=tasks, state_dim_names=states.pop() if len(states) == 1 else None, episode_lengths=lengths,
         record_factory=lambda: chain.from_iterable(e.iter_records() for e in members()),
         block_factory=blocks,
         counts=ReadCounts(nonfinite_values=sum(f.nonfinite for f in facts)),
@@ -302,11 +297,17 @@ def open_files(text: str, options: Any, positions: Sequence[int] | None = None,
 
 @dataclass(frozen=True)
 class FileFacts:
-    """What a file's open pass knows besides its rows: tasks, state names, steps per episode, warnings, NaN/inf."""
+    """What one file's open pass knows besides its rows (from its scan, or from opening it)."""
 
+    n_episodes: int
+    fps: float | None
+    fps_source: str
+    dim_names: tuple[str, ...]
+    format: str
     tasks: tuple[str, ...] | None
     state_dim_names: tuple[str, ...] | None
     lengths: tuple[int, ...] | None
+    """steps of each episode (None when the reader does not know them without a pass)"""
     warnings: tuple[str, ...]
     nonfinite: int
 
@@ -315,7 +316,8 @@ def _facts(eps: Episodes) -> FileFacts:
     lengths = eps.episode_lengths
     if lengths is None and eps.n_episodes == 1 and eps.n_steps is not None:
         lengths = (int(eps.n_steps),)
-    return FileFacts(None if eps.tasks is None else tuple(str(x) for x in eps.tasks),
+    return FileFacts(eps.count(), eps.fps, eps.fps_source, tuple(eps.dim_names), eps.format,
+                     None if eps.tasks is None else tuple(str(x) for x in eps.tasks),
                      None if eps.state_dim_names is None else tuple(eps.state_dim_names), lengths,
                      tuple(eps.warnings), int(eps.counts.nonfinite_values))
 

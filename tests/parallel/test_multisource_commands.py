@@ -120,3 +120,25 @@ def test_skip_bad_on_a_single_file_is_refused(run_cli, logs, tmp_path):
     root, _ = logs
     code, _, err = run_cli("train", root / "run0.npz", "--horizon", "500ms", "-o", tmp_path / "t", "--skip-bad")
     assert code == 2 and "--skip-bad applies to a directory or glob" in err
+
+
+def test_a_shard_across_files_opens_only_its_files_and_equals_the_whole_subset(logs):
+    from fasttok.readers import ReadOptions, open_subset
+
+    root, good = logs
+    files = tuple((str(root / f"run{i}.npz"), 4) for i in range(3))
+    options = ReadOptions(files=files)
+    whole = open_source(str(root), options)
+    assert (whole.n_episodes, whole.n_steps) == (12, sum(len(e) for e in good))
+    assert whole.episode_lengths == tuple(len(e) for e in good)
+    assert [b.shape[0] for _, b in whole.iter_blocks(10**6)] == [len(e) for e in good]
+    positions = [2, 3, 9]  # files 0 and 2 only
+    shard = open_subset(str(root), options, positions)
+    assert shard.tasks == ("task 0 2", "task 0 3", "task 2 1") and shard.n_episodes == 3
+    for a, p in zip(shard, positions, strict=True):
+        np.testing.assert_array_equal(a, good[p])
+    assert [n for n, _ in shard.iter_blocks(16)][-1] == 2  # episodes numbered 0..2 across the files
+    sub = whole.subset(positions, "shard")
+    assert [r.task for r in shard.iter_records()] == [r.task for r in sub.iter_records()]
+    (root / "run1.npz").unlink()  # the shard never opens the file it does not need
+    assert len(list(open_subset(str(root), options, positions))) == 3
