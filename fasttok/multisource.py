@@ -2,7 +2,9 @@
 
 ``fasttok stats logs/ --horizon 400ms`` and ``fasttok stats 'logs/*.mcap'``
 (quoted: an unquoted glob is expanded by the shell into separate sources,
-one result each). A directory that a reader accepts as a whole (a LeRobot
+one result each); ``build-dp --coverage``, ``train``, ``re-horizon --on`` and
+``convert`` open their source the same way (``fasttok_cli.source_options.open_data``
+calls :func:`open_many`). A directory that a reader accepts as a whole (a LeRobot
 dataset) stays one dataset; any other directory means its files (recursive,
 hidden files left out) that a reader accepts.
 
@@ -13,6 +15,12 @@ action dimension differs from the others', and a file whose rate differs
 stops there, before any output is written; with it they are skipped and
 counted (``source_info.files`` in ``--json``). The episodes of the remaining
 files follow each other in sorted path order.
+
+After the scan, ``ReadOptions.files`` names the used files and their episode
+counts (:func:`with_files`), so ``open_source(text, options)`` and
+``open_subset(text, options, positions)`` — a worker's shard — reopen exactly
+those files (:func:`open_files`; a shard opens only the files that hold its
+positions) without scanning again.
 """
 
 from __future__ import annotations
