@@ -2,7 +2,9 @@
 
 ``fasttok stats logs/ --horizon 400ms`` and ``fasttok stats 'logs/*.mcap'``
 (quoted: an unquoted glob is expanded by the shell into separate sources,
-one result each). A directory that a reader accepts as a whole (a LeRobot
+one result each); ``build-dp --coverage``, ``train``, ``re-horizon --on`` and
+``convert`` open their source the same way (``fasttok_cli.source_options.open_data``
+calls :func:`open_many`). A directory that a reader accepts as a whole (a LeRobot
 dataset) stays one dataset; any other directory means its files (recursive,
 hidden files left out) that a reader accepts.
 
@@ -13,21 +15,29 @@ action dimension differs from the others', and a file whose rate differs
 stops there, before any output is written; with it they are skipped and
 counted (``source_info.files`` in ``--json``). The episodes of the remaining
 files follow each other in sorted path order.
+
+After the scan, ``ReadOptions.files`` names the used files and their episode
+counts (:func:`with_files`), so ``open_source(text, options)`` and
+``open_subset(text, options, positions)`` — a worker's shard — reopen exactly
+those files (:func:`open_files`; a shard opens only the files that hold its
+positions) without scanning again.
 """
 
 from __future__ import annotations
 
 import glob
 import math
+from bisect import bisect_right
 from collections import Counter
-from collections.abc import Iterator
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field, replace
 from itertools import chain
 from pathlib import Path
 from typing import Any
 
 from fasttok.episodes import Episodes
 from fasttok.errors import SourceError
+from fasttok.sourceinfo import ReadCounts
 
 GLOB_CHARS = "*?["
 
@@ -45,6 +55,12 @@ class FileScan:
     fps: float | None = None
     fps_source: str = "unknown"
     error: str | None = None
+    tasks: tuple[str, ...] | None = None
+    state_dim_names: tuple[str, ...] | None = None
+    lengths: tuple[int, ...] | None = None
+    """steps of each episode, in order"""
+    warnings: tuple[str, ...] = ()
+    nonfinite: int = 0
 
 
 @dataclass
@@ -104,14 +120,17 @@ def scan_file(path: str, options: Any) -> FileScan:
     try:
         fmt = find_reader(Path(path)).name
         eps = open_source(Path(path), options)
-        n_eps = n_steps = 0
+        lengths = []
         d = eps.action_dim
         for a in eps:
-            n_eps += 1
-            n_steps += len(a)
+            lengths.append(len(a))
             if a.ndim != 2 or a.shape[1] != d:
                 raise SourceError(f"an episode has shape {a.shape}, expected (T, {d})")
-        return FileScan(path, fmt, n_eps, n_steps, d, tuple(eps.dim_names), eps.fps, eps.fps_source)
+        return FileScan(path, fmt, len(lengths), int(sum(lengths)), d, tuple(eps.dim_names), eps.fps, eps.fps_source,
+                        tasks=None if eps.tasks is None else tuple(str(x) for x in eps.tasks),
+                        state_dim_names=None if eps.state_dim_names is None else tuple(eps.state_dim_names),
+                        lengths=tuple(lengths), warnings=tuple(eps.warnings),
+                        nonfinite=int(eps.counts.nonfinite_values))
     except Exception as exc:  # noqa: BLE001 - a corrupt file can fail in any reader library; it is named, not hidden
         text = str(exc).splitlines()[0] if str(exc) else ""
         return FileScan(path, fmt, error=f"{type(exc).__name__}: {text}" if not hasattr(exc, "hint") else str(exc))
@@ -161,19 +180,158 @@ def refuse(many: ManyFiles, *, skip_bad: bool) -> None:
         raise SourceError(f"no file of {many.text} can be used (each named above)")
 
 
-def combined_episodes(many: ManyFiles, options: Any) -> Episodes:
-    """One :class:`Episodes` over the used files, in order (each file reopened per pass)."""
-    from fasttok.readers import open_source
+def open_many(text: str, options: Any, runner: Any = None, *, skip_bad: bool = False,
+              precheck: Callable[[Path], None] | None = None, on_warning: Callable[[str], None] | None = None,
+              on_scan: Callable[[int], Callable[[int, Any], None]] | None = None) -> tuple[Episodes, Any]:
+    """A directory or glob of files as one source (the module docstring): expand, scan, check, combine.
 
-    first = many.used[0]
-    paths = [s.path for s in many.used]
+    Returns (the episodes, ``options`` naming the used files: :func:`with_files`,
+    with which ``open_source(text, ...)`` or a worker's shard reopens them).
 
-    def iterate() -> Iterator:
-        return chain.from_iterable(open_source(Path(p), options) for p in paths)
+    ``runner`` (a :class:`fasttok.parallel.Runner`) scans the files in its
+    workers. ``precheck(file)`` (the CLI's magic-byte and option checks)
+    raising a FasttokError marks a file bad without opening it.
+    ``on_warning`` gets one line per bad file ("skipped …" with
+    ``skip_bad``), before :func:`refuse` stops the run or the files are
+    skipped. ``on_scan(n_files)`` returns the per-file progress callback.
+    """
+    from fasttok.errors import FasttokError
+
+    files = expand(text)
+    early: dict[Path, str] = {}
+    for f in files:
+        try:
+            if precheck is not None:
+                precheck(f)
+        except FasttokError as exc:
+            early[f] = str(exc)
+    todo = [f for f in files if f not in early]
+    tasks = [(scan_file, (str(f), options)) for f in todo]
+    done = on_scan(len(todo)) if on_scan is not None else None
+    if runner is None:
+        from fasttok.parallel import Runner
+
+        runner = Runner()
+    by_path = {Path(s.path): s for s in runner.run(tasks, on_done=done)}
+    scans = [by_path[f] if f in by_path else FileScan(str(f), error=early[f]) for f in files]
+    many, lines = check_files(text, scans)
+    for line in lines:
+        if on_warning is not None:
+            on_warning(("skipped " if skip_bad else "") + line)
+    refuse(many, skip_bad=skip_bad)
+    return combined_episodes(many, options), with_files(options, many)
+
+
+def with_files(options: Any, many: ManyFiles) -> Any:
+    """``options`` (a ReadOptions) naming the used files and their episode counts: opens them without a scan."""
+    return replace(options, files=tuple((s.path, s.n_episodes) for s in many.used))
+
+
+def _member_positions(files: Sequence[tuple[str, int]], positions: Sequence[int] | None) -> list[tuple[str, list[int] | None]]:
+    """(file, its local positions or None for all) for each file holding some of ``positions`` (global, sorted)."""
+    if positions is None:
+        return [(f, None) for f, _ in files]
+    starts = [0]
+    for _, n in files:
+        starts.append(starts[-1] + int(n))
+    chosen = sorted(int(p) for p in positions)
+    if chosen and not 0 <= chosen[0] <= chosen[-1] < starts[-1]:
+        raise SourceError(f"episode positions {chosen[0]}..{chosen[-1]} outside 0..{starts[-1] - 1}")
+    out: dict[int, list[int]] = {}
+    for p in chosen:
+        i = bisect_right(starts, p) - 1
+        out.setdefault(i, []).append(p - starts[i])
+    return [(files[i][0], local) for i, local in sorted(out.items())]
+
+
+def open_files(text: str, options: Any, positions: Sequence[int] | None = None,
+               scans: Sequence[FileScan] | None = None) -> Episodes:
+    """One :class:`Episodes` over ``options.files`` (in order), or over the episodes at ``positions`` (0-based,
+    across the files): each file is reopened per pass, and only the files holding ``positions`` are opened.
+
+    The facts a pass does not give (tasks, state names, per-episode steps,
+    warnings) come from ``scans`` (the main process, after :func:`scan_file`),
+    else from opening the files once here (a worker's shard).
+    """
+    from fasttok.readers import open_source, open_subset
+
+    member = replace(options, files=None)
+    parts = _member_positions(options.files, positions)
+
+    def open_part(path: str, local: list[int] | None) -> Episodes:
+        return open_source(Path(path), member) if local is None else open_subset(Path(path), member, local)
+
+    if scans is None or positions is not None:
+        opened = [open_part(f, local) for f, local in parts]  # once: the facts, and reused by every pass
+        facts = [_facts(e) for e in opened]
+
+        def members() -> Iterator[Episodes]:
+            return iter(opened)
+    else:
+        facts = [FileFacts(s.n_episodes, s.fps, s.fps_source, s.dim_names, s.format or "unknown", s.tasks,
+                           s.state_dim_names, s.lengths, s.warnings, s.nonfinite) for s in scans]
+
+        def members() -> Iterator[Episodes]:
+            return (open_part(f, local) for f, local in parts)
+
+    head = facts[0] if facts else FileFacts(0, None, "unknown", (), "unknown", None, None, (), (), 0)
+    lengths = None if any(f.lengths is None for f in facts) else tuple(n for f in facts for n in f.lengths or ())
+    tasks = None if all(f.tasks is None for f in facts) else tuple(
+        x for f in facts for x in (f.tasks if f.tasks is not None else ("",) * f.n_episodes))
+    states = {f.state_dim_names for f in facts}
+
+    def blocks(max_rows: int) -> Iterator[tuple[int, Any]]:
+        offset = 0
+        for eps in members():
+            last = -1
+            for i, block in eps.iter_blocks(max_rows):
+                last = i
+                yield offset + i, block
+            offset += last + 1
 
     return Episodes(
-        source=many.text, fps=first.fps, dim_names=list(first.dim_names), iter_factory=iterate,
-        fps_source=first.fps_source, n_episodes=sum(s.n_episodes for s in many.used),
-        n_steps=sum(s.n_steps for s in many.used), format=first.format or "unknown",
-        metadata={"files": many.summary()},
+        source=text, fps=head.fps, dim_names=list(head.dim_names),
+        iter_factory=lambda: chain.from_iterable(members()),
+        fps_source=head.fps_source, n_episodes=sum(f.n_episodes for f in facts),
+        n_steps=None if lengths is None else int(sum(lengths)), format=head.format,
+        metadata={} if positions is None else {"subset": "shard"},
+        warnings=[w for f in facts for w in f.warnings],
+        tasks=tasks, state_dim_names=states.pop() if len(states) == 1 else None, episode_lengths=lengths,
+        record_factory=lambda: chain.from_iterable(e.iter_records() for e in members()),
+        block_factory=blocks,
+        counts=ReadCounts(nonfinite_values=sum(f.nonfinite for f in facts)),
     )
+
+
+@dataclass(frozen=True)
+class FileFacts:
+    """What one file's open pass knows besides its rows (from its scan, or from opening it)."""
+
+    n_episodes: int
+    fps: float | None
+    fps_source: str
+    dim_names: tuple[str, ...]
+    format: str
+    tasks: tuple[str, ...] | None
+    state_dim_names: tuple[str, ...] | None
+    lengths: tuple[int, ...] | None
+    """steps of each episode (None when the reader does not know them without a pass)"""
+    warnings: tuple[str, ...]
+    nonfinite: int
+
+
+def _facts(eps: Episodes) -> FileFacts:
+    lengths = eps.episode_lengths
+    if lengths is None and eps.n_episodes == 1 and eps.n_steps is not None:
+        lengths = (int(eps.n_steps),)
+    return FileFacts(eps.count(), eps.fps, eps.fps_source, tuple(eps.dim_names), eps.format,
+                     None if eps.tasks is None else tuple(str(x) for x in eps.tasks),
+                     None if eps.state_dim_names is None else tuple(eps.state_dim_names), lengths,
+                     tuple(eps.warnings), int(eps.counts.nonfinite_values))
+
+
+def combined_episodes(many: ManyFiles, options: Any) -> Episodes:
+    """One :class:`Episodes` over the used files, in order (each file reopened per pass; facts from the scans),
+    with ``metadata["files"]`` (the scan's summary, for ``--json``'s ``source_info.files``)."""
+    eps = open_files(many.text, with_files(options, many), scans=many.used)
+    return replace(eps, metadata={"files": many.summary()})

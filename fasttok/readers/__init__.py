@@ -22,8 +22,9 @@ skipped with a :class:`ReaderPluginWarning` naming it; it never stops fasttok.
 from __future__ import annotations
 
 import importlib
+import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -63,6 +64,10 @@ class ReadOptions:
     publisher: str | None = None
     joints: tuple[str, ...] | None = None
     state_key: str | None = None
+    files: tuple[tuple[str, int], ...] | None = None
+    """A many-file source (:mod:`fasttok.multisource`): its files, in order, and each one's episode count, set
+    after the scan so that the source (or a shard of its episode positions, in a worker) opens those files
+    without scanning them again. None for a single source."""
 
 
 @dataclass(frozen=True)
@@ -158,26 +163,56 @@ def open_source(path: str | Path, options: ReadOptions | None = None, **kwargs) 
     ``kwargs`` are :class:`ReadOptions` fields, for convenience.
     """
     options = options or ReadOptions(**kwargs)
+    if options.files is not None:  # a directory or glob whose files were scanned (fasttok.multisource)
+        from fasttok.multisource import open_files
+
+        return open_files(str(path), options)
     p = Path(path)
     episodes = find_reader(p).open(p, options)
-    if options.fps is not None:
-        episodes = episodes.with_fps(options.fps)
-    return episodes
+    return given_fps(episodes, options.fps)
 
 
 def open_subset(path: str | Path, options: ReadOptions, positions: Sequence[int]) -> Episodes:
     """The episodes at ``positions`` (0-based, in iteration order) of a source: the same arrays, tasks, ids
     and labels as ``open_source(path, options).subset(positions, "shard")``; readers that can seek
-    (``ReaderSpec.open_subset``) read only those episodes' data."""
+    (``ReaderSpec.open_subset``) read only those episodes' data; a many-file source opens only the files
+    that hold them."""
+    if options.files is not None:
+        from fasttok.multisource import open_files
+
+        return open_files(str(path), options, positions)
     p = Path(path)
     spec = find_reader(p)
     if spec.open_subset is None:
         episodes = spec.open(p, options).subset(list(positions), "shard")
     else:
         episodes = spec.open_subset(p, options, positions)
-    if options.fps is not None:
-        episodes = episodes.with_fps(options.fps)
-    return episodes
+    return given_fps(episodes, options.fps)
+
+
+def given_fps(episodes: Episodes, fps: float | None) -> Episodes:
+    """``episodes`` at the rate ``--fps`` gives (Hz), refusing a conflict with a rate the source records.
+
+    A source without a rate (``.npy``) takes ``fps``. A rate the file records
+    (npz ``fps``, parquet metadata, LeRobot ``meta/info.json``) must agree
+    with ``fps`` (relative 1e-6), else SourceError naming both rates: the
+    file's rate is never silently replaced. A log's rate is estimated from its
+    timestamps (``episodes.rate``); ``fps`` overrides the estimate, and a
+    difference above 2 % is named in the source's warnings.
+    """
+    if fps is None:
+        return episodes
+    own = episodes.fps
+    if own is not None and episodes.rate is None and not math.isclose(own, fps, rel_tol=1e-6):
+        raise SourceError(
+            f"{episodes.source}: --fps {fps:g} Hz conflicts with the rate the source records, {own:g} Hz "
+            f"({episodes.fps_source})",
+            hint="drop --fps to use the recorded rate; if the recorded rate is wrong, correct it in the source")
+    out = episodes.with_fps(fps)
+    if own is not None and episodes.rate is not None and abs(own - fps) > 0.02 * fps:
+        note = f"{episodes.source}: --fps {fps:g} Hz overrides the {own:g} Hz its timestamps give ({episodes.fps_source})"
+        out = replace(out, warnings=[*out.warnings, note])
+    return out
 
 
 def find_reader(path: str | Path) -> ReaderSpec:
