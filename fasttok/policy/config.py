@@ -156,6 +156,8 @@ class TrainConfig:
     cosine), ``clip_norm``, ``ema`` (decay, warmed up as min(ema, (1+t)/(10+t))).
     Prefix perturbation (realfast): ``noise_mode`` (``dct``/``none``),
     ``noise_prob``, ``noise_std`` (per step, normalized units), ``noise_freqs``.
+    ``state_noise``: std of Gaussian noise added to every varying dimension of
+    the normalized training states, drawn per example (normalized units; 0: off).
     Run: ``out`` (RUN dir), ``init`` (a RUN to fine-tune from), ``resume``,
     ``tables`` (build-dp tables to copy; None: built at the end covering
     ``coverage`` of the training chunks), ``log_every``/``checkpoint_every``
@@ -192,6 +194,7 @@ class TrainConfig:
     noise_prob: float = 0.5
     noise_std: float = 0.1
     noise_freqs: int = 2
+    state_noise: float = 0.0
     init: str | None = None
     resume: bool = False
     tables: str | None = None
@@ -215,6 +218,8 @@ class TrainConfig:
             raise InputError("bad optimizer settings: batch_size ≥ 1, warmup_frac and ema in [0, 1)")
         if not 0.0 < self.coverage <= 1.0:
             raise InputError(f"coverage must be in (0, 1], got {self.coverage}")
+        if not 0.0 <= self.state_noise <= 1.0:
+            raise InputError(f"state noise must be in [0, 1] (normalized units), got {self.state_noise}")
         if self.log_every < 1 or self.log_every > 5:
             raise InputError(f"log_every must be 1…5 steps, got {self.log_every}")
 

@@ -24,6 +24,10 @@ prefix's action tokens is switched off (the model must not learn to emit
 noise when it decodes the prefix chunk itself at an episode's start); its
 ``Action:`` header keeps its loss. Noise is drawn per step from
 ``(seed, step)``, so a resumed run sees the same batches.
+
+State noise (``state_noise`` σ > 0, off by default): Gaussian noise of σ
+(normalized units) on each varying state dimension, drawn per example from
+the same generator, after the prefix noise.
 """
 
 from __future__ import annotations
@@ -99,6 +103,7 @@ class TrainingData:
     action_norm_source: str = "tokenizer"
     report: dict = field(default_factory=dict)
     length_buckets: int = 3
+    state_noise: float = 0.0
     _lengths: np.ndarray | None = field(default=None, init=False, repr=False)
     _buckets: list | None = field(default=None, init=False, repr=False)
 
@@ -179,6 +184,8 @@ class TrainingData:
                         chunks[j][0] = ids
         tasks = [self.task_texts[t] for t in self.window_task[idx]]
         states = None if self.states is None else self.states[idx]
+        if rng is not None and states is not None and self.state_noise > 0:
+            states = self._noisy_states(states, rng)
         seqs = training_batch(self.vocab, self.spec, tasks, states, chunks, length=length)
         if perturbed.any():
             in_prefix = _prefix_chunk_positions(seqs, self.vocab)
@@ -199,6 +206,14 @@ class TrainingData:
         b = int(rng.choice(len(groups), p=sizes / sizes.sum())) if len(groups) > 1 else 0
         length, members = groups[b]
         return self.batch(members[rng.integers(0, len(members), size=batch_size)], rng, length=length)
+
+    def _noisy_states(self, states: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """(n, S) float32 states plus N(0, state_noise²) on the dimensions that vary in the training states
+        (normalized units; constant dimensions, e.g. an absent object's, stay exact)."""
+        assert self.states is not None
+        varying = self.states.max(axis=0) > self.states.min(axis=0)
+        noise = rng.normal(0.0, self.state_noise, size=states.shape) * varying
+        return (states + noise).astype(np.float32)
 
     def _noisy_prefix_ids(self, idx: np.ndarray, rng: np.random.Generator) -> list[list[int] | None]:
         import scipy.fft

@@ -224,6 +224,7 @@ def prepare(config: TrainConfig) -> Prepared:
         max_task_tokens=None if bundle is None else bundle.spec.max_task_tokens,
     )
     data.length_buckets = config.length_buckets
+    data.state_noise = config.state_noise
     vocab, spec = data.vocab, data.spec
     need = spec.max_len(vocab)
     dtype = "bfloat16" if config.bf16 else "float32"

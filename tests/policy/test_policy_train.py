@@ -285,3 +285,19 @@ def test_loss_from_the_first_target_equals_the_full_loss(demo, fast_plus):
     np.testing.assert_allclose(float(cut), float(full), rtol=1e-5)
     for a, b in zip(jax.tree_util.tree_leaves(g_full), jax.tree_util.tree_leaves(g_cut)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6)
+
+
+def test_state_noise_perturbs_varying_state_dims_only_and_is_deterministic(fast_plus, tmp_path):
+    from fasttok.policy.data import build_training_data
+    from fasttok.readers import open_source
+
+    demo = write_demo_npz(tmp_path / "d.npz", n_episodes=1)  # one episode: state dim 1 (the episode index) is constant
+    data = build_training_data(open_source(demo), fast_plus, "realfast", 4)
+    clean = data.sample(3, 64, seed=1).states
+    data.state_noise = 0.05
+    a, b = data.sample(3, 64, seed=1), data.sample(3, 64, seed=1)
+    assert np.array_equal(a.states, b.states) and a.states.dtype == np.float32
+    diff = a.states - clean
+    assert np.all(diff[:, 1] == 0)  # a constant dimension stays exact
+    assert 0.03 < diff[:, [0, 2]].std() < 0.07  # σ in normalized units on the varying ones
+    assert np.array_equal(data.batch(np.arange(4)).states, data.states[:4])  # no rng: clean
