@@ -124,3 +124,21 @@ def test_lerobot_fixture_prepares_states_tasks_and_the_model():
     assert prep.model_config.vocab_size == d.vocab.size and prep.model_config.state_dim == 39
     assert prep.model_config.max_len >= d.spec.max_len(d.vocab)
     assert sum(len(m) for _, m in d.buckets()) == d.n_windows
+
+
+def test_noise_options_default_to_the_preset(demo, tmp_path, monkeypatch):
+    from dataclasses import replace
+
+    from fasttok.policy import config
+
+    preset = replace(config.TRAIN_CONFIGS["tiny"], noise_std=0.27, noise_prob=0.4, state_noise=0.02)
+    monkeypatch.setitem(config.TRAIN_CONFIGS, "tiny", preset)
+    out = tmp_path / "run"
+    assert main(["finetune", str(demo), "-o", str(out), *TINY, "--steps", "2", "--json"]) == 0
+    train = json.loads((out / "policy.json").read_text())["train"]
+    assert (train["noise_std"], train["noise_prob"], train["state_noise"]) == (0.27, 0.4, 0.02)
+    out2 = tmp_path / "run2"
+    assert main(["finetune", str(demo), "-o", str(out2), *TINY, "--steps", "2", "--noise-std", "0.2",
+                 "--state-noise", "0", "--json"]) == 0
+    train = json.loads((out2 / "policy.json").read_text())["train"]
+    assert (train["noise_std"], train["noise_prob"], train["state_noise"]) == (0.2, 0.4, 0.0)

@@ -68,8 +68,9 @@ def register(app: typer.Typer) -> None:
         no_state: bool = typer.Option(False, "--no-state", help="Allow a source without states (a state-free policy)."),
         no_task: bool = typer.Option(False, "--no-task", help="Allow a source without task instructions."),
         prefix_noise: str = typer.Option("dct", "--prefix-noise", help="Low-frequency noise on training prefixes: dct (default) or none."),
-        noise_std: float = typer.Option(0.1, "--noise-std", help="Prefix noise per step, normalized units."),
-        noise_prob: float = typer.Option(0.5, "--noise-prob", help="Share of examples whose prefix is perturbed."),
+        noise_std: Optional[float] = typer.Option(None, "--noise-std", help="Prefix noise per step, normalized units (default: the preset's)."),
+        noise_prob: Optional[float] = typer.Option(None, "--noise-prob", help="Share of examples whose prefix is perturbed (default: the preset's)."),
+        state_noise: Optional[float] = typer.Option(None, "--state-noise", help="Gaussian noise σ on the normalized training states (default: the preset's)."),
         bf16: bool = typer.Option(False, "--bf16", help="bfloat16 compute (parameters stay float32)."),
         fps: Optional[float] = typer.Option(None, "--fps", help=FPS_HELP),
         key: str = KEY_OPTION,
@@ -93,11 +94,13 @@ def register(app: typer.Typer) -> None:
             data=str(data), out=str(out), tokenizer=tokenizer, template=template, horizon=horizon, steps=steps,
             init=str(init) if init else None, tables=str(tables) if tables else None, resume=resume, lr=lr,
             seed=seed, state_format=state_format, state_key=state_key, allow_no_state=no_state,
-            allow_no_task=no_task, noise_mode=prefix_noise, noise_std=noise_std, noise_prob=noise_prob, bf16=bf16,
+            allow_no_task=no_task, noise_mode=prefix_noise, bf16=bf16,
             fps=fps, keys=opts.keys, dims=opts.dims,
         )
-        if batch_size is not None:
-            overrides["batch_size"] = batch_size
+        for name, value in (("batch_size", batch_size), ("noise_std", noise_std), ("noise_prob", noise_prob),
+                            ("state_noise", state_noise)):
+            if value is not None:  # else the preset's
+                overrides[name] = value
         cfg = train_config(config, **overrides)
         from fasttok.policy.data import PrefixNoise
 
