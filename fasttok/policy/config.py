@@ -254,7 +254,8 @@ class TrainConfig:
 TRAIN_CONFIGS: dict[str, TrainConfig] = {
     "tiny": TrainConfig(model="tiny", default_steps=60, batch_size=16, base_lr=1e-2, finetune_lr=3e-3,
                         checkpoint_every=20, name="tiny"),
-    "small": TrainConfig(model="small", default_steps=1000, batch_size=64, base_lr=3e-3, finetune_lr=1e-3, name="small"),
+    # small: batch 32 × 2000 steps (same tokens as 64 × 1000, twice the updates: lower loss in the same CPU time)
+    "small": TrainConfig(model="small", default_steps=2000, batch_size=32, base_lr=3e-3, finetune_lr=1e-3, name="small"),
     "base": TrainConfig(model="base", default_steps=20000, batch_size=256, base_lr=5e-4, finetune_lr=1e-4,
                         checkpoint_every=1000, name="base"),
     "large": TrainConfig(model="large", default_steps=50000, batch_size=512, base_lr=3e-4, finetune_lr=5e-5,

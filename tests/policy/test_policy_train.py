@@ -301,3 +301,13 @@ def test_state_noise_perturbs_varying_state_dims_only_and_is_deterministic(fast_
     assert np.all(diff[:, 1] == 0)  # a constant dimension stays exact
     assert 0.03 < diff[:, [0, 2]].std() < 0.07  # σ in normalized units on the varying ones
     assert np.array_equal(data.batch(np.arange(4)).states, data.states[:4])  # no rng: clean
+
+
+def test_small_preset_pins_the_measured_recipe():
+    """The defaults behind the README's quality figures (issue 9): changing one means re-measuring them."""
+    cfg = train_config("small", data="d", out="o")
+    assert (cfg.model, cfg.total_steps, cfg.batch_size, cfg.learning_rate) == ("small", 2000, 32, 3e-3)
+    assert (cfg.warmup_frac, cfg.ema, cfg.clip_norm, cfg.weight_decay) == (0.1, 0.999, 1.0, 0.01)
+    assert (cfg.noise_mode, cfg.noise_prob, cfg.noise_std, cfg.noise_freqs, cfg.state_noise) == ("dct", 0.5, 0.1, 2, 0.0)
+    assert (cfg.state_format, cfg.n_state_slots, cfg.length_buckets) == ("slots", 2, 3)
+    assert cfg.total_steps * cfg.batch_size == 64_000  # the training examples that fit the 10 CPU-minute budget
