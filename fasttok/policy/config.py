@@ -156,6 +156,8 @@ class TrainConfig:
     cosine), ``clip_norm``, ``ema`` (decay, warmed up as min(ema, (1+t)/(10+t))).
     Prefix perturbation (realfast): ``noise_mode`` (``dct``/``none``),
     ``noise_prob``, ``noise_std`` (per step, normalized units), ``noise_freqs``.
+    ``state_noise``: std of Gaussian noise added to every varying dimension of
+    the normalized training states, drawn per example (normalized units; 0: off).
     Run: ``out`` (RUN dir), ``init`` (a RUN to fine-tune from), ``resume``,
     ``tables`` (build-dp tables to copy; None: built at the end covering
     ``coverage`` of the training chunks), ``log_every``/``checkpoint_every``
@@ -192,6 +194,7 @@ class TrainConfig:
     noise_prob: float = 0.5
     noise_std: float = 0.1
     noise_freqs: int = 2
+    state_noise: float = 0.0
     init: str | None = None
     resume: bool = False
     tables: str | None = None
@@ -215,6 +218,8 @@ class TrainConfig:
             raise InputError("bad optimizer settings: batch_size ≥ 1, warmup_frac and ema in [0, 1)")
         if not 0.0 < self.coverage <= 1.0:
             raise InputError(f"coverage must be in (0, 1], got {self.coverage}")
+        if not 0.0 <= self.state_noise <= 1.0:
+            raise InputError(f"state noise must be in [0, 1] (normalized units), got {self.state_noise}")
         if self.log_every < 1 or self.log_every > 5:
             raise InputError(f"log_every must be 1…5 steps, got {self.log_every}")
 
@@ -249,7 +254,8 @@ class TrainConfig:
 TRAIN_CONFIGS: dict[str, TrainConfig] = {
     "tiny": TrainConfig(model="tiny", default_steps=60, batch_size=16, base_lr=1e-2, finetune_lr=3e-3,
                         checkpoint_every=20, name="tiny"),
-    "small": TrainConfig(model="small", default_steps=1000, batch_size=64, base_lr=3e-3, finetune_lr=1e-3, name="small"),
+    # small: batch 32 × 2000 steps (same tokens as 64 × 1000, twice the updates: lower loss in the same CPU time)
+    "small": TrainConfig(model="small", default_steps=2000, batch_size=32, base_lr=3e-3, finetune_lr=1e-3, name="small"),
     "base": TrainConfig(model="base", default_steps=20000, batch_size=256, base_lr=5e-4, finetune_lr=1e-4,
                         checkpoint_every=1000, name="base"),
     "large": TrainConfig(model="large", default_steps=50000, batch_size=512, base_lr=3e-4, finetune_lr=5e-5,
