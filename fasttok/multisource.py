@@ -26,6 +26,8 @@ from itertools import chain
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from fasttok.episodes import Episodes
 from fasttok.errors import SourceError
 
@@ -161,19 +163,106 @@ def refuse(many: ManyFiles, *, skip_bad: bool) -> None:
         raise SourceError(f"no file of {many.text} can be used (each named above)")
 
 
-def combined_episodes(many: ManyFiles, options: Any) -> Episodes:
-    """One :class:`Episodes` over the used files, in order (each file reopened per pass)."""
-    from fasttok.readers import open_source
+def _reader_named(name: str | None):
+    """The reader spec called ``name`` (files of a many-file source share one format: no sniffing per file)."""
+    from fasttok.readers import readers
 
-    first = many.used[0]
-    paths = [s.path for s in many.used]
+    for spec in readers():
+        if spec.name == name:
+            return spec
+    raise SourceError(f"no reader named {name!r}")
+
+
+def files_episodes(scans: tuple[FileScan, ...] | list[FileScan], options: Any, text: str,
+                   metadata: dict[str, Any] | None = None) -> Episodes:
+    """One :class:`Episodes` over the scanned files ``scans`` (one format), in order.
+
+    Each pass reopens each file with its format's reader (found once, by
+    name) and drops it after its episodes: one file's data is in memory at a
+    time (blocks of a long episode, for readers that read in blocks).
+    """
+    first = scans[0]
+    spec = _reader_named(first.format)
+    paths = [Path(s.path) for s in scans]
 
     def iterate() -> Iterator:
-        return chain.from_iterable(open_source(Path(p), options) for p in paths)
+        return chain.from_iterable(spec.open(p, options) for p in paths)
+
+    def blocks(max_rows: int) -> Iterator:
+        base = 0
+        for p in paths:
+            last = -1
+            for n, block in spec.open(p, options).iter_blocks(max_rows):
+                last = n
+                yield base + n, block
+            base += last + 1
 
     return Episodes(
-        source=many.text, fps=first.fps, dim_names=list(first.dim_names), iter_factory=iterate,
-        fps_source=first.fps_source, n_episodes=sum(s.n_episodes for s in many.used),
-        n_steps=sum(s.n_steps for s in many.used), format=first.format or "unknown",
-        metadata={"files": many.summary()},
+        source=text, fps=first.fps, dim_names=list(first.dim_names), iter_factory=iterate,
+        fps_source=first.fps_source, n_episodes=sum(s.n_episodes for s in scans),
+        n_steps=sum(s.n_steps for s in scans), format=first.format or "unknown",
+        metadata=metadata or {}, block_factory=blocks,
     )
+
+
+def combined_episodes(many: ManyFiles, options: Any) -> Episodes:
+    """One :class:`Episodes` over the used files, in order (each file reopened per pass)."""
+    return files_episodes(many.used, options, many.text, {"files": many.summary()})
+
+
+@dataclass(frozen=True)
+class FilesRef:
+    """A group of scanned files to reopen in a worker as one source (a task's share of a many-file source)."""
+
+    scans: tuple[FileScan, ...]
+    options: Any
+    positions: None = None
+
+    def open(self) -> Episodes:
+        return files_episodes(self.scans, self.options, f"{len(self.scans)} file(s)")
+
+
+GROUP_STEPS = 1_000_000
+"""Steps per task of a many-file source (at least 4 tasks per worker): one task per file would cost a
+dispatch, a pickled partial result and a merge per file."""
+
+SCAN_GROUP_FILES = 1000
+"""Files per scanning task (at least 4 tasks per worker)."""
+
+
+def contiguous_groups(weights: list[int], n_groups: int) -> list[tuple[int, int]]:
+    """[start, end) index ranges cutting ``weights`` into at most ``n_groups`` contiguous, non-empty groups of
+    about equal total weight (in order)."""
+    n = len(weights)
+    n_groups = max(1, min(int(n_groups), n))
+    if n == 0:
+        return []
+    cum = np.cumsum(np.maximum(np.asarray(weights, dtype=np.float64), 1.0))
+    cuts = np.searchsorted(cum, cum[-1] * np.arange(1, n_groups) / n_groups, side="left") + 1
+    bounds = sorted({0, n, *(int(c) for c in cuts if 0 < c < n)})
+    return [(bounds[i], bounds[i + 1]) for i in range(len(bounds) - 1)]
+
+
+def file_refs(many: ManyFiles, options: Any, workers: int) -> list[FilesRef]:
+    """The used files in contiguous groups of about :data:`GROUP_STEPS` steps (at least 4 per worker)."""
+    steps = [s.n_steps for s in many.used]
+    n_groups = max(4 * max(1, workers), math.ceil(sum(steps) / GROUP_STEPS))
+    return [FilesRef(tuple(many.used[a:b]), options) for a, b in contiguous_groups(steps, n_groups)]
+
+
+def scan_files(paths: tuple[str, ...] | list[str], options: Any) -> list[FileScan]:
+    """:func:`scan_file` for each of ``paths`` (one task scans a group of files)."""
+    return [scan_file(p, options) for p in paths]
+
+
+def scan_all(paths: list[str], options: Any, runner: Any, on_done: Any = None) -> list[FileScan]:
+    """Every file scanned by ``runner`` in groups of :data:`SCAN_GROUP_FILES` (at least 4 per worker), in order;
+    ``on_done(n_files)`` after each group (progress)."""
+    workers = getattr(getattr(runner, "engine", None), "workers", 1)
+    n_groups = max(4 * max(1, workers), math.ceil(len(paths) / SCAN_GROUP_FILES))
+    groups = contiguous_groups([1] * len(paths), n_groups)
+    tasks = [(scan_files, (tuple(paths[a:b]), options)) for a, b in groups]
+    out: list[FileScan] = []
+    for part in runner.imap(tasks, None if on_done is None else (lambda _i, r: on_done(len(r)))):
+        out.extend(part)
+    return out

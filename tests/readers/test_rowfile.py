@@ -72,22 +72,54 @@ def test_deflated_npz_streams_the_same_numbers_as_stored(tmp_path, monkeypatch):
     np.testing.assert_array_equal(next(iter(part)), eps[4])
 
 
-def test_npy_is_memory_mapped_and_a_cut_file_is_one_line(tmp_path, run_cli):
+def test_a_small_npy_is_read_whole_a_large_one_mapped_and_a_cut_file_is_one_line(tmp_path, run_cli, monkeypatch):
     a = _eps(n=1, lo=50, hi=51)[0]
     path = tmp_path / "a.npy"
     np.save(path, a)
-    got = open_source(path)
-    ep = next(iter(got))
-    assert isinstance(ep, np.memmap)
+    ep = next(iter(open_source(path)))
+    assert not isinstance(ep, np.memmap) and not ep.flags.writeable  # one read(), a read-only view of its bytes
     np.testing.assert_array_equal(ep, a)
+    monkeypatch.setattr("fasttok.readers.npy.SMALL_FILE_BYTES", path.stat().st_size - 1)
+    ep = next(iter(open_source(path)))
+    assert isinstance(ep, np.memmap)  # larger than the limit: memory-mapped
+    np.testing.assert_array_equal(ep, a)
+    monkeypatch.undo()
     raw = path.read_bytes()
-    cut = tmp_path / "cut.npy"
-    cut.write_bytes(raw[: len(raw) - 40])
-    with pytest.raises(SourceError, match="cut short"):
-        open_source(cut)
-    code, out, err = run_cli("stats", cut, "--fps", "10", "--horizon", "5steps")
+    for name, data in (("cut.npy", raw[: len(raw) - 40]), ("head.npy", raw[:60]), ("magic.npy", raw[:5]),
+                       ("empty.npy", b"")):
+        cut = tmp_path / name
+        cut.write_bytes(data)
+        with pytest.raises(SourceError, match="cut short"):
+            open_source(cut)
+    code, out, err = run_cli("stats", tmp_path / "cut.npy", "--fps", "10", "--horizon", "5steps")
     assert code == 2 and out == "" and err.strip().splitlines()[-1].startswith("fasttok: error:")
     assert "cut short" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("arr", [
+    np.arange(24.0).reshape(6, 4), np.arange(24, dtype=np.float32).reshape(6, 4),
+    np.asfortranarray(np.arange(24.0).reshape(6, 4)), np.arange(12, dtype=">i4").reshape(3, 4),
+    np.ones((5, 3), dtype=bool)])
+def test_a_small_npy_reads_like_numpy_for_every_layout(tmp_path, arr):
+    """The precompiled header pattern and numpy's parser (the fallback) give np.load's array."""
+    from fasttok.readers.npy import read_small_npy
+
+    path = tmp_path / "a.npy"
+    np.save(path, arr)
+    got = read_small_npy(path, path.read_bytes())
+    assert got.dtype == arr.dtype and got.shape == arr.shape
+    np.testing.assert_array_equal(got, np.load(path))
+    np.testing.assert_array_equal(next(iter(open_source(path))), arr.astype(np.float64))
+    with open(tmp_path / "v2.npy", "wb") as fh:  # a version 2.0 header
+        np.lib.format.write_array(fh, arr, version=(2, 0))
+    np.testing.assert_array_equal(read_small_npy(path, (tmp_path / "v2.npy").read_bytes()), arr)
+    odd = tmp_path / "odd.npy"  # a header in another form (no trailing comma): numpy's parser
+    head = "{'descr': '%s', 'shape': %r, 'fortran_order': %s}" % (
+        np.lib.format.dtype_to_descr(arr.dtype), arr.shape, arr.flags.f_contiguous and not arr.flags.c_contiguous)
+    head = head.ljust(118) + "\n"
+    data = arr.tobytes(order="F" if "True" in head else "C")
+    odd.write_bytes(b"\x93NUMPY\x01\x00" + len(head).to_bytes(2, "little") + head.encode() + data)
+    np.testing.assert_array_equal(read_small_npy(odd, odd.read_bytes()), arr)
 
 
 def test_a_cut_npz_member_is_one_line(tmp_path, run_cli):

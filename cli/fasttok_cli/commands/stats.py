@@ -40,32 +40,36 @@ def source_info(episodes) -> dict:
     return info
 
 
-def _open_many(src: Path, opts: SourceOptions, runner, skip_bad: bool):
-    """A directory or glob of files as one source: (Episodes, one SourceRef per used file); bad files named."""
+def _open_many(src: Path, opts: SourceOptions, runner, skip_bad: bool, files: list[Path] | None = None):
+    """A directory or glob of files as one source: (Episodes, the used files in groups, one task each); bad
+    files named. ``files``: ``expand(src)`` when already computed."""
     from fasttok.errors import FasttokError
     from fasttok.multisource import (
         FileScan,
         check_files,
         combined_episodes,
         expand,
+        file_refs,
         refuse,
-        scan_file,
+        scan_all,
     )
-    from fasttok.parallel.tasks import SourceRef
     from fasttok_cli.source_options import check_sources, report_source
 
-    files = expand(src)
+    files = expand(src) if files is None else files
     read = opts.read_options()
     early: dict[Path, str] = {}
-    for f in files:  # the options must apply to each file's format; magic bytes
-        try:
-            check_sources([f], opts)
-        except FasttokError as exc:
-            early[f] = str(exc)
+    try:  # the options must apply to each file's format; magic bytes
+        check_sources(files, opts)
+    except FasttokError:  # name each file that fails
+        for f in files:
+            try:
+                check_sources([f], opts)
+            except FasttokError as exc:
+                early[f] = str(exc)
     todo = [f for f in files if f not in early]
     with console.progress() as bar:
         task = bar.add_task(f"scanning {len(todo)} file(s) of {src}", total=len(todo))
-        scanned = runner.run([(scan_file, (str(f), read)) for f in todo], on_done=lambda *_: bar.advance(task))
+        scanned = scan_all([str(f) for f in todo], read, runner, on_done=lambda n: bar.advance(task, n))
     by_path = {Path(s.path): s for s in scanned}
     scans = [by_path[f] if f in by_path else FileScan(str(f), error=early[f]) for f in files]
     many, lines = check_files(str(src), scans)
@@ -75,18 +79,20 @@ def _open_many(src: Path, opts: SourceOptions, runner, skip_bad: bool):
     episodes = combined_episodes(many, read)
     console.info(f"{src}: {len(many.used)} file(s) used, {len(many.skipped)} skipped")
     report_source(episodes)
-    return episodes, [SourceRef(s.path, read) for s in many.used]
+    return episodes, file_refs(many, read, runner.engine.workers)
 
 
 def _measure_all(sources, opts, horizons, tok, tokenizer, norm_spec, stride, robot_units, run_on, runner,
-                 results: list, labels: list, skip_bad: bool = False) -> None:
-    """Measure every source at every horizon into ``results``/``labels`` (warnings on stderr)."""
+                 results: list, labels: list, skip_bad: bool = False,
+                 expanded: dict[Path, list[Path]] | None = None) -> None:
+    """Measure every source at every horizon into ``results``/``labels`` (warnings on stderr); ``expanded``:
+    the files of each directory/glob source, already listed."""
     from fasttok.multisource import is_many
     from fasttok_cli.source_options import open_cli_source
 
     for src in sources:
         if is_many(src):
-            episodes, refs = _open_many(src, opts, runner, skip_bad)
+            episodes, refs = _open_many(src, opts, runner, skip_bad, (expanded or {}).get(src))
         else:
             episodes = open_cli_source(src, opts)
             refs = None
@@ -202,8 +208,7 @@ def register(app: typer.Typer) -> None:
         from fasttok.multisource import expand, is_many
 
         many = [src for src in sources if is_many(src)]
-        for src in many:  # before any work: each path, glob or directory
-            expand(src)
+        expanded = {src: expand(src) for src in many}  # before any work: each path, glob or directory
         check_sources([src for src in sources if src not in many], opts)
         tok = load_tokenizer(tokenizer)
         check_norm_spec(norm_spec, tok.norm_stats, tokenizer)
@@ -213,7 +218,7 @@ def register(app: typer.Typer) -> None:
 
         with Runner(run_on) as runner:
             _measure_all(sources, opts, horizons, tok, tokenizer, norm_spec, stride, robot_units, run_on, runner,
-                         results, labels, skip_bad)
+                         results, labels, skip_bad, expanded)
         if not any(r.n_chunks for r in results):
             raise InputError(
                 f"no source has a full chunk at {horizon}", hint="use a shorter --horizon"
