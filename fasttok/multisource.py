@@ -101,9 +101,11 @@ def expand(path: str | Path) -> list[Path]:
 def scan_file(path: str, options: Any) -> FileScan:
     """Open and read one file through (a worker task): its counts, or the one-line reason it cannot be used."""
     from fasttok.readers import find_reader, open_source
+    from fasttok.readers.magic import check_magic
 
     fmt = None
     try:
+        check_magic(Path(path))
         fmt = find_reader(Path(path)).name
         eps = open_source(Path(path), options)
         n_eps = n_steps = 0

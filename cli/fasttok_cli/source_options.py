@@ -37,8 +37,9 @@ from typing import Any
 from rich.markup import escape
 
 from fasttok.episodes import Episodes
-from fasttok.errors import InputError, SourceError
+from fasttok.errors import InputError
 from fasttok.readers import ReadOptions, find_reader, open_source
+from fasttok.readers.magic import check_magic
 from fasttok_cli import console
 from fasttok_cli.source_params import SourceOptions
 
@@ -55,15 +56,6 @@ APPLIES_TO = {
 }
 _PARAM_NAMES = {"--key": "key", "--topic": "topic", "--field": "field", "--gap-factor": "gap_factor",
                 "--skip-bad-messages": "skip_bad_messages", "--joints": "joints", "--publisher": "publisher"}
-# What a single-file source starts with (its magic bytes), checked before any source is read, so an
-# empty, cut or foreign third file fails at once instead of after the first two were processed.
-_MAGIC = {
-    ".npy": (b"\x93NUMPY",),
-    ".npz": (b"PK\x03\x04", b"PK\x05\x06"),  # a zip; PK\x05\x06 is an empty one
-    ".mcap": (b"\x89MCAP",),
-    ".parquet": (b"PAR1",),
-    ".bag": (b"#ROSBAG",),
-}
 _DEFAULTS = {"--key": "action", "--topic": None, "--field": None, "--gap-factor": 5.0,
              "--skip-bad-messages": False, "--joints": None, "--publisher": None}
 
@@ -103,14 +95,16 @@ def given_options(**values: Any) -> list[str]:
     return given
 
 
-def check_sources(sources: list[Path] | tuple[Path, ...], options: SourceOptions | None = None, **values: Any) -> None:
+def check_sources(sources: list[Path] | tuple[Path, ...], options: SourceOptions | None = None, *,
+                  magic: bool = True, **values: Any) -> None:
     """Validate every source and the source options before any is read (one line, exit 2).
 
     Each path must exist and be of a supported format, and every
     format-specific option given must apply to each source's format (see
     :data:`APPLIES_TO`); the option values themselves are parsed too.
     ``options``: the command's :class:`SourceOptions` (or, as before, its
-    values by keyword: ``key=``, ``dims=``, ``topic=``, …).
+    values by keyword: ``key=``, ``dims=``, ``topic=``, …). ``magic=False``: leave the magic bytes to the
+    caller (a many-file source checks them in each file's scan).
     """
     opts = options if options is not None else _legacy(values)
     opts.read_options()
@@ -118,7 +112,8 @@ def check_sources(sources: list[Path] | tuple[Path, ...], options: SourceOptions
     _load_readers()
     for src in sources:
         spec = find_reader(Path(src))
-        _check_magic(Path(src))
+        if magic:
+            check_magic(Path(src))  # an empty, cut or foreign file fails at once, before any source is read
         for flag in given:
             if spec.name not in APPLIES_TO[flag]:
                 raise InputError(
@@ -142,18 +137,6 @@ def _load_readers() -> None:
             console.warn(escape(str(w.message)))
         else:
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-
-
-def _check_magic(path: Path) -> None:
-    """Refuse (SourceError naming the file) a single-file source that is empty or lacks its format's magic bytes."""
-    magics = _MAGIC.get(path.suffix.lower())
-    if magics is None or not path.is_file():
-        return
-    with open(path, "rb") as f:
-        head = f.read(max(len(m) for m in magics))
-    if not any(head.startswith(m) for m in magics):
-        what = "is empty (0 bytes)" if not head else f"does not start like a {path.suffix} file"
-        raise SourceError(f"{path} {what}", hint="the file is cut or not what its name says; copy or write it again")
 
 
 def describe(episodes: Episodes) -> str:

@@ -58,14 +58,18 @@ def _open_many(src: Path, opts: SourceOptions, runner, skip_bad: bool, files: li
     files = expand(src) if files is None else files
     read = opts.read_options()
     early: dict[Path, str] = {}
-    try:  # the options must apply to each file's format; magic bytes
-        check_sources(files, opts)
-    except FasttokError:  # name each file that fails
-        for f in files:
-            try:
-                check_sources([f], opts)
-            except FasttokError as exc:
-                early[f] = str(exc)
+    by_suffix: dict[str, list[Path]] = {}
+    for f in files:
+        by_suffix.setdefault(f.suffix.lower(), []).append(f)
+    for group in by_suffix.values():  # the options must apply to each format: one file per suffix, each if it fails
+        try:
+            check_sources(group[:1], opts, magic=False)
+        except FasttokError:
+            for f in group:
+                try:
+                    check_sources([f], opts, magic=False)
+                except FasttokError as exc:
+                    early[f] = str(exc)
     todo = [f for f in files if f not in early]
     with console.progress() as bar:
         task = bar.add_task(f"scanning {len(todo)} file(s) of {src}", total=len(todo))
