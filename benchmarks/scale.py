@@ -56,7 +56,8 @@ HORIZON = "400ms"
 ARRAY_FORMATS = ("npz", "npy", "lerobot")
 MANY_FILE_FORMATS = ("npy", "mcap")  # directories of files
 # stats JSON keys that name the source, the time or the engine (not the data)
-_SOURCE_KEYS = {"label", "source", "source_info", "engine", "format", "fps_source", "time_s", "elapsed_s"}
+_SOURCE_KEYS = {"label", "source", "source_info", "engine", "bpe_engine", "format", "fps_source", "time_s",
+                "elapsed_s"}
 
 
 # ---------------------------------------------------------------- one measured command

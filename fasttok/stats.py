@@ -72,6 +72,9 @@ class TokenStats:
     """action values normalized (steps × dims of the episodes long enough for a chunk)."""
     source_info: dict[str, Any] = field(default_factory=dict)
     """how the source was read: format, topic, field, rate estimates (logs)."""
+    bpe_engine: str | None = None
+    """the BPE engine that encoded the chunks: "hf" or "tiktoken" (:attr:`FastTokenizer.engine`); like the
+    time and worker keys, it names how the numbers were computed, not the numbers."""
 
     @property
     def clipped_share(self) -> float:
@@ -261,6 +264,7 @@ def finish_stats(
         ),
         dim_names=list(dim_names or []),
         n_values=int(measured.n_values),
+        bpe_engine=str(tok.engine),
     )
 
 

@@ -23,23 +23,27 @@ _TOKENIZERS: dict[str, Any] = {}
 
 @dataclass(frozen=True)
 class TokenizerRef:
-    """A tokenizer by value (its tokenizer.json text and processor config), rebuilt once per worker process."""
+    """A tokenizer by value (its tokenizer.json text, processor config and the BPE engine asked for), rebuilt
+    once per worker process (so a worker encodes with the engine the caller's tokenizer resolved to)."""
 
     tokenizer_json: str
     config: dict
     sha256: str
+    engine: str = "auto"
 
     @classmethod
     def of(cls, tok) -> TokenizerRef:
-        return cls(tok.tokenizer_json, dict(tok.config), tok.sha256)
+        return cls(tok.tokenizer_json, dict(tok.config), tok.sha256, str(getattr(tok, "engine_request", "auto")))
 
     def load(self):
-        tok = _TOKENIZERS.get(self.sha256 + repr(sorted(self.config.items())))
+        key = self.sha256 + repr(sorted(self.config.items())) + self.engine
+        tok = _TOKENIZERS.get(key)
         if tok is None:
             from fasttok.tokenizer import FastTokenizer
 
-            tok = FastTokenizer(self.tokenizer_json, self.config, sha256=self.sha256)
-            _TOKENIZERS[self.sha256 + repr(sorted(self.config.items()))] = tok
+            tok = FastTokenizer(self.tokenizer_json, self.config, sha256=self.sha256,
+                                engine=self.engine)  # type: ignore[arg-type]
+            _TOKENIZERS[key] = tok
         return tok
 
 

@@ -125,6 +125,11 @@ class FastTokenizer:
         return self._pipeline.engine
 
     @property
+    def engine_request(self) -> str:
+        """The ``engine=`` this tokenizer was made with ("auto", "hf" or "tiktoken"; :attr:`engine`: what it chose)."""
+        return str(self._engine_request)
+
+    @property
     def engine_reason(self) -> str | None:
         """Why encoding runs on HF rather than tiktoken (None when it runs on tiktoken)."""
         return self._pipeline.engine_choice.reason

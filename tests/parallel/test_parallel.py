@@ -116,3 +116,17 @@ def test_an_error_in_a_worker_comes_back_as_the_same_one_line_error():
     with pytest.raises(HorizonError) as direct:
         parse_horizon("four")
     assert str(got.value) == str(direct.value)
+
+
+def test_stats_json_names_the_bpe_engine_and_workers_encode_with_the_callers_engine(run_cli, tmp_path):
+    from fasttok.parallel.tasks import TokenizerRef
+    from fasttok.tokenizer import FastTokenizer
+
+    auto = FastTokenizer.load("fast-plus")
+    code, out, err = run_cli("stats", _npz(tmp_path / "a.npz", 0), "--horizon", "300ms", "--json")
+    assert code == 0, err
+    assert json.loads(out)["results"][0]["bpe_engine"] == auto.engine in ("hf", "tiktoken")
+    for engine in ("hf", "auto"):
+        tok = FastTokenizer.load("fast-plus", engine=engine)
+        rebuilt = TokenizerRef.of(tok).load()  # what a worker process encodes with
+        assert rebuilt.engine == tok.engine and rebuilt.engine_request == engine
