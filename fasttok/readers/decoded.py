@@ -14,7 +14,11 @@ read options, so a changed file is decoded again.
 
 :func:`run_cache` gives one command run a fresh directory (under the temp
 dir, removed when the run ends, workers inherit it through the environment);
-a directory the user set in the environment is used as it is and kept.
+a directory the user set in the environment is used as it is and kept. The
+run's directory is created by the first store only (a run that decodes no
+log leaves nothing, even when killed), and its name carries the run's
+process id: a run killed before it could remove its directory leaves it to
+the next run, which removes the directories of processes no longer alive.
 Disk use is the decoded data: 8 bytes × dims + 16 bytes per message.
 """
 
@@ -62,6 +66,7 @@ def store(path: Path, options: Any, topic: str, values: np.ndarray, log_ns: np.n
     entry = _entry(path, options, topic)
     if entry is None or (entry / "done.json").exists():
         return
+    entry.parent.mkdir(parents=True, exist_ok=True)  # the run's directory appears with its first entry
     tmp = Path(tempfile.mkdtemp(prefix=entry.name + ".", dir=entry.parent))
     try:
         np.save(tmp / "values.npy", np.asarray(values))
@@ -77,15 +82,43 @@ def store(path: Path, options: Any, topic: str, values: np.ndarray, log_ns: np.n
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+PREFIX = "fasttok-decoded-"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # exists, owned by someone else
+        return True
+    return True
+
+
+def sweep_stale(tmp: Path | None = None) -> list[Path]:
+    """Remove the run directories (``fasttok-decoded-<pid>-…`` under the temp dir) of processes no longer alive
+    (runs killed before they could clean up); returns those removed."""
+    root = Path(tmp or tempfile.gettempdir())
+    removed = []
+    for d in root.glob(PREFIX + "*"):
+        pid = d.name[len(PREFIX):].split("-", 1)[0]
+        if pid.isdigit() and not _alive(int(pid)) and d.is_dir():
+            shutil.rmtree(d, ignore_errors=True)
+            removed.append(d)
+    return removed
+
+
 @contextmanager
 def run_cache() -> Iterator[Path]:
-    """A decoded-log cache for one run: the directory in ``FASTTOK_DECODED_CACHE``, else a fresh one removed at exit."""
+    """A decoded-log cache for one run: the directory in ``FASTTOK_DECODED_CACHE``, else a fresh one (created by
+    its first entry, removed at exit)."""
     given = os.environ.get(ENV)
     if given:
         Path(given).mkdir(parents=True, exist_ok=True)
         yield Path(given)
         return
-    root = Path(tempfile.mkdtemp(prefix="fasttok-decoded-"))
+    sweep_stale()
+    root = Path(tempfile.gettempdir()) / f"{PREFIX}{os.getpid()}-{os.urandom(6).hex()}"
     os.environ[ENV] = str(root)
     try:
         yield root

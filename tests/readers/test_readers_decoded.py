@@ -43,3 +43,36 @@ def test_no_cache_outside_a_run_and_a_changed_file_is_decoded_again(tmp_path: Pa
         os.replace(tmp_path / "b.mcap", path)  # other size and mtime
         assert load(path, ReadOptions(), "/robot/cmd") is None
         assert open_source(path).count() == 2
+
+
+def test_a_killed_run_leaves_no_empty_folder_and_stale_folders_are_removed(tmp_path: Path, monkeypatch):
+    """The run's cache folder appears with its first entry; one left by a killed run goes at the next run."""
+    import signal
+    import subprocess
+    import sys
+
+    from fasttok.readers.decoded import PREFIX, store, sweep_stale
+
+    monkeypatch.delenv(ENV, raising=False)
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    monkeypatch.setattr("tempfile.tempdir", None)  # gettempdir() reads TMPDIR again
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+    code = ("import sys, time\nfrom fasttok.readers.decoded import run_cache\n"
+            "with run_cache() as r:\n    print(r, flush=True)\n    time.sleep(60)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, env=env)
+    assert proc.stdout is not None
+    root = Path(proc.stdout.readline().strip())
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert root.parent == tmp_path and not root.exists()  # nothing decoded, nothing left
+    stale = tmp_path / f"{PREFIX}{proc.pid}-abc"  # as left by a run killed after its first store
+    stale.mkdir()
+    mine = tmp_path / f"{PREFIX}{os.getpid()}-abc"  # a live run's folder is kept
+    mine.mkdir()
+    assert sweep_stale() == [stale] and not stale.exists() and mine.exists()
+    path = write_mcap_ros2(tmp_path / "a.mcap", make_log())
+    with run_cache() as root:
+        assert not root.exists()
+        store(path, ReadOptions(), "/robot/cmd", np.zeros((3, 2)), np.arange(3), None, {})
+        assert root.exists() and root.name.startswith(f"{PREFIX}{os.getpid()}-")
+    assert not root.exists()
