@@ -280,6 +280,18 @@ def _first_message(path: Path, scan: _Scan, channel: Any) -> Any:
     return None
 
 
+_PLANS: dict[tuple, Any] = {}
+"""This process's topic choice (:func:`~fasttok.readers.topics.choose_topic`'s plan) per file and options: the
+probe decodes a chunk of messages, and a run opens each log once per pass (scan, moments, quantiles, stats)."""
+_PLANS_LIMIT = 4096
+
+
+def _plan_key(path: Path, options: ReadOptions) -> tuple:
+    """The file (resolved path, size, modification time) and the read options: a changed file is probed again."""
+    st = path.stat()
+    return str(path.resolve()), st.st_size, st.st_mtime_ns, repr(options)
+
+
 def open_mcap(path: Path, options: ReadOptions) -> Episodes:
     """Read the action topic of an MCAP file as episodes (see the module docstring)."""
     path = Path(path)
@@ -317,7 +329,13 @@ def open_mcap(path: Path, options: ReadOptions) -> Episodes:
         raise SourceError(f"--publisher {options.publisher}: {path} is an MCAP file, which records no "
                           "per-message publisher (ROS1 bags do, as callerid)",
                           hint="record one topic per publisher, or pick another --topic")
-    choice = choose_topic(topics, first_message, options, str(path), messages_of)
+    key = _plan_key(path, options)
+    choice = _PLANS.get(key)
+    if choice is None:  # probe once per file and options in a process: later opens (passes) reuse the plan
+        choice = choose_topic(topics, first_message, options, str(path), messages_of)
+        if len(_PLANS) >= _PLANS_LIMIT:
+            _PLANS.clear()
+        _PLANS[key] = choice
     topic, msgtype, extractor, ranking = choice.topic, choice.msgtype, choice.extractor, choice.ranking
     channel = by_topic[topic][0]
 

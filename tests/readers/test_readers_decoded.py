@@ -76,3 +76,26 @@ def test_a_killed_run_leaves_no_empty_folder_and_stale_folders_are_removed(tmp_p
         store(path, ReadOptions(), "/robot/cmd", np.zeros((3, 2)), np.arange(3), None, {})
         assert root.exists() and root.name.startswith(f"{PREFIX}{os.getpid()}-")
     assert not root.exists()
+
+
+def test_a_log_is_probed_once_per_process_and_again_when_it_changes(tmp_path: Path, monkeypatch):
+    """Later opens of a log (passes) reuse the topic choice instead of decoding a chunk to probe it again."""
+    from fasttok.readers import mcap_reader
+
+    monkeypatch.setattr(mcap_reader, "_PLANS", {})
+    calls: list[str] = []
+    choose = mcap_reader.choose_topic
+
+    def counted(*args, **kwargs):
+        calls.append(str(args[3]))
+        return choose(*args, **kwargs)
+
+    monkeypatch.setattr(mcap_reader, "choose_topic", counted)
+    path = write_mcap_ros2(tmp_path / "a.mcap", make_log())
+    first = [list(open_source(path)) for _ in range(3)]
+    assert len(calls) == 1 and all(len(f) == len(first[0]) for f in first)
+    list(open_source(path, ReadOptions(topic="/robot/cmd")))  # other options: probed for them
+    assert len(calls) == 2
+    other = write_mcap_ros2(tmp_path / "b.mcap", make_log(n_eps=2))
+    os.replace(other, path)  # rewritten: another size, probed again
+    assert len(list(open_source(path))) == 2 and len(calls) == 3
