@@ -35,6 +35,8 @@ from itertools import chain
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from fasttok.episodes import Episodes
 from fasttok.errors import SourceError
 from fasttok.sourceinfo import ReadCounts
@@ -115,9 +117,11 @@ def expand(path: str | Path) -> list[Path]:
 def scan_file(path: str, options: Any) -> FileScan:
     """Open and read one file through (a worker task): its counts, or the one-line reason it cannot be used."""
     from fasttok.readers import find_reader, open_source
+    from fasttok.readers.magic import check_magic
 
     fmt = None
     try:
+        check_magic(Path(path))
         fmt = find_reader(Path(path)).name
         eps = open_source(Path(path), options)
         lengths = []
@@ -199,20 +203,26 @@ def open_many(text: str, options: Any, runner: Any = None, *, skip_bad: bool = F
 
     files = expand(text)
     early: dict[Path, str] = {}
-    for f in files:
-        try:
-            if precheck is not None:
-                precheck(f)
-        except FasttokError as exc:
-            early[f] = str(exc)
-    todo = [f for f in files if f not in early]
-    tasks = [(scan_file, (str(f), options)) for f in todo]
+    if precheck is not None:
+        by_suffix: dict[str, list[Path]] = {}
+        for f in files:
+            by_suffix.setdefault(f.suffix.lower(), []).append(f)
+        for group in by_suffix.values():  # options apply per format: one file per suffix, each file if that fails
+            try:
+                precheck(group[0])
+            except FasttokError:
+                for f in group:
+                    try:
+                        precheck(f)
+                    except FasttokError as exc:
+                        early[f] = str(exc)
+    todo = [str(f) for f in files if f not in early]
     done = on_scan(len(todo)) if on_scan is not None else None
     if runner is None:
         from fasttok.parallel import Runner
 
         runner = Runner()
-    by_path = {Path(s.path): s for s in runner.run(tasks, on_done=done)}
+    by_path = {Path(s.path): s for s in scan_all(todo, options, runner, on_done=done)}
     scans = [by_path[f] if f in by_path else FileScan(str(f), error=early[f]) for f in files]
     many, lines = check_files(text, scans)
     for line in lines:
@@ -335,3 +345,52 @@ def combined_episodes(many: ManyFiles, options: Any) -> Episodes:
     with ``metadata["files"]`` (the scan's summary, for ``--json``'s ``source_info.files``)."""
     eps = open_files(many.text, with_files(options, many), scans=many.used)
     return replace(eps, metadata={"files": many.summary()})
+
+
+GROUP_STEPS = 1_000_000
+"""Steps per task of a many-file source (at least 4 tasks per worker): one task per file would cost a
+dispatch, a pickled partial result and a merge per file."""
+
+SCAN_GROUP_FILES = 1000
+"""Files per scanning task (at least 4 tasks per worker)."""
+
+
+def contiguous_groups(weights: list[int], n_groups: int) -> list[tuple[int, int]]:
+    """[start, end) index ranges cutting ``weights`` into at most ``n_groups`` contiguous, non-empty groups of
+    about equal total weight (in order)."""
+    n = len(weights)
+    n_groups = max(1, min(int(n_groups), n))
+    if n == 0:
+        return []
+    cum = np.cumsum(np.maximum(np.asarray(weights, dtype=np.float64), 1.0))
+    cuts = np.searchsorted(cum, cum[-1] * np.arange(1, n_groups) / n_groups, side="left") + 1
+    bounds = sorted({0, n, *(int(c) for c in cuts if 0 < c < n)})
+    return [(bounds[i], bounds[i + 1]) for i in range(len(bounds) - 1)]
+
+
+def scan_files(paths: tuple[str, ...] | list[str], options: Any) -> list[FileScan]:
+    """:func:`scan_file` for each of ``paths`` (one task scans a group of files)."""
+    return [scan_file(p, options) for p in paths]
+
+
+def scan_all(paths: list[str], options: Any, runner: Any,
+             on_done: Callable[[int, Any], None] | None = None) -> list[FileScan]:
+    """Every file of ``paths`` scanned by ``runner`` in contiguous groups of about :data:`SCAN_GROUP_FILES`
+    (at least 4 per worker), in order; ``on_done(n_files, None)`` after each group (progress)."""
+    workers = getattr(getattr(runner, "engine", None), "workers", 1)
+    n_groups = max(4 * max(1, workers), math.ceil(len(paths) / SCAN_GROUP_FILES))
+    tasks = [(scan_files, (tuple(paths[a:b]), options)) for a, b in contiguous_groups([1] * len(paths), n_groups)]
+    out: list[FileScan] = []
+    for part in runner.imap(tasks):
+        out.extend(part)
+        if on_done is not None:
+            on_done(len(part), None)
+    return out
+
+
+def file_groups(files: Sequence[tuple[str, int]], steps: Sequence[int], workers: int) -> list[tuple[tuple[str, int], ...]]:
+    """The used ``files`` ((path, episodes) in order, with their ``steps``) in contiguous groups of about
+    :data:`GROUP_STEPS` steps, at least 4 per worker: one worker task each (one task per file would cost a
+    dispatch, a pickled partial result and a merge per file)."""
+    n_groups = max(4 * max(1, workers), math.ceil(sum(int(n) for n in steps) / GROUP_STEPS))
+    return [tuple(files[a:b]) for a, b in contiguous_groups([int(n) for n in steps], n_groups)]

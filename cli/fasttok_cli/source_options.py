@@ -38,8 +38,9 @@ from typing import Any
 from rich.markup import escape
 
 from fasttok.episodes import Episodes
-from fasttok.errors import InputError, SourceError
+from fasttok.errors import InputError
 from fasttok.readers import ReadOptions, find_reader, open_source
+from fasttok.readers.magic import check_magic
 from fasttok_cli import console
 from fasttok_cli.source_params import SourceOptions
 
@@ -56,15 +57,6 @@ APPLIES_TO = {
 }
 _PARAM_NAMES = {"--key": "key", "--topic": "topic", "--field": "field", "--gap-factor": "gap_factor",
                 "--skip-bad-messages": "skip_bad_messages", "--joints": "joints", "--publisher": "publisher"}
-# What a single-file source starts with (its magic bytes), checked before any source is read, so an
-# empty, cut or foreign third file fails at once instead of after the first two were processed.
-_MAGIC = {
-    ".npy": (b"\x93NUMPY",),
-    ".npz": (b"PK\x03\x04", b"PK\x05\x06"),  # a zip; PK\x05\x06 is an empty one
-    ".mcap": (b"\x89MCAP",),
-    ".parquet": (b"PAR1",),
-    ".bag": (b"#ROSBAG",),
-}
 _DEFAULTS = {"--key": "action", "--topic": None, "--field": None, "--gap-factor": 5.0,
              "--skip-bad-messages": False, "--joints": None, "--publisher": None}
 
@@ -104,14 +96,16 @@ def given_options(**values: Any) -> list[str]:
     return given
 
 
-def check_sources(sources: list[Path] | tuple[Path, ...], options: SourceOptions | None = None, **values: Any) -> None:
+def check_sources(sources: list[Path] | tuple[Path, ...], options: SourceOptions | None = None, *,
+                  magic: bool = True, **values: Any) -> None:
     """Validate every source and the source options before any is read (one line, exit 2).
 
     Each path must exist and be of a supported format, and every
     format-specific option given must apply to each source's format (see
     :data:`APPLIES_TO`); the option values themselves are parsed too.
     ``options``: the command's :class:`SourceOptions` (or, as before, its
-    values by keyword: ``key=``, ``dims=``, ``topic=``, …).
+    values by keyword: ``key=``, ``dims=``, ``topic=``, …). ``magic=False``: leave the magic bytes to the
+    caller (a many-file source checks them in each file's scan).
     """
     opts = options if options is not None else _legacy(values)
     opts.read_options()
@@ -119,7 +113,8 @@ def check_sources(sources: list[Path] | tuple[Path, ...], options: SourceOptions
     _load_readers()
     for src in sources:
         spec = find_reader(Path(src))
-        _check_magic(Path(src))
+        if magic:
+            check_magic(Path(src))  # an empty, cut or foreign file fails at once, before any source is read
         for flag in given:
             if spec.name not in APPLIES_TO[flag]:
                 raise InputError(
@@ -143,18 +138,6 @@ def _load_readers() -> None:
             console.warn(escape(str(w.message)))
         else:
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-
-
-def _check_magic(path: Path) -> None:
-    """Refuse (SourceError naming the file) a single-file source that is empty or lacks its format's magic bytes."""
-    magics = _MAGIC.get(path.suffix.lower())
-    if magics is None or not path.is_file():
-        return
-    with open(path, "rb") as f:
-        head = f.read(max(len(m) for m in magics))
-    if not any(head.startswith(m) for m in magics):
-        what = "is empty (0 bytes)" if not head else f"does not start like a {path.suffix} file"
-        raise SourceError(f"{path} {what}", hint="the file is cut or not what its name says; copy or write it again")
 
 
 def describe(episodes: Episodes) -> str:
@@ -283,8 +266,18 @@ class CliSource:
         if engine.name == "local" and engine.workers <= 1:
             return [SourceRef(str(self.path), self.options)]
         if self.many and self.options.files is not None:
-            member = replace(self.options, files=None)
-            return [SourceRef(f, member) for f, _ in self.options.files]
+            from fasttok.multisource import file_groups
+
+            steps = self.episodes.episode_lengths
+            files = self.options.files
+            if steps is None:  # per-file steps unknown: one group per file
+                return [SourceRef(str(self.path), replace(self.options, files=(f,))) for f in files]
+            per_file, at = [], 0
+            for _, n in files:
+                per_file.append(int(sum(steps[at:at + int(n)])))
+                at += int(n)
+            return [SourceRef(str(self.path), replace(self.options, files=group))
+                    for group in file_groups(files, per_file, getattr(engine, "workers", 1))]
         return shard_refs(self.path, self.options, self.episodes.count(), engine)
 
 
@@ -318,10 +311,10 @@ def open_data(source: Path, options: SourceOptions, runner: Any = None, *, annou
     with console.progress() as bar:
         def on_scan(n: int) -> Any:
             job = bar.add_task(f"scanning {n} file(s) of {source}", total=n)
-            return lambda *_: bar.advance(job)
+            return lambda n_files, _result: bar.advance(job, n_files)
 
-        def precheck(f: Path) -> None:
-            check_sources([f], options)
+        def precheck(f: Path) -> None:  # the magic bytes are checked in each file's scan, in the workers
+            check_sources([f], options, magic=False)
 
         episodes, read = open_many(str(source), options.read_options(), runner, skip_bad=options.skip_bad,
                                    precheck=precheck, on_warning=lambda line: console.warn(escape(line)),
