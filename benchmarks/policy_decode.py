@@ -20,8 +20,10 @@ Prints:
    N = 4 (target ≤ 1.05);
 4. the latency bound: the profile of ``policy-bench`` (max over
    ``--repeats`` forced L-token decodes + its stated margin) for the
-   deployment N, then ``--decodes`` real decodes (random states and prefix
-   chunks, exact mode, sampling): their maximum latency against δ_B.
+   deployment decoding (default: :mod:`fasttok.policy.defaults`', beam search
+   over 4 beams, as ``Policy.load`` and ``eval``), then ``--decodes`` real
+   decodes (random states and prefix chunks, exact mode) with it: their
+   maximum latency against δ_B.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ from fasttok.normalize import compute_norm_stats  # noqa: E402
 from fasttok.policy.bench import _timed, deployment_inputs, device_name, measure  # noqa: E402
 from fasttok.policy.checkpoints import Bundle  # noqa: E402
 from fasttok.policy.config import TrainConfig, model_config  # noqa: E402
+from fasttok.policy.defaults import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE, decoding_name  # noqa: E402
 from fasttok.policy.model import init_params  # noqa: E402
 from fasttok.policy.policy import Policy  # noqa: E402
 from fasttok.policy.prompt import PromptSpec  # noqa: E402
@@ -89,7 +92,10 @@ def main() -> None:
     ap.add_argument("--B", type=int, default=24, help="token budget of the synthetic policy")
     ap.add_argument("--repeats", type=int, default=30, help="timings per median / per profile entry")
     ap.add_argument("--decodes", type=int, default=1000, help="real decodes checked against the profile")
-    ap.add_argument("--deploy-n", type=int, default=4, help="N of the latency-bound check")
+    ap.add_argument("--deploy-n", type=int, default=DEPLOY_SAMPLES, help="N of the latency-bound check (default: the "
+                    "deployment default)")
+    ap.add_argument("--deploy-temperature", type=float, default=DEPLOY_TEMPERATURE,
+                    help="τ of the latency-bound check (default: the deployment default; 0 = beam search for N > 1)")
     args = ap.parse_args()
 
     def make(n: int, temperature: float = 1.0, mode: str = "exact") -> Policy:
@@ -120,14 +126,15 @@ def main() -> None:
     tb2, tb4 = interleaved(timer(b2, full, full), timer(b4, full, full), args.repeats)
     print(f"   beam search chunk   N=2 {tb2:8.3f}  N=4 {tb4:8.3f}  (τ = 0; timed apart from best-of-N)")
 
-    dep = make(args.deploy_n)
+    dep = make(args.deploy_n, temperature=args.deploy_temperature)
+    how = decoding_name(args.deploy_n, args.deploy_temperature)
     res = measure(dep, ns=(args.deploy_n,), repeats=args.repeats, beam=False, unconstrained=False)
     deltaB = res.profile.latency_ms[dep.B]
     raw = max(res.measured_max_ms.values())
     rng = np.random.default_rng(1)
     lat, tokens, invalid = [], [], 0
     st = dep.bundle.state_stats
-    for i in range(args.decodes):
+    for _ in range(args.decodes):
         state = st.denormalize(rng.uniform(-1, 1, dep.state_dim))
         prefix = dep.bundle.action_stats.denormalize(np.clip(rng.normal(0, 0.3, (dep.horizon_steps, dep.action_dim)), -1, 1))
         out = dep.infer(state, "pick the puck", prefix=prefix)
@@ -136,7 +143,7 @@ def main() -> None:
         invalid += not out.valid
     lat = np.asarray(lat)
     ok = lat.max() <= deltaB
-    print(f"4. latency bound (N={args.deploy_n}, exact, τ = 1): profile δ_B = {deltaB:.3f} ms (max over {args.repeats} "
+    print(f"4. latency bound (N={args.deploy_n}, exact, {how}): profile δ_B = {deltaB:.3f} ms (max over {args.repeats} "
           f"forced decodes per L = {raw:.3f} ms + margin max({res.margin_frac:.0%}, {res.margin_ms:g} ms)); "
           f"{args.decodes} real decodes ({np.mean(tokens):.1f} tokens on average, {invalid} invalid): "
           f"median {np.median(lat):.3f}, p99 {np.percentile(lat, 99):.3f}, max {lat.max():.3f} ms -> "

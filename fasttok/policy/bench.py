@@ -12,8 +12,9 @@ deployment path is timed: a prefix chunk is given and one chunk is decoded.
   EOS, the loop forced to run that long), best-of-N sampling at τ > 0,
   median over repeats; ``beam_chunk_ms[N]`` the same with beam search (τ = 0)
   and ``unconstrained_chunk_ms[N]`` without a table mask (mode none);
-* the profile: for the deployment N (decoding as the policy is configured)
-  and every token count L = 1 … B, the
+* the profile: for the deployment N and τ (decoding as the policy is
+  configured; by default :mod:`fasttok.policy.defaults`' beam search over 4
+  beams, recorded under ``"deploy"``) and every token count L = 1 … B, the
   *maximum* over ``repeats`` forced L-token decodes, plus a stated margin
   (``margin_frac`` of it, at least ``margin_ms``); the file records the raw
   maxima and the margin next to the margined ``latency_ms`` that
@@ -33,6 +34,7 @@ import numpy as np
 from fasttok.artifacts import write_json_atomic
 from fasttok.constraints.latency import LatencyProfile
 from fasttok.errors import InputError
+from fasttok.policy.defaults import deploy_facts
 
 
 @dataclass
@@ -84,7 +86,13 @@ class BenchResult:
             },
             **({"largest_n": nmax} if nmax != n1 else {}),
             **self.extra,
+            "deploy": self.deploy,
         }
+
+    @property
+    def deploy(self) -> dict[str, Any]:
+        """The decoding the profile is for: ``{"samples", "temperature", "decoding"}``."""
+        return deploy_facts(self.deploy_n, self.extra.get("deploy_temperature", self.temperature))
 
     def profile_dict(self) -> dict[str, Any]:
         """The latency-profile JSON (format 1) with the statistic and margin stated."""
@@ -95,6 +103,7 @@ class BenchResult:
             "measured_max_ms": {str(k): float(v) for k, v in sorted(self.measured_max_ms.items())},
             "mode": self.mode,
             "temperature": self.extra.get("deploy_temperature", self.temperature),
+            "deploy": self.deploy,
         })
         return d
 

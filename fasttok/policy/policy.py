@@ -4,7 +4,7 @@
 
     from fasttok.policy import Policy
 
-    policy = Policy.load("runs/pick", n_samples=4, temperature=0.7)   # best-of-4, exact constraints
+    policy = Policy.load("runs/pick")               # the deployment default: beam search over 4 beams, exact constraints
     out = policy.infer(state, "pick up the puck")                      # episode start: no prefix
     queue = list(out.actions) + list(out.next_actions)                 # A[0:m], A[m:2m]
     out = policy.infer(state, "pick up the puck", prefix=queued_actions)   # (m, d) robot units
@@ -38,6 +38,7 @@ except ImportError as exc:  # pragma: no cover - depends on the environment
     raise MissingExtraError("policy", "jax") from exc
 
 from fasttok.policy.decode import DecodeSpec, decode
+from fasttok.policy.defaults import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE, deploy_facts
 from fasttok.policy.masks import check_mode, device_tables, support_ids
 from fasttok.policy.model import unstack_layers
 from fasttok.policy.prompt import deployment_prefix
@@ -67,7 +68,8 @@ class PolicyOutput:
 class Policy:
     """A loaded run bundle ready to decode; see the module docstring."""
 
-    def __init__(self, bundle: Any, *, n_samples: int = 1, temperature: float = 0.0, constraint_mode: str = "exact",
+    def __init__(self, bundle: Any, *, n_samples: int = DEPLOY_SAMPLES, temperature: float = DEPLOY_TEMPERATURE,
+                 constraint_mode: str = "exact",
                  tables: Any = None, seed: int = 0) -> None:
         self.bundle = bundle
         self.constraint_mode = check_mode(constraint_mode)
@@ -91,11 +93,13 @@ class Policy:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def load(cls, run: str | Path, *, n_samples: int = 1, temperature: float = 0.0, constraint_mode: str = "exact",
-             tables: Any = None, seed: int = 0) -> "Policy":
+    def load(cls, run: str | Path, *, n_samples: int = DEPLOY_SAMPLES, temperature: float = DEPLOY_TEMPERATURE,
+             constraint_mode: str = "exact", tables: Any = None, seed: int = 0) -> "Policy":
         """Load a ``fasttok finetune`` run. ``tables``: another build-dp directory (or loaded tables) for this
         tokenizer, m and d (default: the run's own); ``constraint_mode`` exact | capacity | none;
-        ``n_samples`` N trajectories (best-of-N at τ > 0, beam search at τ = 0)."""
+        ``n_samples`` N trajectories (best-of-N at τ > 0, beam search at τ = 0, greedy for N = 1 at τ = 0).
+        The default N and τ are :mod:`fasttok.policy.defaults`' (beam search over 4 beams), the decoding
+        ``fasttok eval`` measures and ``fasttok policy-bench`` profiles by default."""
         from fasttok.constraints import ConstraintTables
         from fasttok.policy.checkpoints import load_bundle
         from fasttok.policy.finish import load_given_tables
@@ -133,6 +137,11 @@ class Policy:
     @property
     def fps(self) -> float | None:
         return self.bundle.fps
+
+    @property
+    def decoding(self) -> dict[str, Any]:
+        """This policy's decoding as recorded in reports: ``{"samples", "temperature", "decoding"}``."""
+        return deploy_facts(self.n_samples, self.temperature)
 
     def spec_for(self, with_prefix: bool, n: int | None = None, temperature: float | None = None,
                  mode: str | None = None) -> DecodeSpec:

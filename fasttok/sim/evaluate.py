@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from fasttok.errors import InputError
+from fasttok.policy.defaults import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE
 from fasttok.sim.env import MAX_STEPS, MT10, resolve_tasks
 from fasttok.sim.metrics import EpisodeRow
 from fasttok.sim.protocols import DelayModel, ProtocolConfig
@@ -22,9 +23,9 @@ from fasttok.sim.protocols import DelayModel, ProtocolConfig
 REPORT_FORMAT = 1
 REPORT_KIND = "fasttok-eval-report"
 DEFAULT_EXPERT_HORIZON = 8
-DEFAULT_POLICY_SAMPLES = 4
-"""N of a policy's decode when none is given: beam search with 4 beams at τ = 0 (greedy N = 1 succeeded less often:
-69/90 and 71/90 against 80/90 and 79/90 on two seed ranges of a default ``small`` run, 0 decode failures either way)."""
+DEFAULT_POLICY_SAMPLES = DEPLOY_SAMPLES
+"""N of a policy's decode when none is given: the deployment default of :mod:`fasttok.policy.defaults` (beam search
+with 4 beams at τ = 0), the same as ``Policy.load``'s."""
 
 
 @dataclass(frozen=True)
@@ -59,7 +60,7 @@ class EvalConfig:
     constraint_mode: str = "exact"
     n_samples: int | None = None
     """N trajectories per inference (policy only); None: :data:`DEFAULT_POLICY_SAMPLES` (beam search at τ = 0)."""
-    temperature: float = 0.0
+    temperature: float = DEPLOY_TEMPERATURE
     video_dir: str | None = None
     video_size: int = 320
     task_text: str = "instruction"

@@ -13,6 +13,7 @@ from fasttok.constraints import build_tables
 from fasttok.constraints.latency import LatencyProfile
 from fasttok.errors import InputError
 from fasttok.policy import Policy
+from fasttok.policy.defaults import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE, deploy_facts
 from test_policy_train import tiny, write_demo_npz
 
 
@@ -71,7 +72,7 @@ def test_infer_contract_best_of_n_and_beam(run):
     assert out.n_tokens == len(out.fast_ids[0]) + 1
     beam = Policy.load(path, n_samples=3, temperature=0.0)
     b = beam.infer(state, task, prefix=first)
-    greedy = Policy.load(path).infer(state, task, prefix=first)
+    greedy = Policy.load(path, n_samples=1, temperature=0.0).infer(state, task, prefix=first)
     assert b.valid and b.loglik == pytest.approx(b.logliks.max()) and b.loglik >= greedy.loglik - 1e-4
     free = Policy.load(path, constraint_mode="none").infer(state, task, prefix=first)
     assert free.actions.shape == (4, 2)
@@ -84,6 +85,22 @@ def test_infer_contract_best_of_n_and_beam(run):
     assert len(ids) <= p4._prefix_budget
     out = p4.infer(state, task, prefix=noisy)
     assert out.valid and out.actions.shape == (4, 2)
+
+
+def test_one_deployment_default_for_policy_load_and_eval(run):
+    """A user's ``Policy.load(RUN)`` decodes as ``fasttok eval`` measures by default (beam search over 4 beams)."""
+    from fasttok.sim.evaluate import DEFAULT_POLICY_SAMPLES, EvalConfig
+
+    path, data = run
+    policy = Policy.load(path)
+    assert (policy.n_samples, policy.temperature) == (DEPLOY_SAMPLES, DEPLOY_TEMPERATURE) == (4, 0.0)
+    assert DEFAULT_POLICY_SAMPLES == DEPLOY_SAMPLES
+    assert EvalConfig.__dataclass_fields__["temperature"].default == DEPLOY_TEMPERATURE
+    assert policy.decoding == deploy_facts() == {"samples": 4, "temperature": 0.0, "decoding": "beam search, 4 beams"}
+    assert policy.spec_for(True).beam and policy.spec_for(True).n == 4
+    task, state, first, _ = _windows(data)[1]
+    out = policy.infer(state, task, prefix=first)
+    assert out.valid and out.logliks.shape == (4,)  # four beams decoded
 
 
 def test_bad_inputs_are_refused(run, tmp_path):
@@ -113,8 +130,11 @@ def test_policy_bench_json_profile_and_build_dp_reads_it(run, run_cli, tmp_path)
         assert set(d[k]) == {"1", "2", "4"} and all(v > 0 for v in d[k].values())
     profile = LatencyProfile.load(prof)
     B = d["B"]
-    assert sorted(profile.latency_ms) == list(range(1, B + 1)) and profile.n_trajectories == 1
+    # by default the profile is of the deployment decoding, the one Policy.load and eval use (beam search, 4 beams)
+    assert sorted(profile.latency_ms) == list(range(1, B + 1)) and profile.n_trajectories == DEPLOY_SAMPLES == 4
     raw = json.loads(prof.read_text())
+    want = {"samples": DEPLOY_SAMPLES, "temperature": DEPLOY_TEMPERATURE, "decoding": "beam search, 4 beams"}
+    assert d["deploy"] == raw["deploy"] == want and raw["temperature"] == 0.0
     for L, v in raw["measured_max_ms"].items():  # the stated margin: 20 %, at least 1 ms
         assert profile.latency_ms[int(L)] == pytest.approx(v + max(0.2 * v, 1.0))
     # closing the loop: build-dp chooses B from the measured profile

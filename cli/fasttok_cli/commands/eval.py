@@ -10,6 +10,7 @@ from rich import box
 from rich.table import Table
 
 from fasttok.errors import InputError
+from fasttok.policy.defaults import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE
 from fasttok_cli import console
 from fasttok_cli.common import ADDRESS_OPTION, ENGINE_OPTION, resolve_steps
 
@@ -153,9 +154,11 @@ def eval_cmd(
     constraints: Optional[str] = typer.Option(None, "--constraints", help="Tables DIR or 'none' (default: the run's)."),
     constraint_mode: str = typer.Option("exact", "--constraint-mode", help="exact or capacity."),
     samples: Optional[int] = typer.Option(
-        None, "--samples", help="N trajectories decoded per inference (policy; default 4: beam search at τ = 0, 1: greedy)."
+        None, "--samples", help=f"N trajectories decoded per inference (policy; default {DEPLOY_SAMPLES}, as Policy.load: "
+                                "beam search at τ = 0, 1: greedy)."
     ),
-    temperature: float = typer.Option(0.0, "--temperature", help="τ for sampling (0: greedy)."),
+    temperature: float = typer.Option(DEPLOY_TEMPERATURE, "--temperature",
+                                      help="τ for sampling (0: greedy, or beam search for --samples > 1)."),
     task_text: str = typer.Option("instruction", "--task-text",
                                   help="What the policy is told: the instruction (as recorded) or the name."),
     video: Optional[Path] = typer.Option(None, "--video", help="Write one MP4 per task (first episode) here."),

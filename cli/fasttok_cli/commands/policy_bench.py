@@ -7,6 +7,7 @@ from typing import Optional
 
 import typer
 
+from fasttok.policy.defaults import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE
 from fasttok_cli import console
 
 _HELP = """Time a policy's decoding and write the latency profile that chooses B.
@@ -19,8 +20,9 @@ path (a prefix chunk given, one chunk decoded):
   chunk_ms[N]    a full B-token constrained decode, best-of-N sampling at τ > 0 (median);
                  beam search (τ = 0) and the unconstrained decode are timed separately
 
-and the latency profile for the deployment N: per token count L = 1…B the MAXIMUM
-over --repeats forced L-token decodes, plus a stated margin (--margin, at least
+and the latency profile for the deployment decoding (by default the one Policy.load
+and eval use, fasttok.policy.defaults: beam search; --samples and --temperature
+change it): per token count L = 1…B the MAXIMUM over --repeats forced L-token decodes, plus a stated margin (--margin, at least
 --margin-ms). Write it with -o profile.json and choose B with
 `fasttok build-dp --latency-profile profile.json --control-period 50ms ...`.
 """
@@ -59,8 +61,11 @@ def register(app: typer.Typer) -> None:
         json_out: bool = typer.Option(False, "--json", help="One JSON object on stdout."),
         ns: str = typer.Option("1,2,4", "--n", help="Trajectory counts N to time, e.g. 1,2,4."),
         deploy_n: Optional[int] = typer.Option(None, "--deploy-n", help="N of the profile (default --samples)."),
-        samples: int = typer.Option(1, "--samples", help="Trajectories the policy deploys with (best-of-N / beam)."),
-        temperature: float = typer.Option(0.0, "--temperature", help="Deployment τ (0: greedy, or beam for N > 1)."),
+        samples: int = typer.Option(
+            DEPLOY_SAMPLES, "--samples",
+            help=f"Trajectories the policy deploys with (default {DEPLOY_SAMPLES}, as Policy.load and eval; best-of-N / beam)."),
+        temperature: float = typer.Option(DEPLOY_TEMPERATURE, "--temperature",
+                                          help="Deployment τ (0: greedy, or beam search for N > 1)."),
         mode: str = typer.Option("exact", "--mode", help="Constraint mode: exact, capacity or none."),
         tables: Optional[Path] = typer.Option(None, "--tables", help="Other build-dp tables for this tokenizer, m and d."),
         repeats: int = typer.Option(20, "--repeats", help="Decodes per measurement (median for N, max for the profile)."),
@@ -102,6 +107,7 @@ def register(app: typer.Typer) -> None:
         for k, v in d["chunk_ratio"].items():
             out(f"chunk time N = {k}: {v:.3f}x")
         p = result.profile.latency_ms
-        out(f"profile (N = {result.deploy_n}, max of {result.repeats} + max({frac:.0%}, {margin_ms:g} ms)): "
+        out(f"profile (N = {result.deploy_n}, {result.deploy['decoding']}, max of {result.repeats} + "
+            f"max({frac:.0%}, {margin_ms:g} ms)): "
             f"delta_1 = {p[1]:.3f} ms … delta_{result.B} = {p[result.B]:.3f} ms"
             + (f" -> {output}" if output is not None else " (write it with -o profile.json)"))
