@@ -20,7 +20,7 @@ Prints:
    N = 4 (target ≤ 1.05);
 4. the latency bound: the profile of ``policy-bench`` (max over
    ``--repeats`` forced L-token decodes + its stated margin) for the
-   deployment decoding (default: :mod:`fasttok.policy.defaults`', beam search
+   deployment decoding (default: :mod:`fasttok.deployment`', beam search
    over 4 beams, as ``Policy.load`` and ``eval``), then ``--decodes`` real
    decodes (random states and prefix chunks, exact mode) with it: their
    maximum latency against δ_B.
@@ -40,11 +40,11 @@ sys.path.insert(0, str(ROOT))
 import jax  # noqa: E402
 
 from fasttok.constraints import build_tables  # noqa: E402
+from fasttok.deployment import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE, decoding_name  # noqa: E402
 from fasttok.normalize import compute_norm_stats  # noqa: E402
 from fasttok.policy.bench import _timed, deployment_inputs, device_name, measure  # noqa: E402
 from fasttok.policy.checkpoints import Bundle  # noqa: E402
 from fasttok.policy.config import TrainConfig, model_config  # noqa: E402
-from fasttok.policy.defaults import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE, decoding_name  # noqa: E402
 from fasttok.policy.model import init_params  # noqa: E402
 from fasttok.policy.policy import Policy  # noqa: E402
 from fasttok.policy.prompt import PromptSpec  # noqa: E402

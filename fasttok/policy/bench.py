@@ -13,7 +13,7 @@ deployment path is timed: a prefix chunk is given and one chunk is decoded.
   median over repeats; ``beam_chunk_ms[N]`` the same with beam search (τ = 0)
   and ``unconstrained_chunk_ms[N]`` without a table mask (mode none);
 * the profile: for the deployment N and τ (decoding as the policy is
-  configured; by default :mod:`fasttok.policy.defaults`' beam search over 4
+  configured; by default :mod:`fasttok.deployment`' beam search over 4
   beams, recorded under ``"deploy"``) and every token count L = 1 … B, the
   *maximum* over ``repeats`` forced L-token decodes, plus a stated margin
   (``margin_frac`` of it, at least ``margin_ms``); the file records the raw
@@ -33,8 +33,8 @@ import numpy as np
 
 from fasttok.artifacts import write_json_atomic
 from fasttok.constraints.latency import LatencyProfile
+from fasttok.deployment import deploy_facts
 from fasttok.errors import InputError
-from fasttok.policy.defaults import deploy_facts
 
 
 @dataclass

@@ -37,8 +37,8 @@ try:
 except ImportError as exc:  # pragma: no cover - depends on the environment
     raise MissingExtraError("policy", "jax") from exc
 
+from fasttok.deployment import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE, deploy_facts
 from fasttok.policy.decode import DecodeSpec, decode
-from fasttok.policy.defaults import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE, deploy_facts
 from fasttok.policy.masks import check_mode, device_tables, support_ids
 from fasttok.policy.model import unstack_layers
 from fasttok.policy.prompt import deployment_prefix
@@ -98,7 +98,7 @@ class Policy:
         """Load a ``fasttok finetune`` run. ``tables``: another build-dp directory (or loaded tables) for this
         tokenizer, m and d (default: the run's own); ``constraint_mode`` exact | capacity | none;
         ``n_samples`` N trajectories (best-of-N at τ > 0, beam search at τ = 0, greedy for N = 1 at τ = 0).
-        The default N and τ are :mod:`fasttok.policy.defaults`' (beam search over 4 beams), the decoding
+        The default N and τ are :mod:`fasttok.deployment`' (beam search over 4 beams), the decoding
         ``fasttok eval`` measures and ``fasttok policy-bench`` profiles by default."""
         from fasttok.constraints import ConstraintTables
         from fasttok.policy.checkpoints import load_bundle

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from fasttok.deployment import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE
 from fasttok.errors import InputError
-from fasttok.policy.defaults import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE
 from fasttok.sim.env import MAX_STEPS, MT10, resolve_tasks
 from fasttok.sim.metrics import EpisodeRow
 from fasttok.sim.protocols import DelayModel, ProtocolConfig
@@ -24,7 +24,7 @@ REPORT_FORMAT = 1
 REPORT_KIND = "fasttok-eval-report"
 DEFAULT_EXPERT_HORIZON = 8
 DEFAULT_POLICY_SAMPLES = DEPLOY_SAMPLES
-"""N of a policy's decode when none is given: the deployment default of :mod:`fasttok.policy.defaults` (beam search
+"""N of a policy's decode when none is given: the deployment default of :mod:`fasttok.deployment` (beam search
 with 4 beams at τ = 0), the same as ``Policy.load``'s."""
 
 

@@ -13,7 +13,7 @@ from fasttok.constraints import build_tables
 from fasttok.constraints.latency import LatencyProfile
 from fasttok.errors import InputError
 from fasttok.policy import Policy
-from fasttok.policy.defaults import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE, deploy_facts
+from fasttok.deployment import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE, deploy_facts
 from test_policy_train import tiny, write_demo_npz
 
 

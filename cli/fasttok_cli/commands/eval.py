@@ -9,8 +9,8 @@ import typer
 from rich import box
 from rich.table import Table
 
+from fasttok.deployment import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE
 from fasttok.errors import InputError
-from fasttok.policy.defaults import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE
 from fasttok_cli import console
 from fasttok_cli.common import ADDRESS_OPTION, ENGINE_OPTION, resolve_steps
 

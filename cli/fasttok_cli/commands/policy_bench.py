@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from fasttok.policy.defaults import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE
+from fasttok.deployment import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE
 from fasttok_cli import console
 
 _HELP = """Time a policy's decoding and write the latency profile that chooses B.
@@ -21,7 +21,7 @@ path (a prefix chunk given, one chunk decoded):
                  beam search (τ = 0) and the unconstrained decode are timed separately
 
 and the latency profile for the deployment decoding (by default the one Policy.load
-and eval use, fasttok.policy.defaults: beam search; --samples and --temperature
+and eval use, fasttok.deployment: beam search; --samples and --temperature
 change it): per token count L = 1…B the MAXIMUM over --repeats forced L-token decodes, plus a stated margin (--margin, at least
 --margin-ms). Write it with -o profile.json and choose B with
 `fasttok build-dp --latency-profile profile.json --control-period 50ms ...`.

@@ -1,4 +1,4 @@
-"""The one deployment default of a policy's decoding: how many trajectories, at which temperature (no JAX).
+"""The one deployment default of a policy's decoding: how many trajectories, at which temperature (imports nothing).
 
 ``Policy.load`` / ``Policy(...)``, ``fasttok eval`` and ``fasttok policy-bench``
 all take their default N and τ from here, so that a user's robot code decodes
