@@ -26,6 +26,9 @@ _LIMB = 18
 _MASK = (1 << _LIMB) - 1
 _EXP_MIN, _EXP_MAX = -1074, 1025  # frexp exponents of float64 (subnormals included)
 _N_EXP = _EXP_MAX - _EXP_MIN + 1
+_BLOCK_VALUES = 1 << 17
+"""Values handled per vectorized pass (1 MiB of float64): the temporaries stay in memory the allocator reuses.
+One pass over 8M values at once spends ~20x longer, nearly all in page faults on freshly mapped temporaries."""
 
 
 class ExactSum:
@@ -52,6 +55,11 @@ class ExactSum:
     def add(self, values: np.ndarray) -> None:
         """Add an (n, d) block (column j into sum j); every value must be finite."""
         v = np.asarray(values, dtype=np.float64).reshape(-1, self.d)
+        rows = max(1, _BLOCK_VALUES // max(1, self.d))
+        for a in range(0, v.shape[0], rows):  # exact: the split cannot change the sums
+            self._add_block(v[a:a + rows])
+
+    def _add_block(self, v: np.ndarray) -> None:
         if v.size == 0:
             return
         if not np.isfinite(v).all():

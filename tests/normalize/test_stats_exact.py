@@ -82,3 +82,20 @@ def test_exact_sum_pickles_only_its_band_and_round_trips():
     assert np.array_equal(back.value(), s.value())
     back.add(np.ones((3, 8)))  # the restored accumulator is writable
     assert np.array_equal(pickle.loads(pickle.dumps(ExactSum(2))).value(), np.zeros(2))
+
+
+def test_exact_sum_of_a_block_larger_than_one_pass_equals_its_parts_and_the_fraction_sum():
+    """A block of several passes (ExactSum handles _BLOCK_VALUES values at a time) sums exactly like its
+    parts added one by one, and equals the exact rational sum."""
+    from fractions import Fraction
+
+    from fasttok import exactsum
+
+    rng = np.random.default_rng(11)
+    d = 3
+    v = rng.normal(size=(exactsum._BLOCK_VALUES // d * 2 + 17, d)) * np.exp(rng.normal(size=(1, d)) * 5)
+    whole, parts = exactsum.ExactSum(d), exactsum.ExactSum(d)
+    whole.add(v)
+    for a in range(0, len(v), 1000):
+        parts.add(v[a:a + 1000])
+    assert whole.exact() == parts.exact() == [sum((Fraction(x) for x in v[:, j]), Fraction(0)) for j in range(d)]
