@@ -40,6 +40,21 @@ def _emitted(out, j, terms):
 _forward = jax.jit(forward, static_argnums=1)
 
 
+def _masked_support(lg, terms, chunk, step, B, tables, state):
+    """(masked support logits, their log-softmax): the action block plus the chunk's terminator, under the
+    tables' exact/capacity mask (or only the B-token stop without tables)."""
+    n_fast = 2048
+    sup = np.concatenate([lg[BASE : BASE + n_fast], lg[[terms[chunk]]]])
+    if tables is None:
+        mask = np.concatenate([np.full(n_fast, step < B), [True]])
+    else:
+        complete = tables.is_complete(state)[0]
+        act = tables.allowed(state)[0] & ~complete
+        mask = np.concatenate([act, [complete or not act.any()]])
+    x = np.where(mask, sup, -np.inf)
+    return x, x - (x.max() + np.log(np.exp(x - x.max()).sum()))
+
+
 def _replay_loglik(ctx, mode, seq):
     """Summed log-likelihood of ``seq`` on the constrained support, from the full forward pass (numpy masks)."""
     tables, cfg, params, tokens, ar, valid, terms = ctx
@@ -55,16 +70,7 @@ def _replay_loglik(ctx, mode, seq):
     state = None if tables is None else tables.initial_state(1)
     chunk, step, total = 0, 0, 0.0
     for i, tok in enumerate(seq):
-        lg = logits[P - 1 + i]
-        sup = np.concatenate([lg[BASE : BASE + n_fast], lg[[terms[chunk]]]])
-        if tables is None:
-            mask = np.concatenate([np.full(n_fast, step < 10), [True]])
-        else:
-            complete = tables.is_complete(state)[0]
-            act = tables.allowed(state)[0] & ~complete
-            mask = np.concatenate([act, [complete or not act.any()]])
-        x = np.where(mask, sup, -np.inf)
-        logp = x - (x.max() + np.log(np.exp(x - x.max()).sum()))
+        _, logp = _masked_support(logits[P - 1 + i], terms, chunk, step, tables_B, tables, state)
         is_term = tok == terms[chunk]
         total += logp[n_fast if is_term else tok - BASE]
         if is_term:
@@ -98,15 +104,7 @@ def _reference_decode(ctx, mode, n, tau, key):
             ok[0, : P + len(seq)] = True
             lg = np.asarray(_forward(params, cfg, full, np.concatenate([ar, np.ones((1, width), np.int32)], 1), ok))
             lg = lg[0, P - 1 + len(seq)].astype(np.float64)
-            sup = np.concatenate([lg[BASE : BASE + n_fast], lg[[terms[chunk]]]])
-            if tables is None:
-                mask = np.concatenate([np.full(n_fast, step < B), [True]])
-            else:
-                complete = tables.is_complete(state)[0]
-                act = tables.allowed(state)[0] & ~complete
-                mask = np.concatenate([act, [complete or not act.any()]])
-            x = np.where(mask, sup, -np.inf)
-            logp = x - (x.max() + np.log(np.exp(x - x.max()).sum()))
+            x, logp = _masked_support(lg, terms, chunk, step, B, tables, state)
             p = np.exp((x - x.max()) / tau)
             cdf = np.cumsum(p / p.sum())
             choice = min(int(np.sum(cdf < uniforms[t, 0, j] * cdf[-1])), n_fast)
