@@ -8,6 +8,7 @@ splits it at gaps and wraps it as :class:`~fasttok.episodes.Episodes`.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Iterable, Iterator
 
 import numpy as np
@@ -27,6 +28,16 @@ from fasttok.sourceinfo import ReadCounts, TopicChoice
 # --------------------------------------------------------------------------- collecting
 
 
+@dataclass
+class Block:
+    """Rows already decoded in bulk (:mod:`fasttok.readers.mcap_fast`), exactly as :func:`collect` would store
+    them: values (n, d) float64, log times (n,) int64 ns, header stamps (n,) int64 ns (None: the plan reads none)."""
+
+    values: np.ndarray
+    log_ns: np.ndarray
+    header: np.ndarray | None
+
+
 def collect(
     messages: Iterable[tuple[int, Any]],
     extractor: Extractor,
@@ -38,6 +49,9 @@ def collect(
     skipped: Skipped | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Stream one topic into arrays: (values (T, d) float64, log_ns (T,) int64, header_ns (T,) int64 | None).
+
+    ``messages`` yields (log_ns, decoded message) pairs, or (None, :class:`Block`) for rows decoded in bulk
+    (stored as they are, counted as that many messages).
 
     Messages are decoded into a reused block of ``block_rows`` rows; full
     blocks go to :class:`~fasttok.readers.spool.Spool` columns, which spill to
@@ -73,6 +87,18 @@ def collect(
             header_sp.append(header[:n])
 
     for t, msg in messages:
+        if t is None:  # a Block: its rows go to the spools after the rows before it
+            flush(j)
+            j = 0
+            values_sp.append(msg.values)
+            log_sp.append(msg.log_ns)
+            if header_sp is not None:
+                if msg.header is None:
+                    header_sp = stamp = None
+                else:
+                    header_sp.append(msg.header)
+            i += len(msg.log_ns)
+            continue
         try:
             if fill is not None:
                 fill(values, j, msg)

@@ -130,6 +130,7 @@ class _Scan:
     truncated: bool = False
     error: str = ""
     first: dict[int, Any] = field(default_factory=dict)  # channel id → first Message (linear scans)
+    summary: Any = None  # the summary of an indexed file (read chunk by chunk: fasttok.readers.mcap_fast)
 
 
 def _linear(fh: Any) -> Iterator[Any]:
@@ -154,7 +155,7 @@ def _scan(path: Path) -> _Scan:
             summary = None
         if summary is not None and summary.statistics is not None and summary.chunk_indexes:
             return _Scan(dict(summary.schemas), dict(summary.channels),
-                         dict(summary.statistics.channel_message_counts))
+                         dict(summary.statistics.channel_message_counts), summary=summary)
         scan = _Scan({}, {}, {})
         complete = False
         try:
@@ -272,11 +273,18 @@ def _type_name(scan: _Scan, channel: Any) -> str:
     return schema.name if schema is not None else channel.message_encoding
 
 
-def _first_message(path: Path, scan: _Scan, channel: Any) -> Any:
+def _first_payload(path: Path, scan: _Scan, channel: Any, channel_ids: set[int]) -> bytes | None:
+    """The payload of the topic's first message (linear scans: ``channel``'s first message)."""
     if channel.id in scan.first:
-        return scan.first[channel.id]
+        return scan.first[channel.id].data
+    if scan.summary is not None:
+        from fasttok.readers.mcap_fast import first_payload
+
+        with open(path, "rb") as fh:
+            first = first_payload(fh, scan.summary, channel_ids)
+        return None if first is None else first[2]
     for _ch, msg in _messages(path, scan, {channel.id}, channel.topic):
-        return msg
+        return msg.data
     return None
 
 
@@ -318,8 +326,8 @@ def open_mcap(path: Path, options: ReadOptions) -> Episodes:
 
     def first_message(topic: str) -> Any:
         ch = by_topic[topic][0]
-        first = _first_message(path, scan, ch)
-        return None if first is None else decoders(ch)(first.data)
+        first = _first_payload(path, scan, ch, {c.id for c in by_topic[topic]})
+        return None if first is None else decoders(ch)(first)
 
     def messages_of(topic: str) -> Iterator[Any]:
         for ch, msg in _messages(path, scan, {c.id for c in by_topic[topic]}, topic):
@@ -342,9 +350,22 @@ def open_mcap(path: Path, options: ReadOptions) -> Episodes:
     channel_ids = {c.id for c in by_topic[topic]}
     n_hint = sum(scan.counts.get(c, 0) for c in channel_ids)
 
-    def stream() -> Iterator[tuple[int, Any]]:
+    def stream() -> Iterator[tuple[int | None, Any]]:
         dec_cache: dict[int, Callable[[bytes], Any]] = {}
         try:
+            if scan.summary is not None:  # indexed: numpy blocks where exact (fasttok.readers.mcap_fast)
+                from fasttok.readers.mcap_fast import topic_items
+
+                with open(path, "rb") as fh:
+                    for item in topic_items(fh, scan.summary, channel_ids, scan.channels, decoders, extractor):
+                        if isinstance(item, tuple):
+                            dec = dec_cache.get(item[0])
+                            if dec is None:
+                                dec = dec_cache[item[0]] = decoders(scan.channels[item[0]])
+                            yield item[1], dec(item[2])
+                        else:
+                            yield None, item
+                return
             for ch, msg in _messages(path, scan, channel_ids, topic):
                 dec = dec_cache.get(ch.id)
                 if dec is None:
