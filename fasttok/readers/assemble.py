@@ -39,7 +39,7 @@ class Block:
 
 
 def collect(
-    messages: Iterable[tuple[int, Any]],
+    messages: Iterable[tuple[int | None, Any]],
     extractor: Extractor,
     *,
     topic: str,

@@ -24,8 +24,7 @@ from fasttok.readers.mcap_chunks import Chunk, Messages, chunk_messages, matchin
 def _library_chunk(fh: BinaryIO, ci: Any, wanted: set[int]) -> Iterator[tuple[int, int, bytes]]:
     """(channel id, log_ns, payload) of one chunk's wanted messages, parsed by the ``mcap`` library."""
     from mcap.data_stream import ReadDataStream
-    from mcap.records import Chunk as McapChunk
-    from mcap.records import Message
+    from mcap.records import Chunk as McapChunk, Message
     from mcap.stream_reader import breakup_chunk
 
     fh.seek(ci.chunk_start_offset + 1 + 8)
