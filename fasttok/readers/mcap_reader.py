@@ -288,6 +288,37 @@ def _first_payload(path: Path, scan: _Scan, channel: Any, channel_ids: set[int])
     return None
 
 
+def topic_stream(path: Path, scan: _Scan, channel_ids: set[int], topic: str, decoders: Callable[[Any], Any],
+                 extractor: Any, fast: bool = True) -> Iterator[tuple[int | None, Any]]:
+    """(log_ns, decoded message) of the topic in file order, for :func:`~fasttok.readers.assemble.collect`; an
+    indexed file with ``fast`` yields (None, Block) for the chunks decoded in bulk (:mod:`fasttok.readers.mcap_fast`;
+    ``fast=False``: every message through the ``mcap`` library's reader, the reference)."""
+    dec_cache: dict[int, Callable[[bytes], Any]] = {}
+    try:
+        if fast and scan.summary is not None:
+            from fasttok.readers.mcap_fast import topic_items
+
+            with open(path, "rb") as fh:
+                for item in topic_items(fh, scan.summary, channel_ids, scan.channels, decoders, extractor):
+                    if isinstance(item, tuple):
+                        dec = dec_cache.get(item[0])
+                        if dec is None:
+                            dec = dec_cache[item[0]] = decoders(scan.channels[item[0]])
+                        yield item[1], dec(item[2])
+                    else:
+                        yield None, item
+            return
+        for ch, msg in _messages(path, scan, channel_ids, topic):
+            dec = dec_cache.get(ch.id)
+            if dec is None:
+                dec = dec_cache[ch.id] = decoders(ch)
+            yield msg.log_time, dec(msg.data)
+    except SourceError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a corrupt message body
+        raise SourceError(f"{path}: cannot decode a message on {topic}: {exc}") from None
+
+
 _PLANS: dict[tuple, Any] = {}
 """This process's topic choice (:func:`~fasttok.readers.topics.choose_topic`'s plan) per file and options: the
 probe decodes a chunk of messages, and a run opens each log once per pass (scan, moments, quantiles, stats)."""
@@ -350,32 +381,6 @@ def open_mcap(path: Path, options: ReadOptions) -> Episodes:
     channel_ids = {c.id for c in by_topic[topic]}
     n_hint = sum(scan.counts.get(c, 0) for c in channel_ids)
 
-    def stream() -> Iterator[tuple[int | None, Any]]:
-        dec_cache: dict[int, Callable[[bytes], Any]] = {}
-        try:
-            if scan.summary is not None:  # indexed: numpy blocks where exact (fasttok.readers.mcap_fast)
-                from fasttok.readers.mcap_fast import topic_items
-
-                with open(path, "rb") as fh:
-                    for item in topic_items(fh, scan.summary, channel_ids, scan.channels, decoders, extractor):
-                        if isinstance(item, tuple):
-                            dec = dec_cache.get(item[0])
-                            if dec is None:
-                                dec = dec_cache[item[0]] = decoders(scan.channels[item[0]])
-                            yield item[1], dec(item[2])
-                        else:
-                            yield None, item
-                return
-            for ch, msg in _messages(path, scan, channel_ids, topic):
-                dec = dec_cache.get(ch.id)
-                if dec is None:
-                    dec = dec_cache[ch.id] = decoders(ch)
-                yield msg.log_time, dec(msg.data)
-        except SourceError:
-            raise
-        except Exception as exc:  # noqa: BLE001 - a corrupt message body
-            raise SourceError(f"{path}: cannot decode a message on {topic}: {exc}") from None
-
     skipped = Skipped() if options.skip_bad_messages else None
     from fasttok.readers import decoded
 
@@ -385,7 +390,7 @@ def open_mcap(path: Path, options: ReadOptions) -> Episodes:
         if skipped is not None and extra.get("skipped"):
             skipped = Skipped(**extra["skipped"])
     else:
-        values, log_ns, header_ns = collect(stream(), extractor, topic=topic, n_hint=n_hint, skipped=skipped)
+        values, log_ns, header_ns = collect(topic_stream(path, scan, channel_ids, topic, decoders, extractor), extractor, topic=topic, n_hint=n_hint, skipped=skipped)
         decoded.store(path, options, topic, values, log_ns, header_ns,
                       {"skipped": asdict(skipped) if skipped is not None else None})
     meta: dict[str, Any] = {}

@@ -72,11 +72,15 @@ def write_mcap_ros2(
     *,
     schema_encoding: str = "ros2msg",
     chunk_size: int = 1 << 20,
+    compression: str = "zstd",
+    indexes: str = "all",
 ) -> Path:
     """Write a ``ros2``-profile MCAP (CDR messages; ``schema_encoding`` ``ros2msg`` or ``ros2idl``).
 
     Header stamps are whatever the messages' ``header.stamp`` fields say; the
-    log time is ``LogMessage.log_ns``.
+    log time is ``LogMessage.log_ns``. ``compression``: ``zstd``, ``lz4`` or ``none``
+    (per chunk of about ``chunk_size`` bytes); ``indexes``: ``all``, ``chunks`` (chunk
+    indexes without message indexes) or ``none`` (no chunk index: readers scan the file).
     """
     if schema_encoding not in ("ros2msg", "ros2idl"):
         raise ValueError(f"schema_encoding must be ros2msg or ros2idl, got {schema_encoding!r}")
@@ -90,7 +94,8 @@ def write_mcap_ros2(
         return bytes(ts.serialize_cdr(to_ros(ts, m.msgtype, m.data), m.msgtype))
 
     return _write_mcap(path, messages, profile="ros2", schema_encoding=schema_encoding, schema=schema,
-                       message_encoding="cdr", encode=encode, chunk_size=chunk_size)
+                       message_encoding="cdr", encode=encode, chunk_size=chunk_size,
+                       compression=compression, indexes=indexes)
 
 
 def _write_mcap(
@@ -103,14 +108,20 @@ def _write_mcap(
     message_encoding: str,
     encode: Callable[[LogMessage], bytes],
     chunk_size: int,
+    compression: str = "zstd",
+    indexes: str = "all",
 ) -> Path:
     """The MCAP writing loop: one schema per message type, one channel per topic, log time = publish time."""
-    from mcap.writer import Writer
+    from mcap.writer import CompressionType, IndexType, Writer
+
+    codec = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
+    index = {"all": IndexType.ALL, "chunks": IndexType.ALL & ~IndexType.MESSAGE,
+             "none": IndexType.ALL & ~IndexType.CHUNK & ~IndexType.MESSAGE}[indexes]
 
     channels: dict[str, int] = {}
     schemas: dict[str, int] = {}
     with fresh_output(path) as tmp, open(tmp, "wb") as fh:
-        w = Writer(fh, chunk_size=chunk_size)
+        w = Writer(fh, chunk_size=chunk_size, compression=codec, index_types=index)
         w.start(profile=profile, library="fasttok")
         for m in messages:
             cid = channels.get(m.topic)
