@@ -15,8 +15,9 @@ smallest L such that at least ``ceil(p·n)`` chunks (at least 1) have ≤ L toke
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from itertools import chain
 from typing import Callable, Iterable, Iterator
 
 import numpy as np
@@ -142,6 +143,11 @@ class LengthPass:
             setattr(self, name, getattr(self, name) + getattr(other, name))
 
 
+def flat_ids(ids: Sequence[Sequence[int]], lengths: np.ndarray) -> np.ndarray:
+    """All ids of ``ids`` in one (Σ lengths,) int64 array (``lengths``: each sequence's length)."""
+    return np.fromiter(chain.from_iterable(ids), dtype=np.int64, count=int(lengths.sum()))
+
+
 def _blocks(episodes: Iterable[np.ndarray], h: int) -> Iterator[tuple[int, np.ndarray]]:
     """(episode index, rows) blocks: an Episodes' own blocks of at least 4·H rows, else one per episode."""
     blocks = getattr(episodes, "iter_blocks", None)
@@ -156,7 +162,7 @@ def measure_lengths(
     *,
     stride: int = 1,
     batch_chunks: int = 32768,
-    on_batch: Callable[[np.ndarray, list[list[int]], np.ndarray], None] | None = None,
+    on_batch: Callable[[np.ndarray, list[list[int]], np.ndarray, np.ndarray], None] | None = None,
     on_episode: Callable[[int], None] | None = None,
 ) -> LengthPass:
     """Encode every full window of ``horizon_steps`` steps (at ``stride``) of every episode; count token lengths.
@@ -164,8 +170,9 @@ def measure_lengths(
     ``episodes`` yields (T_i, d) arrays in robot units; ``normalize`` maps
     them to [-1, 1] (``NormStats.normalize``). Windows never cross episodes;
     windows holding NaN/inf are dropped (counted); episodes shorter than the
-    horizon are counted and skipped. ``on_batch(x, ids, lengths)`` sees each
-    encoded batch: x (n, H, d) normalized chunks, their ids and lengths (n,).
+    horizon are counted and skipped. ``on_batch(x, ids, lengths, q)`` sees each
+    encoded batch: x (n, H, d) normalized chunks, their ids, lengths (n,) and
+    quantized DCT coefficients q (n, H, d) int64 (``tok.quantize(x)``).
     ``on_episode(n_steps)`` is called after each episode (progress bars).
     """
     if stride < 1:
@@ -181,12 +188,13 @@ def measure_lengths(
             return
         x = np.ascontiguousarray(np.concatenate(pending))
         pending, pending_n = [], 0
-        ids, report = tok.encode_with_report(x)
+        q = tok.quantize(x)
+        ids, report = tok.encode_quantized_with_report(q)  # = encode_with_report(x); q is kept for on_batch
         out.clamped_coefficients += report.clamped
-        lengths = np.fromiter((len(s) for s in ids), dtype=np.int64, count=len(ids))
+        lengths = np.fromiter(map(len, ids), dtype=np.int64, count=len(ids))
         out.histogram.add(lengths)
         if on_batch is not None:
-            on_batch(x, ids, lengths)
+            on_batch(x, ids, lengths, q)
 
     cur: int | None = None  # the episode being windowed (its index among the blocks)
     steps = 0  # its rows seen so far

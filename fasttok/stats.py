@@ -31,10 +31,9 @@ import numpy as np
 
 from fasttok.errors import InputError
 from fasttok.exactsum import ExactSum
-from fasttok.lengths import LengthHistogram, LengthPass, measure_lengths
+from fasttok.lengths import LengthHistogram, LengthPass, flat_ids, measure_lengths
 from fasttok.normalize import NormStats
 from fasttok.tokenizer import FastTokenizer, codec
-from fasttok.tokenizer.results import EncodeReport
 
 COVERAGES = (0.95, 0.99, 1.0)
 
@@ -141,35 +140,42 @@ def _merge_sums(a: ExactSum | None, b: ExactSum | None) -> ExactSum | None:
     return a
 
 
-def reconstruction(tok: FastTokenizer, x: np.ndarray, ids: list[list[int]], capacity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def reconstruction(tok: FastTokenizer, x: np.ndarray, ids: list[list[int]], capacity: np.ndarray, *,
+                   q: np.ndarray | None = None, lengths: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(actions of the chunks that decode, their row indices into ``x``) without the BPE decode where it is exact.
 
     ``x`` (n, H, d) normalized chunks, ``ids`` their encodings, ``capacity``
-    C_v per id. BPE is lossless, so an encoding whose Σ C_v = H·d (every
-    character complete; encode already refused lost bytes) decodes to exactly
-    the clamped quantized coefficients: its actions are the inverse DCT of
-    q/scale, computed here from q directly. Rows failing the check go through
+    C_v per id; ``q`` (n, H, d) ``tok.quantize(x)`` and ``lengths`` (n,) the
+    encodings' lengths when the caller has them (else computed here). BPE is
+    lossless, so an encoding whose Σ C_v = H·d (every character complete;
+    encode already refused lost bytes) decodes to exactly the clamped quantized
+    coefficients: its actions are the inverse DCT of q/scale, computed here
+    from q directly. Rows failing the check go through
     :meth:`FastTokenizer.decode` (their invalid rows are left out).
     """
     n, h, d = x.shape
-    q = tok.quantize(x)
+    if q is None:
+        q = tok.quantize(x)
     lo, hi = tok.coef_range(h)
-    coefs = codec.coefficient_codes(q, lo, hi, tok.min_token, EncodeReport()).reshape(n, h, d) + tok.min_token
-    lengths = np.fromiter((len(s) for s in ids), dtype=np.int64, count=n)
-    flat = np.fromiter((t for s in ids for t in s), dtype=np.int64, count=int(lengths.sum()))
+    # the code points encode used, back as coefficients: clamped into [lo, hi], at least min_token
+    coefs = np.maximum(np.clip(q.reshape(n, h, d), lo, hi), tok.min_token)
+    if lengths is None:
+        lengths = np.fromiter(map(len, ids), dtype=np.int64, count=n)
+    flat = flat_ids(ids, lengths)
     sums = np.zeros(n, dtype=np.int64)
     nonempty = lengths > 0
     if flat.size:
         starts = np.concatenate(([0], np.cumsum(lengths)[:-1]))
         sums[nonempty] = np.add.reduceat(capacity[flat], starts[nonempty])
     exact = sums == h * d
+    if exact.all():
+        return codec.dequantize(coefs, tok.scale), np.arange(n)
     rows = np.flatnonzero(exact)
     actions = codec.dequantize(coefs[rows], tok.scale)
     others = np.flatnonzero(~exact)
-    if others.size:
-        res = tok.decode([ids[i] for i in others.tolist()], horizon=h, action_dim=d)
-        rows = np.concatenate((rows, others[res.valid]))
-        actions = np.concatenate((actions, res.actions[res.valid]))
+    res = tok.decode([ids[i] for i in others.tolist()], horizon=h, action_dim=d)
+    rows = np.concatenate((rows, others[res.valid]))
+    actions = np.concatenate((actions, res.actions[res.valid]))
     return actions, rows
 
 
@@ -189,19 +195,20 @@ def measure_stats(
     capacity = tok.capacity_per_id().astype(np.int64)
     part = StatsPartial(LengthPass())
 
-    def measure_errors(x: np.ndarray, ids: list[list[int]], _lengths: np.ndarray) -> None:
+    def measure_errors(x: np.ndarray, ids: list[list[int]], lengths: np.ndarray, q: np.ndarray) -> None:
         """Add one batch's reconstruction errors (normalized, and robot units if asked)."""
-        actions, rows = reconstruction(tok, x, ids, capacity)
+        actions, rows = reconstruction(tok, x, ids, capacity, q=q, lengths=lengths)
         part.failures += len(ids) - rows.size
         if part.sq is None:
             part.sq = ExactSum(x.shape[2])
             part.sq_robot = ExactSum(x.shape[2]) if robot_units else None
-        err = actions - x[rows]
+        every = rows.size == len(x) and bool((rows == np.arange(len(x))).all())  # every row, in order: no gather
+        err = actions - (x if every else x[rows])
         part.sq.add((err**2).reshape(-1, x.shape[2]))
         if err.size:
             part.max_abs = max(part.max_abs, float(np.abs(err).max()))
         if part.sq_robot is not None:
-            er = norm.denormalize(actions) - norm.denormalize(x[rows])
+            er = norm.denormalize(actions) - norm.denormalize(x if every else x[rows])
             part.sq_robot.add((er**2).reshape(-1, x.shape[2]))
 
     part.lengths = measure_lengths(tok, episodes, h, norm.normalize, stride=stride, batch_chunks=batch_chunks,

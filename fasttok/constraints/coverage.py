@@ -28,7 +28,7 @@ import numpy as np
 
 from fasttok.constraints.capacity import capacity_per_id
 from fasttok.errors import InputError
-from fasttok.lengths import LengthHistogram, measure_lengths
+from fasttok.lengths import LengthHistogram, flat_ids, measure_lengths
 
 DISTINCT_SAMPLE = 200_000
 """Distinct encodings ``build-dp --coverage`` keeps for :func:`check_admitted` (its ``max_check``)."""
@@ -210,14 +210,14 @@ def token_lengths(
     kept: list[list[int]] = []
     distinct = DistinctSample(int(distinct_sample))
 
-    def check_capacity(batch: np.ndarray, seqs: list[list[int]], lengths: np.ndarray) -> None:
+    def check_capacity(batch: np.ndarray, seqs: list[list[int]], lengths: np.ndarray, _q: np.ndarray) -> None:
         """Count the encodings whose Σ C_v is not m·d; keep the lengths (and sequences)."""
         nonlocal C, mismatches
         d = batch.shape[2]
         if action_dim is not None and d != action_dim:
             raise InputError(f"the source has {d} action dimension(s), the tables need {action_dim}", hint="use --dims or --action-dim")
         C = int(horizon_steps) * d
-        flat = np.fromiter((t for s in seqs for t in s), dtype=np.int64, count=int(lengths.sum()))
+        flat = flat_ids(seqs, lengths)
         sums = np.add.reduceat(C_v[flat], np.cumsum(lengths) - lengths) if flat.size else np.zeros(len(seqs), np.int64)
         sums[lengths == 0] = 0
         mismatches += int((sums != C).sum())

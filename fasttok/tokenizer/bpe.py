@@ -83,7 +83,12 @@ class BpePipeline:
                     flags = np.zeros(len(unique), dtype=bool)
                     flags[np.asarray(inverse)] = single_word
                 ids = self._run(unique, flags, tt)
-                return [list(ids[i]) for i in inverse]
+                out = [ids[i] for i in inverse]  # a distinct string's first row takes its list, later rows
+                inv = np.asarray(inverse)  # get copies (rows never share a list); first rows bring new indices
+                first = np.concatenate(([True], inv[1:] > np.maximum.accumulate(inv)[:-1]))
+                for k in np.flatnonzero(~first).tolist():
+                    out[k] = list(out[k])
+                return out
         return self._run(strings, single_word, tt)
 
     def _run(self, strings: list[str], single_word: np.ndarray | None, tt: TiktokenEngine | None) -> list[list[int]]:

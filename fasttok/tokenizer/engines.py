@@ -196,8 +196,12 @@ class TiktokenEngine:
 
     def __init__(self, encoding: Any) -> None:
         self.encoding = encoding
-        # one regex piece at once (letters-only strings); private in tiktoken, so optional
-        self._piece = getattr(encoding, "_encode_single_piece", None)
+
+    @property
+    def _piece(self) -> Any:
+        """One regex piece at once (letters-only strings, as UTF-8 bytes): the Rust call tiktoken's private
+        ``Encoding._encode_single_piece`` makes, without its Python frame; private, so optional (None)."""
+        return getattr(getattr(self.encoding, "_core_bpe", None), "encode_single_piece", None)
 
     def encode(self, strings: Sequence[str], single_word: np.ndarray | None) -> list[list[int]]:
         """Strings → ids; rows flagged ``single_word`` (letters only: one GPT-2 piece) skip the regex."""
@@ -206,8 +210,8 @@ class TiktokenEngine:
             return [enc(s) for s in strings]
         piece = self._piece
         if single_word.all():
-            return [piece(s) for s in strings]
-        return [piece(s) if w else enc(s) for s, w in zip(strings, single_word.tolist())]
+            return list(map(piece, map(str.encode, strings)))
+        return [piece(s.encode()) if w else enc(s) for s, w in zip(strings, single_word.tolist())]
 
 
 def choose_engine(engine: str, tokenizer_json: str, hf: Any) -> tuple[EngineChoice, TiktokenEngine | None]:
