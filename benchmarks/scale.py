@@ -62,9 +62,13 @@ _SOURCE_KEYS = {"label", "source", "source_info", "engine", "bpe_engine", "forma
 
 # ---------------------------------------------------------------- one measured command
 
+LAST_CPU_S = [0.0]
+
 
 def run_measured(cmd: list[str]) -> tuple[float, float, str]:
-    """Run ``cmd``; (wall seconds, peak RSS summed over its process tree in MiB, stdout). Fails loudly on an error."""
+    """Run ``cmd``; (wall seconds, peak RSS summed over its process tree in MiB, stdout). Fails loudly on an error.
+
+    The tree's CPU seconds (user + system, sampled) of the last call are in ``LAST_CPU_S[0]``."""
     from fasttok.testing.rss import run_measured as measured_run
 
     env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{ROOT / 'cli'}"}
@@ -73,6 +77,7 @@ def run_measured(cmd: list[str]) -> tuple[float, float, str]:
         out.seek(0)
         err.seek(0)
         stdout, stderr = out.read(), err.read()
+    LAST_CPU_S[0] = m.cpu_s
     if m.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} exited {m.returncode}:\n{stderr[-3000:]}")
     return m.wall_s, m.peak_sum_mib, stdout
@@ -192,14 +197,14 @@ def measure(fmt: str, src: Path, workers: int, out_dir: Path) -> dict[str, Any]:
     w = ["--workers", str(workers)]
     row: dict[str, Any] = {}
     wall, rss, out = run_measured(cli("stats", str(src), "--horizon", HORIZON, "--json", *w, *fps_args(fmt)))
-    row["stats"] = {"s": wall, "rss_mib": rss, "json": json.loads(out)}
+    row["stats"] = {"s": wall, "rss_mib": rss, "cpu_s": LAST_CPU_S[0], "json": json.loads(out)}
     if fmt in MANY_FILE_FORMATS:  # build-dp and train take one dataset or file; only stats takes a directory of logs
         row["coverage"] = row["sample"] = None
     else:
         _single(row, fmt, src, w, out_dir)
     if fmt == "mcap":
         wall, rss, out = run_measured([sys.executable, str(Path(__file__).resolve()), "_bare_mcap", str(src)])
-        row["bare_mcap"] = {"s": wall, "rss_mib": rss, "json": json.loads(out)}
+        row["bare_mcap"] = {"s": wall, "rss_mib": rss, "cpu_s": LAST_CPU_S[0], "json": json.loads(out)}
     return row
 
 
@@ -310,8 +315,13 @@ def main() -> None:
                 if "bare_mcap" in row:
                     bare = row["bare_mcap"]["json"]
                     per_core = row["stats"]["s"] * args.workers / bare["loop_s"]
+                    cpu = row["stats"]["cpu_s"] / row["bare_mcap"]["cpu_s"] if row["bare_mcap"]["cpu_s"] else None
+                    row["per_core"] = {"wall_x_workers_over_bare_loop": per_core, "cpu_over_bare_cpu": cpu}
                     say(f"  mcap: bare library loop {bare['messages']:,d} messages in {bare['loop_s']:.1f} s "
                         f"({bare['messages_per_s']:,.0f}/s, one core); stats × workers / bare = {per_core:.2f}")
+                    say(f"  mcap: CPU seconds of the whole process tree (sampled, start-up included): stats "
+                        f"{row['stats']['cpu_s']:.1f} s, bare loop {row['bare_mcap']['cpu_s']:.1f} s, ratio "
+                        f"{cpu if cpu is not None else float('nan'):.2f} (the per-core cost on a loaded machine)")
     ref = None
     for fmt in formats:
         if fmt not in ARRAY_FORMATS:

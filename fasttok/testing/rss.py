@@ -6,6 +6,10 @@ that sum and the peak of the largest single process are kept. The sum counts
 a page shared by two processes twice (file pages of a memory-mapped source
 included), so it is an upper bound of the memory the tree really holds.
 
+CPU time (user + system seconds) is sampled alongside: the last value seen
+for each process of the tree, summed, so a process's CPU in the last interval
+before it ends may be missed (a lower bound, within ``interval`` per process).
+
 * :func:`tree_rss`: one sample, ``(sum, largest)`` in bytes.
 * :class:`PeakRSS`: a context manager sampling a tree (default: this
   process) in a background thread.
@@ -71,6 +75,18 @@ def tree_pids(root: int) -> list[int]:
     return out
 
 
+_TICK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def _cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of one process so far (None once it ended)."""
+    try:
+        fields = (PROC / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / _TICK
+
+
 def tree_rss(root: int | None = None) -> tuple[int, int]:
     """(summed VmRSS, VmRSS of the largest process) in bytes of ``root`` (default: this process) and its descendants."""
     sizes = [_vmrss(p) for p in tree_pids(os.getpid() if root is None else root)]
@@ -82,7 +98,8 @@ class PeakRSS:
 
     ``peak_sum``/``peak_max``: bytes, the largest summed RSS of the tree and
     the largest RSS of one process seen (a sample is also taken on entry and
-    on exit). ``samples``: how many samples were taken.
+    on exit). ``samples``: how many samples were taken. ``cpu_s``: the tree's CPU seconds (user + system),
+    the last sample of each process summed.
     """
 
     def __init__(self, root: int | None = None, interval: float = 0.2) -> None:
@@ -91,14 +108,25 @@ class PeakRSS:
         self.peak_sum = 0
         self.peak_max = 0
         self.samples = 0
+        self._cpu: dict[int, float] = {}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
     def sample(self) -> None:
         """Take one sample now."""
-        total, largest = tree_rss(self.root)
+        pids = tree_pids(self.root)
+        sizes = [_vmrss(p) for p in pids]
+        total, largest = sum(sizes), max(sizes, default=0)
         self.peak_sum, self.peak_max = max(self.peak_sum, total), max(self.peak_max, largest)
+        for pid in pids:
+            cpu = _cpu_s(pid)
+            if cpu is not None:
+                self._cpu[pid] = max(cpu, self._cpu.get(pid, 0.0))
         self.samples += 1
+
+    @property
+    def cpu_s(self) -> float:
+        return float(sum(self._cpu.values()))
 
     def _loop(self) -> None:
         while not self._stop.wait(self.interval):
@@ -120,18 +148,20 @@ class PeakRSS:
 @dataclass(frozen=True)
 class Measured:
     """One command's run: ``returncode``, ``wall_s`` (seconds), ``peak_sum_mib`` (summed RSS of its process
-    tree, MiB), ``peak_max_mib`` (largest single process, MiB), ``samples`` (RSS samples taken)."""
+    tree, MiB), ``peak_max_mib`` (largest single process, MiB), ``samples`` (RSS samples taken), ``cpu_s``
+    (user + system CPU seconds of the tree, sampled: see the module docstring)."""
 
     returncode: int
     wall_s: float
     peak_sum_mib: float
     peak_max_mib: float
     samples: int
+    cpu_s: float = 0.0
 
     def line(self) -> str:
         """One human line: ``wall 12.3 s, peak RSS 456 MiB summed (300 MiB largest process), load 1.2``."""
         load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-        return (f"wall {self.wall_s:.1f} s, peak RSS {self.peak_sum_mib:.0f} MiB summed over the process tree "
+        return (f"wall {self.wall_s:.1f} s, CPU {self.cpu_s:.1f} s, peak RSS {self.peak_sum_mib:.0f} MiB summed over the process tree "
                 f"({self.peak_max_mib:.0f} MiB largest process), exit {self.returncode}, load average {load:.2f}")
 
 
@@ -153,7 +183,7 @@ def run_measured(cmd: Sequence[str], *, interval: float = 0.2, stdout=None, stde
             pass
     wall = time.perf_counter() - start
     mib = 1 << 20
-    return Measured(int(proc.returncode), wall, peak.peak_sum / mib, peak.peak_max / mib, peak.samples)
+    return Measured(int(proc.returncode), wall, peak.peak_sum / mib, peak.peak_max / mib, peak.samples, peak.cpu_s)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

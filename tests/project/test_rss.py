@@ -37,3 +37,13 @@ def test_peak_rss_sees_an_allocation_in_the_block():
         del a
     assert peak.peak_max - before.peak_max > 150 << 20
     assert tree_pids(12345678) == [12345678]  # a pid that does not exist: itself only, no error
+
+
+def test_run_measured_sums_the_cpu_of_the_tree():
+    # the parent sleeps while two children each spin 0.6 s of CPU: the tree's CPU counts the children
+    spin = "import time; t = time.process_time(); exec('while time.process_time() - t < 0.6: pass')"
+    parent = (f"import subprocess, sys; ps = [subprocess.Popen([sys.executable, '-c', {spin!r}]) for _ in range(2)]; "
+              "[p.wait() for p in ps]")
+    m = run_measured([sys.executable, "-c", parent], interval=0.05)
+    assert m.returncode == 0
+    assert 0.9 <= m.cpu_s < 5.0  # 2 × 0.6 s spun, less at most the last 50 ms of each child
