@@ -9,7 +9,7 @@ rounded float64 of the exact total: identical for any order of ``add`` and
 ``merge`` calls.
 
 Method: each finite value v = m · 2^(e−53) with m an integer of at most 53
-bits (``np.frexp``). m is split into three 18-bit limbs; per column and per
+bits (read from its IEEE bits: the significand and the biased exponent). m is split into three 18-bit limbs; per column and per
 exponent, each limb is summed with ``np.bincount`` (float64 weights, exact
 while a batch has fewer than 2^35 values) and added to int64 accumulators
 (exact up to 2^45 values per bucket). Negative values go to their own
@@ -62,19 +62,27 @@ class ExactSum:
     def _add_block(self, v: np.ndarray) -> None:
         if v.size == 0:
             return
-        if not np.isfinite(v).all():
+        # the IEEE fields: v = (−1)^sign · m · 2^(E − 1075), m the 53-bit significand (implicit bit set for
+        # normal numbers; a subnormal has E = 0 and counts as E = 1 without the implicit bit)
+        bits = np.ascontiguousarray(v).view(np.uint64)
+        biased = (bits >> np.uint64(52)) & np.uint64(0x7FF)
+        if (biased == np.uint64(0x7FF)).any():
             raise ValueError("ExactSum takes finite values only")
-        mant, exp = np.frexp(v)  # v = mant · 2^exp, 0.5 ≤ |mant| < 1
-        m = np.abs(np.ldexp(mant, 53)).astype(np.int64)  # exact 53-bit integers
-        key = (exp.astype(np.int64) - _EXP_MIN) + _N_EXP * np.arange(self.d, dtype=np.int64)[None, :]
-        neg = mant < 0
+        normal = biased != 0
+        m = ((bits & np.uint64((1 << 52) - 1)) | (normal.astype(np.uint64) << np.uint64(52))).view(np.int64)
+        # bucket b holds m · 2^(b + _EXP_MIN − 53) (frexp's exponent e = b + _EXP_MIN): b = max(E, 1) + 52
+        key = (np.maximum(biased.view(np.int64), 1) + 52) + _N_EXP * np.arange(self.d, dtype=np.int64)[None, :]
+        neg = (bits >> np.uint64(63)).astype(bool)
         limbs = ((m >> (2 * _LIMB)) & _MASK, (m >> _LIMB) & _MASK, m & _MASK)
-        for s, mask in ((0, ~neg), (1, neg)):
-            if not mask.any():
+        if not neg.any():  # squared errors: no negative value, no masking copies
+            groups = [(0, key.ravel(), [limb.ravel() for limb in limbs])]
+        else:
+            groups = [(s, key[mask], [limb[mask] for limb in limbs]) for s, mask in ((0, ~neg), (1, neg))]
+        for s, k, parts in groups:
+            if k.size == 0:
                 continue
-            k = key[mask]
-            for li, limb in enumerate(limbs):
-                part = np.bincount(k, weights=limb[mask].astype(np.float64), minlength=self.d * _N_EXP)
+            for li, w in enumerate(parts):
+                part = np.bincount(k, weights=w.astype(np.float64), minlength=self.d * _N_EXP)
                 if not self.acc.flags.writeable:
                     self.acc = self.acc.copy()
                 self.acc[s, li] += part.astype(np.int64).reshape(self.d, _N_EXP)

@@ -99,3 +99,22 @@ def test_exact_sum_of_a_block_larger_than_one_pass_equals_its_parts_and_the_frac
     for a in range(0, len(v), 1000):
         parts.add(v[a:a + 1000])
     assert whole.exact() == parts.exact() == [sum((Fraction(x) for x in v[:, j]), Fraction(0)) for j in range(d)]
+
+
+def test_exact_sum_reads_every_ieee_class_exactly_and_refuses_nan_inf():
+    """Significands and exponents come from the IEEE bits: normal extremes, subnormals, ±0 sum exactly."""
+    from fractions import Fraction
+
+    import pytest
+
+    from fasttok.exactsum import ExactSum
+
+    special = np.array([np.finfo(np.float64).max, -np.finfo(np.float64).max, np.finfo(np.float64).tiny,
+                        5e-324, -5e-324, 2.2250738585072009e-308, -0.0, 0.0, 1.0, -3.5, 1e-300, 2.0 ** -1022])
+    v = np.stack([special, special[::-1] * 0.5], axis=1)
+    s = ExactSum(2)
+    s.add(v)
+    assert s.exact() == [sum((Fraction(x) for x in v[:, j]), Fraction(0)) for j in range(2)]
+    for bad in (np.nan, np.inf, -np.inf):
+        with pytest.raises(ValueError, match="finite"):
+            ExactSum(1).add(np.array([[1.0], [bad]]))
