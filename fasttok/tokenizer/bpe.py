@@ -23,6 +23,25 @@ from fasttok.tokenizer.engines import TiktokenEngine, choose_engine
 from fasttok.tokenizer.results import EncodeReport
 from fasttok.tokenizer.vocab import missing_byte_symbols, row_byte_totals, utf8_row_lengths
 
+_MULTIPLIERS: dict[int, np.ndarray] = {}
+
+
+def rows_distinct(rows: np.ndarray) -> bool:
+    """True when the (N, L) integer rows are pairwise different, shown by distinct 64-bit row hashes
+    (a random odd multiplier per column, sums modulo 2^64); False when two hashes meet (equal rows, or rarely
+    a collision: the caller then compares the strings themselves)."""
+    n = len(rows)
+    if n <= 1:
+        return True
+    width = rows.shape[1] if rows.ndim == 2 else 0
+    mult = _MULTIPLIERS.get(width)
+    if mult is None:
+        mult = _MULTIPLIERS[width] = np.random.default_rng(width).integers(0, 1 << 63, width, dtype=np.uint64) * \
+            np.uint64(2) + np.uint64(1)
+    h = (np.asarray(rows).astype(np.uint64) * mult).sum(axis=1, dtype=np.uint64)
+    h.sort()
+    return not bool((h[1:] == h[:-1]).any())
+
 
 class BpePipeline:
     """A ``tokenizers.Tokenizer`` parsed from ``tokenizer.json`` text (``where`` names it in errors).
@@ -62,7 +81,7 @@ class BpePipeline:
 
     def encode_strings(
         self, strings: list[str], *, cache: bool = True, single_word: np.ndarray | None = None,
-        engine: str | None = None,
+        engine: str | None = None, rows: np.ndarray | None = None,
     ) -> list[list[int]]:
         """Coefficient strings → token ids through the BPE (Rust calls).
 
@@ -70,9 +89,14 @@ class BpePipeline:
         byte-level pre-tokenizer's GPT-2 regex keeps such a string whole, so
         they skip the regex split (same ids, less work). With ``cache`` each
         distinct string is encoded once. ``engine`` ("auto", "hf",
-        "tiktoken") overrides the pipeline's engine for this call.
+        "tiktoken") overrides the pipeline's engine for this call. ``rows``
+        (N, L): the code points each string was made of, one row per string;
+        rows whose hashes all differ prove the strings distinct, and the cache
+        is then skipped (its dictionary costs more than the hashes).
         """
         tt = self._engine_for(engine)
+        if cache and rows is not None and rows_distinct(rows):
+            return self._run(strings, single_word, tt)
         if cache:
             index: dict[str, int] = {}
             inverse = [index.setdefault(s, len(index)) for s in strings]

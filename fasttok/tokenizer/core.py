@@ -245,7 +245,7 @@ class FastTokenizer:
         codes = codec.coefficient_codes(q, lo, hi, self.min_token, report, out_of_range)
         strings = codec.codes_to_strings(codes)
         ids = self._pipeline.encode_strings(strings, cache=cache, single_word=codec.single_word_rows(codes),
-                                            engine=engine)
+                                            engine=engine, rows=codes)
         self._pipeline.check_lost_bytes(codes, strings, ids, self._bytes().lengths, report, on_lost_bytes)
         return ids, report
 

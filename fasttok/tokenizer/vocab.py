@@ -138,7 +138,12 @@ def capacity_from_bytes(raw: Sequence[bytes]) -> np.ndarray:
 def utf8_row_lengths(codes: np.ndarray) -> np.ndarray:
     """(N, L) code points → (N,) int64: bytes of each row's string in UTF-8 (vectorized)."""
     c = np.asarray(codes)
-    return (1 + (c >= 0x80).astype(np.int64) + (c >= 0x800) + (c >= 0x10000)).sum(axis=1)
+    if c.ndim != 2:
+        return (1 + (c >= 0x80).astype(np.int64) + (c >= 0x800) + (c >= 0x10000)).sum(axis=1)
+    out = np.full(len(c), c.shape[1], dtype=np.int64)  # one byte per character, one more past each threshold
+    for threshold in (0x80, 0x800, 0x10000):
+        out += np.count_nonzero(c >= threshold, axis=1)
+    return out
 
 
 def row_byte_totals(ids: Sequence[Sequence[int]], id_lengths: np.ndarray) -> np.ndarray:
