@@ -19,28 +19,10 @@ from typing import Any, Literal, Sequence
 import numpy as np
 
 from fasttok.errors import InputError, TokenizerError
+from fasttok.tokenizer.distinct import distinct_rows
 from fasttok.tokenizer.engines import TiktokenEngine, choose_engine
 from fasttok.tokenizer.results import EncodeReport
 from fasttok.tokenizer.vocab import missing_byte_symbols, row_byte_totals, utf8_row_lengths
-
-_MULTIPLIERS: dict[int, np.ndarray] = {}
-
-
-def rows_distinct(rows: np.ndarray) -> bool:
-    """True when the (N, L) integer rows are pairwise different, shown by distinct 64-bit row hashes
-    (a random odd multiplier per column, sums modulo 2^64); False when two hashes meet (equal rows, or rarely
-    a collision: the caller then compares the strings themselves)."""
-    n = len(rows)
-    if n <= 1:
-        return True
-    width = rows.shape[1] if rows.ndim == 2 else 0
-    mult = _MULTIPLIERS.get(width)
-    if mult is None:
-        mult = _MULTIPLIERS[width] = np.random.default_rng(width).integers(0, 1 << 63, width, dtype=np.uint64) * \
-            np.uint64(2) + np.uint64(1)
-    h = (np.asarray(rows).astype(np.uint64) * mult).sum(axis=1, dtype=np.uint64)
-    h.sort()
-    return not bool((h[1:] == h[:-1]).any())
 
 
 class BpePipeline:
@@ -90,13 +72,24 @@ class BpePipeline:
         they skip the regex split (same ids, less work). With ``cache`` each
         distinct string is encoded once. ``engine`` ("auto", "hf",
         "tiktoken") overrides the pipeline's engine for this call. ``rows``
-        (N, L): the code points each string was made of, one row per string;
-        rows whose hashes all differ prove the strings distinct, and the cache
-        is then skipped (its dictionary costs more than the hashes).
+        (N, L): the code points each string was made of, one row per string:
+        the cache then groups equal rows with numpy (:mod:`fasttok.tokenizer.distinct`)
+        instead of a dictionary over the strings. Rows never share a list.
         """
         tt = self._engine_for(engine)
-        if cache and rows is not None and rows_distinct(rows):
-            return self._run(strings, single_word, tt)
+        groups = distinct_rows(rows) if cache and rows is not None and len(rows) == len(strings) else None
+        if groups is not None:
+            leaders, inverse = groups
+            if len(leaders) == len(strings):
+                return self._run(strings, single_word, tt)
+            flags = single_word[leaders] if single_word is not None else None
+            ids = self._run([strings[i] for i in leaders.tolist()], flags, tt)
+            out = [ids[g] for g in inverse.tolist()]
+            first = np.zeros(len(strings), dtype=bool)
+            first[leaders] = True
+            for k in np.flatnonzero(~first).tolist():  # a repeated row gets a copy of its leader's list
+                out[k] = list(out[k])
+            return out
         if cache:
             index: dict[str, int] = {}
             inverse = [index.setdefault(s, len(index)) for s in strings]
