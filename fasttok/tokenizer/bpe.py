@@ -84,12 +84,12 @@ class BpePipeline:
                 return self._run(strings, single_word, tt)
             flags = single_word[leaders] if single_word is not None else None
             ids = self._run([strings[i] for i in leaders.tolist()], flags, tt)
-            out = [ids[g] for g in inverse.tolist()]
+            shared = [ids[g] for g in inverse.tolist()]
             first = np.zeros(len(strings), dtype=bool)
             first[leaders] = True
             for k in np.flatnonzero(~first).tolist():  # a repeated row gets a copy of its leader's list
-                out[k] = list(out[k])
-            return out
+                shared[k] = list(shared[k])
+            return shared
         if cache:
             index: dict[str, int] = {}
             inverse = [index.setdefault(s, len(index)) for s in strings]

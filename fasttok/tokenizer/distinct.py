@@ -18,10 +18,10 @@ _MULTIPLIERS: dict[int, np.ndarray] = {}
 def row_hashes(rows: np.ndarray) -> np.ndarray:
     """(N,) uint64 hashes of (N, L) integer rows: Σ row[j] · m_j modulo 2^64, m_j fixed random odd numbers."""
     width = rows.shape[1]
-    mult = _MULTIPLIERS.get(width)
-    if mult is None:
-        rng = np.random.default_rng(width)
-        mult = _MULTIPLIERS[width] = rng.integers(0, 1 << 63, width, dtype=np.uint64) * np.uint64(2) + np.uint64(1)
+    if width not in _MULTIPLIERS:
+        draws = np.random.default_rng(width).integers(0, 1 << 63, width, dtype=np.uint64)
+        _MULTIPLIERS[width] = np.asarray(draws * np.uint64(2) + np.uint64(1), dtype=np.uint64)
+    mult = _MULTIPLIERS[width]
     return (np.asarray(rows).astype(np.uint64) * mult).sum(axis=1, dtype=np.uint64)
 
 
