@@ -79,12 +79,12 @@ class BpePipeline:
         tt = self._engine_for(engine)
         groups = distinct_rows(rows) if cache and rows is not None and len(rows) == len(strings) else None
         if groups is not None:
-            leaders, inverse = groups
+            leaders, group = groups
             if len(leaders) == len(strings):
                 return self._run(strings, single_word, tt)
             flags = single_word[leaders] if single_word is not None else None
             ids = self._run([strings[i] for i in leaders.tolist()], flags, tt)
-            shared = [ids[g] for g in inverse.tolist()]
+            shared = [ids[g] for g in group.tolist()]
             first = np.zeros(len(strings), dtype=bool)
             first[leaders] = True
             for k in np.flatnonzero(~first).tolist():  # a repeated row gets a copy of its leader's list
