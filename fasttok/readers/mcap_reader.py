@@ -130,6 +130,7 @@ class _Scan:
     truncated: bool = False
     error: str = ""
     first: dict[int, Any] = field(default_factory=dict)  # channel id → first Message (linear scans)
+    summary: Any = None  # the summary of an indexed file (read chunk by chunk: fasttok.readers.mcap_fast)
 
 
 def _linear(fh: Any) -> Iterator[Any]:
@@ -154,7 +155,7 @@ def _scan(path: Path) -> _Scan:
             summary = None
         if summary is not None and summary.statistics is not None and summary.chunk_indexes:
             return _Scan(dict(summary.schemas), dict(summary.channels),
-                         dict(summary.statistics.channel_message_counts))
+                         dict(summary.statistics.channel_message_counts), summary=summary)
         scan = _Scan({}, {}, {})
         complete = False
         try:
@@ -272,12 +273,50 @@ def _type_name(scan: _Scan, channel: Any) -> str:
     return schema.name if schema is not None else channel.message_encoding
 
 
-def _first_message(path: Path, scan: _Scan, channel: Any) -> Any:
+def _first_payload(path: Path, scan: _Scan, channel: Any, channel_ids: set[int]) -> bytes | None:
+    """The payload of the topic's first message (linear scans: ``channel``'s first message)."""
     if channel.id in scan.first:
-        return scan.first[channel.id]
+        return scan.first[channel.id].data
+    if scan.summary is not None:
+        from fasttok.readers.mcap_fast import first_payload
+
+        with open(path, "rb") as fh:
+            first = first_payload(fh, scan.summary, channel_ids)
+        return None if first is None else first[2]
     for _ch, msg in _messages(path, scan, {channel.id}, channel.topic):
-        return msg
+        return msg.data
     return None
+
+
+def topic_stream(path: Path, scan: _Scan, channel_ids: set[int], topic: str, decoders: Callable[[Any], Any],
+                 extractor: Any, fast: bool = True) -> Iterator[tuple[int | None, Any]]:
+    """(log_ns, decoded message) of the topic in file order, for :func:`~fasttok.readers.assemble.collect`; an
+    indexed file with ``fast`` yields (None, Block) for the chunks decoded in bulk (:mod:`fasttok.readers.mcap_fast`;
+    ``fast=False``: every message through the ``mcap`` library's reader, the reference)."""
+    dec_cache: dict[int, Callable[[bytes], Any]] = {}
+    try:
+        if fast and scan.summary is not None:
+            from fasttok.readers.mcap_fast import topic_items
+
+            with open(path, "rb") as fh:
+                for item in topic_items(fh, scan.summary, channel_ids, scan.channels, decoders, extractor):
+                    if isinstance(item, tuple):
+                        dec = dec_cache.get(item[0])
+                        if dec is None:
+                            dec = dec_cache[item[0]] = decoders(scan.channels[item[0]])
+                        yield item[1], dec(item[2])
+                    else:
+                        yield None, item
+            return
+        for ch, msg in _messages(path, scan, channel_ids, topic):
+            dec = dec_cache.get(ch.id)
+            if dec is None:
+                dec = dec_cache[ch.id] = decoders(ch)
+            yield msg.log_time, dec(msg.data)
+    except SourceError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a corrupt message body
+        raise SourceError(f"{path}: cannot decode a message on {topic}: {exc}") from None
 
 
 _PLANS: dict[tuple, Any] = {}
@@ -318,8 +357,8 @@ def open_mcap(path: Path, options: ReadOptions) -> Episodes:
 
     def first_message(topic: str) -> Any:
         ch = by_topic[topic][0]
-        first = _first_message(path, scan, ch)
-        return None if first is None else decoders(ch)(first.data)
+        first = _first_payload(path, scan, ch, {c.id for c in by_topic[topic]})
+        return None if first is None else decoders(ch)(first)
 
     def messages_of(topic: str) -> Iterator[Any]:
         for ch, msg in _messages(path, scan, {c.id for c in by_topic[topic]}, topic):
@@ -342,19 +381,6 @@ def open_mcap(path: Path, options: ReadOptions) -> Episodes:
     channel_ids = {c.id for c in by_topic[topic]}
     n_hint = sum(scan.counts.get(c, 0) for c in channel_ids)
 
-    def stream() -> Iterator[tuple[int, Any]]:
-        dec_cache: dict[int, Callable[[bytes], Any]] = {}
-        try:
-            for ch, msg in _messages(path, scan, channel_ids, topic):
-                dec = dec_cache.get(ch.id)
-                if dec is None:
-                    dec = dec_cache[ch.id] = decoders(ch)
-                yield msg.log_time, dec(msg.data)
-        except SourceError:
-            raise
-        except Exception as exc:  # noqa: BLE001 - a corrupt message body
-            raise SourceError(f"{path}: cannot decode a message on {topic}: {exc}") from None
-
     skipped = Skipped() if options.skip_bad_messages else None
     from fasttok.readers import decoded
 
@@ -364,7 +390,7 @@ def open_mcap(path: Path, options: ReadOptions) -> Episodes:
         if skipped is not None and extra.get("skipped"):
             skipped = Skipped(**extra["skipped"])
     else:
-        values, log_ns, header_ns = collect(stream(), extractor, topic=topic, n_hint=n_hint, skipped=skipped)
+        values, log_ns, header_ns = collect(topic_stream(path, scan, channel_ids, topic, decoders, extractor), extractor, topic=topic, n_hint=n_hint, skipped=skipped)
         decoded.store(path, options, topic, values, log_ns, header_ns,
                       {"skipped": asdict(skipped) if skipped is not None else None})
     meta: dict[str, Any] = {}

@@ -19,6 +19,7 @@ from typing import Any, Literal, Sequence
 import numpy as np
 
 from fasttok.errors import InputError, TokenizerError
+from fasttok.tokenizer.distinct import distinct_rows
 from fasttok.tokenizer.engines import TiktokenEngine, choose_engine
 from fasttok.tokenizer.results import EncodeReport
 from fasttok.tokenizer.vocab import missing_byte_symbols, row_byte_totals, utf8_row_lengths
@@ -62,7 +63,7 @@ class BpePipeline:
 
     def encode_strings(
         self, strings: list[str], *, cache: bool = True, single_word: np.ndarray | None = None,
-        engine: str | None = None,
+        engine: str | None = None, rows: np.ndarray | None = None,
     ) -> list[list[int]]:
         """Coefficient strings → token ids through the BPE (Rust calls).
 
@@ -70,9 +71,25 @@ class BpePipeline:
         byte-level pre-tokenizer's GPT-2 regex keeps such a string whole, so
         they skip the regex split (same ids, less work). With ``cache`` each
         distinct string is encoded once. ``engine`` ("auto", "hf",
-        "tiktoken") overrides the pipeline's engine for this call.
+        "tiktoken") overrides the pipeline's engine for this call. ``rows``
+        (N, L): the code points each string was made of, one row per string:
+        the cache then groups equal rows with numpy (:mod:`fasttok.tokenizer.distinct`)
+        instead of a dictionary over the strings. Rows never share a list.
         """
         tt = self._engine_for(engine)
+        groups = distinct_rows(rows) if cache and rows is not None and len(rows) == len(strings) else None
+        if groups is not None:
+            leaders, group = groups
+            if len(leaders) == len(strings):
+                return self._run(strings, single_word, tt)
+            flags = single_word[leaders] if single_word is not None else None
+            ids = self._run([strings[i] for i in leaders.tolist()], flags, tt)
+            shared = [ids[g] for g in group.tolist()]
+            first = np.zeros(len(strings), dtype=bool)
+            first[leaders] = True
+            for k in np.flatnonzero(~first).tolist():  # a repeated row gets a copy of its leader's list
+                shared[k] = list(shared[k])
+            return shared
         if cache:
             index: dict[str, int] = {}
             inverse = [index.setdefault(s, len(index)) for s in strings]
@@ -83,7 +100,12 @@ class BpePipeline:
                     flags = np.zeros(len(unique), dtype=bool)
                     flags[np.asarray(inverse)] = single_word
                 ids = self._run(unique, flags, tt)
-                return [list(ids[i]) for i in inverse]
+                out = [ids[i] for i in inverse]  # a distinct string's first row takes its list, later rows
+                inv = np.asarray(inverse)  # get copies (rows never share a list); first rows bring new indices
+                first = np.concatenate(([True], inv[1:] > np.maximum.accumulate(inv)[:-1]))
+                for k in np.flatnonzero(~first).tolist():
+                    out[k] = list(out[k])
+                return out
         return self._run(strings, single_word, tt)
 
     def _run(self, strings: list[str], single_word: np.ndarray | None, tt: TiktokenEngine | None) -> list[list[int]]:
