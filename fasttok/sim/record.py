@@ -4,9 +4,13 @@ Per task, episodes run on the layouts of seeds ``seed, seed + 1, ...``; an
 episode ends at its first success (or the step limit). Only successful
 episodes are kept (the seeds advance past failures) unless
 ``keep_failures``; ``episodes`` counts kept ones. With ``noise`` σ > 0 the
-executed action is clip(expert + N(0, σ²), −1, 1) (DART-style: the states
+executed action is clip(expert + n_t, −1, 1) (DART-style: the states
 visit the noisy neighbourhood) while the label is the clean, clipped expert
-action at that state. The task string is the task's natural-language
+action at that state. n_t is Gaussian with std σ per step; with
+``noise_corr`` τ > 1 (control steps) it is an Ornstein–Uhlenbeck process,
+n_t = ρ·n_{t−1} + √(1−ρ²)·σ·ε_t with ρ = exp(−1/τ), so the marginal std is
+still σ but the noise drifts the hand for about τ steps instead of
+averaging out within a few (white noise, τ = 1). The task string is the task's natural-language
 instruction; ``meta/info.json["fasttok"]["recording"]`` maps it back to the
 Meta-World name. fps = 1/dt (80 Hz).
 """
@@ -36,6 +40,7 @@ class RecordConfig:
     noise: float = 0.0
     keep_failures: bool = False
     max_steps: int = MAX_STEPS
+    noise_corr: float = 1.0
 
 
 @dataclass
@@ -68,16 +73,44 @@ class _Episode:
     task: str
 
 
-def rollout(sim, expert, seed: int, noise: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, bool]:
-    """(states (T, 39), clean actions (T, 4), success) of one expert episode on seed's layout."""
+class DartNoise:
+    """Executed-action noise of std ``sigma`` (action units) per step, correlated over ``tau`` control steps.
+
+    τ = 1: white Gaussian noise. τ > 1: an Ornstein–Uhlenbeck process started
+    at its stationary law, n_t = ρ·n_{t−1} + √(1−ρ²)·σ·ε_t with ρ = exp(−1/τ),
+    so every n_t has std σ and corr(n_t, n_{t+k}) = ρ^k.
+    """
+
+    def __init__(self, sigma: float, tau: float, dim: int, rng: np.random.Generator) -> None:
+        self.sigma, self.dim, self.rng = float(sigma), int(dim), rng
+        self.rho = 0.0 if tau <= 1.0 else float(np.exp(-1.0 / tau))
+        self._keep = float(np.sqrt(1.0 - self.rho * self.rho))
+        self._n: np.ndarray | None = None
+
+    def sample(self) -> np.ndarray:
+        """The next (dim,) noise vector."""
+        eps = self.rng.normal(0.0, self.sigma, size=self.dim)
+        self._n = eps if self._n is None else self.rho * self._n + self._keep * eps
+        return self._n
+
+
+def rollout(sim, expert, seed: int, noise: float, rng: np.random.Generator,
+            noise_corr: float = 1.0) -> tuple[np.ndarray, np.ndarray, bool]:
+    """(states (T, 39), clean actions (T, 4), success) of one expert episode on seed's layout.
+
+    ``noise`` σ (action units) and ``noise_corr`` τ (control steps): see :class:`DartNoise`.
+    """
     obs = sim.reset(seed)
     states, actions = [], []
     success = False
+    dart: DartNoise | None = None
     while not sim.done_steps:
         a = expert.act(obs)
         states.append(obs)
         actions.append(a)
-        executed = a if noise <= 0 else np.clip(a + rng.normal(0.0, noise, size=a.shape), -1.0, 1.0)
+        if noise > 0 and dart is None:
+            dart = DartNoise(noise, noise_corr, a.shape[0], rng)
+        executed = a if dart is None else np.clip(a + dart.sample(), -1.0, 1.0)
         obs, success = sim.step(executed)
         if success:
             break
@@ -95,6 +128,8 @@ def record(config: RecordConfig, on_episode: Callable[[int, int], None] | None =
         raise InputError(f"--episodes must be ≥ 1, got {config.episodes}")
     if config.noise < 0:
         raise InputError(f"--noise must be ≥ 0, got {config.noise}")
+    if not config.noise_corr >= 1.0:
+        raise InputError(f"--noise-corr must be ≥ 1 control step, got {config.noise_corr}", hint="1 is white noise")
     tasks = resolve_tasks(list(config.tasks))
     ensure_replaceable(config.out, LEROBOT_DIR)
     episodes: list[_Episode] = []
@@ -116,7 +151,7 @@ def record(config: RecordConfig, on_episode: Callable[[int, int], None] | None =
                     hint="lower --noise, or pass --keep-failures",
                 )
             rng = np.random.default_rng([seed, 0xDA27])
-            states, actions, ok = rollout(sim, expert, seed, config.noise, rng)
+            states, actions, ok = rollout(sim, expert, seed, config.noise, rng, config.noise_corr)
             if ok or config.keep_failures:
                 episodes.append(_Episode(actions, states, sim.instruction))
                 count.kept += 1
@@ -133,6 +168,7 @@ def record(config: RecordConfig, on_episode: Callable[[int, int], None] | None =
         "recording": {
             "kind": "metaworld-expert",
             "noise_sigma": config.noise,
+            "noise_corr_steps": config.noise_corr,
             "keep_failures": config.keep_failures,
             "max_steps": config.max_steps,
             "tasks": {c.instruction: c.task for c in counts},

@@ -9,9 +9,10 @@ import pyarrow.parquet as pq
 import pytest
 
 from conftest import LEROBOT_V3
+from fasttok.errors import InputError
 from fasttok.readers import ReadOptions, open_source
 from fasttok.sim.env import INSTRUCTIONS, SimTask
-from fasttok.sim.record import RecordConfig, record
+from fasttok.sim.record import DartNoise, RecordConfig, record
 
 
 @pytest.fixture(scope="module")
@@ -80,6 +81,30 @@ def test_noise_changes_states_not_labels_and_failures_advance_seeds(tmp_path):
     # a limit too short for success: failures are skipped (seeds advance) or kept on request
     kept = record(RecordConfig(str(tmp_path / "k"), ("reach-v3",), episodes=2, seed=0, keep_failures=True, max_steps=3))
     assert kept.per_task[0].failed == 2 and kept.n_steps == 6
+
+
+@pytest.mark.parametrize("tau", [1.0, 8.0, 20.0])
+def test_dart_noise_keeps_sigma_and_correlates_over_tau_steps(tau):
+    noise = DartNoise(0.1, tau, 4, np.random.default_rng(0))
+    n = np.stack([noise.sample() for _ in range(40000)])  # (T, 4)
+    assert abs(n.std() - 0.1) < 0.006  # the marginal std is σ whatever τ
+    lag1 = np.mean([np.corrcoef(n[:-1, j], n[1:, j])[0, 1] for j in range(4)])
+    assert abs(lag1 - (0.0 if tau == 1.0 else np.exp(-1.0 / tau))) < 0.03
+
+
+def test_correlated_noise_drifts_the_states_further_and_is_validated(tmp_path):
+    sn = {}
+    for tau in (1.0, 20.0):
+        record(RecordConfig(str(tmp_path / f"t{tau}"), ("reach-v3",), episodes=1, seed=4, noise=0.1, noise_corr=tau,
+                            max_steps=40, keep_failures=True))
+        sn[tau] = next(iter(open_source(tmp_path / f"t{tau}", ReadOptions(keys=("observation.state",)))))
+    clean = record(RecordConfig(str(tmp_path / "c"), ("reach-v3",), episodes=1, seed=4, max_steps=40, keep_failures=True))
+    sc = next(iter(open_source(tmp_path / "c", ReadOptions(keys=("observation.state",)))))
+    assert clean.n_steps == 40
+    drift = {tau: float(np.abs(s[:40, :3] - sc[:40, :3]).max()) for tau, s in sn.items()}
+    assert drift[20.0] > 2 * drift[1.0] > 0  # the same σ drifts the hand further when correlated
+    with pytest.raises(InputError, match="noise-corr"):
+        record(RecordConfig(str(tmp_path / "bad"), ("reach-v3",), episodes=1, noise=0.1, noise_corr=0.5))
 
 
 def test_records_carry_states_and_tasks_through_the_reader_and_convert(recorded, tmp_path):

@@ -15,7 +15,9 @@ HELP = (
     "task's instruction as its task string, at fps = 1/env.dt (80 Hz); it reads back through every fasttok "
     "command and `fasttok finetune`. --episodes counts kept episodes per task: only successful ones are kept "
     "(seeds advance past failures) unless --keep-failures. --noise σ adds DART-style Gaussian noise to the "
-    "executed action while the label stays clean. Writes atomically."
+    "executed action while the label stays clean; --noise-corr τ > 1 makes that noise an Ornstein-Uhlenbeck "
+    "process with the same σ and a correlation time of τ control steps, so it drifts the hand off the expert's "
+    "path for about τ steps (recovery data) instead of averaging out. Writes atomically."
 )
 
 
@@ -24,6 +26,8 @@ def record_cmd(
     tasks: str = typer.Option("mt10", "--tasks", help="mt10, mt50 or comma-separated v3 task names (reach-v3,push)."),
     episodes: int = typer.Option(50, "--episodes", help="Kept episodes per task."),
     noise: float = typer.Option(0.0, "--noise", help="σ of Gaussian noise on the executed action (action units)."),
+    noise_corr: float = typer.Option(1.0, "--noise-corr", help="Correlation time τ of the noise in control steps "
+                                     "(1: white; e.g. 8: OU noise drifting for ~8 steps)."),
     seed: int = typer.Option(0, "--seed", help="First layout seed (episodes use seed, seed+1, ...)."),
     keep_failures: bool = typer.Option(False, "--keep-failures", help="Keep failed episodes too."),
     max_steps: int = typer.Option(500, "--max-steps", help="Episode limit in control steps."),
@@ -31,7 +35,7 @@ def record_cmd(
 ) -> None:
     from fasttok.sim.record import RecordConfig, record
 
-    cfg = RecordConfig(str(out), tuple(tasks.split(",")), episodes, seed, noise, keep_failures, max_steps)
+    cfg = RecordConfig(str(out), tuple(tasks.split(",")), episodes, seed, noise, keep_failures, max_steps, noise_corr)
     with console.progress() as bar:
         job = bar.add_task("recording", total=None)
         report = record(cfg, on_episode=lambda done, total: bar.update(job, completed=done, total=total))
