@@ -25,6 +25,18 @@ noise when it decodes the prefix chunk itself at an episode's start); its
 ``Action:`` header keeps its loss. Noise is drawn per step from
 ``(seed, step)``, so a resumed run sees the same batches.
 
+Executed prefixes (``mode="executed"``; ``"auto"``, the default, picks it
+when the source carries the feature :data:`EXECUTED_KEY`, as ``fasttok
+record`` writes, else ``"dct"``): a DART recording executes label + noise,
+so the states, and the expert's later labels, follow the *executed*
+actions. With probability ``prob`` an example's prefix is the executed
+A_exec[0:m] instead of the labels A[0:m]: the target A[m:2m] is then the
+expert's answer to a prefix that really ran, off its own plan — the
+correction a deployed policy needs when its queued actions are its own
+imperfect plan (clean prefixes with a clean target teach it to ignore the
+prefix's errors instead). The loss on such a prefix's action tokens is
+off, as for noise.
+
 State noise (``state_noise`` σ > 0, off by default): Gaussian noise of σ
 (normalized units) on each varying state dimension, drawn per example from
 the same generator, after the prefix noise.
@@ -48,24 +60,43 @@ if TYPE_CHECKING:
     from fasttok.tokenizer import FastTokenizer
 
 
+EXECUTED_KEY = "action.executed"
+"""The per-step feature holding the actions a recording executed (label + DART noise), when it has one."""
+PREFIX_MODES = ("auto", "dct", "executed", "none")
+
+
 @dataclass(frozen=True)
 class PrefixNoise:
-    """Low-frequency prefix perturbation (see the module docstring); ``mode="none"`` turns it off."""
+    """Prefix perturbation (see the module docstring): ``dct`` noise, ``executed`` prefixes, ``auto`` (executed
+    when the source has them, else dct) or ``none``; ``std``/``n_freqs`` apply to ``dct``."""
 
-    mode: Literal["dct", "none"] = "dct"
+    mode: Literal["auto", "dct", "executed", "none"] = "dct"
     prob: float = 0.5
     std: float = 0.1
     n_freqs: int = 2
 
     def __post_init__(self) -> None:
-        if self.mode not in ("dct", "none"):
-            raise InputError(f"unknown prefix noise mode {self.mode!r}", hint="use dct or none")
+        if self.mode not in PREFIX_MODES:
+            raise InputError(f"unknown prefix noise mode {self.mode!r}", hint="use " + ", ".join(PREFIX_MODES))
         if not (0.0 <= self.prob <= 1.0) or self.std < 0 or self.n_freqs < 1:
             raise InputError(f"bad prefix noise: prob={self.prob}, std={self.std}, n_freqs={self.n_freqs}")
 
     @property
     def active(self) -> bool:
+        if self.mode == "executed":
+            return self.prob > 0
         return self.mode != "none" and self.prob > 0 and self.std > 0
+
+    def resolved(self, has_executed: bool) -> "PrefixNoise":
+        """``auto`` made concrete for a source that does (not) carry executed actions."""
+        from dataclasses import replace
+
+        if self.mode == "auto":
+            return replace(self, mode="executed" if has_executed else "dct")
+        if self.mode == "executed" and not has_executed:
+            raise InputError(f"--prefix-noise executed needs the per-step feature '{EXECUTED_KEY}' in the source",
+                             hint="record with `fasttok record` (it writes it), or use --prefix-noise dct")
+        return self
 
 
 @dataclass(frozen=True)
@@ -104,6 +135,7 @@ class TrainingData:
     report: dict = field(default_factory=dict)
     length_buckets: int = 3
     state_noise: float = 0.0
+    executed_ids: list[list[int] | None] | None = None
     _lengths: np.ndarray | None = field(default=None, init=False, repr=False)
     _buckets: list | None = field(default=None, init=False, repr=False)
 
@@ -175,7 +207,7 @@ class TrainingData:
         if rng is not None and self.noise.active and self.spec.template == "realfast":
             perturbed = rng.random(len(idx)) < self.noise.prob
             if perturbed.any():
-                noisy = self._noisy_prefix_ids(idx[perturbed], rng)
+                noisy = self._prefix_ids(idx[perturbed], rng)
                 lengths = self.seq_lengths()
                 for j, ids in zip(np.flatnonzero(perturbed), noisy):
                     if ids is None or lengths[idx[j]] - len(chunks[j][0]) + len(ids) > limit:
@@ -214,6 +246,14 @@ class TrainingData:
         varying = self.states.max(axis=0) > self.states.min(axis=0)
         noise = rng.normal(0.0, self.state_noise, size=states.shape) * varying
         return (states + noise).astype(np.float32)
+
+    def _prefix_ids(self, idx: np.ndarray, rng: np.random.Generator) -> list[list[int] | None]:
+        """The perturbed prefix ids of windows ``idx`` (None where one does not fit B): executed or dct-noised."""
+        if self.noise.mode == "executed":
+            if self.executed_ids is None:
+                raise InputError("executed prefixes were asked for but the training data holds none")
+            return [self.executed_ids[i] for i in idx.tolist()]
+        return self._noisy_prefix_ids(idx, rng)
 
     def _noisy_prefix_ids(self, idx: np.ndarray, rng: np.random.Generator) -> list[list[int] | None]:
         import scipy.fft
@@ -272,6 +312,7 @@ def build_training_data(
     state_stats: NormStats | None = None,
     noise: PrefixNoise | None = None,
     max_task_tokens: int | None = None,
+    executed: Sequence[np.ndarray] | None = None,
 ) -> TrainingData:
     """Read, window, normalize and tokenize ``episodes`` for ``template`` with m (or H) = ``horizon_steps``.
 
@@ -279,6 +320,8 @@ def build_training_data(
     ``vocab``/``action_stats``/``state_stats`` given (fine-tuning with
     ``--init``): the vocabulary is grown with unseen instruction words and
     the given statistics are reused; otherwise they are built from the data.
+    ``executed``: per episode the (T, d) executed actions (:data:`EXECUTED_KEY`), for ``executed`` prefixes;
+    steps where they are not finite are left out like any other.
     """
     m = int(horizon_steps)
     if m < 1:
@@ -288,6 +331,10 @@ def build_training_data(
     records = list(episodes.iter_records())
     if not records:
         raise SourceError(f"{episodes.source} holds no episodes")
+    if executed is not None:
+        executed = list(executed)
+        if len(executed) != len(records) or any(np.shape(x) != r.actions.shape for x, r in zip(executed, records)):
+            raise SourceError(f"{episodes.source}: '{EXECUTED_KEY}' does not match the actions episode by episode")
 
     if action_stats is None:
         action_stats = getattr(tokenizer, "norm_stats", None)
@@ -307,9 +354,9 @@ def build_training_data(
 
     task_texts: list[str | None] = []
     task_index: dict[str | None, int] = {}
-    wins, sts, wtask = [], [], []
+    wins, sts, wtask, exec_wins = [], [], [], []
     clipped = dropped_rows = 0
-    for rec in records:
+    for k, rec in enumerate(records):
         text = (rec.task or None) if use_tasks else None
         t_id = task_index.setdefault(text, len(task_index))
         if t_id == len(task_texts):
@@ -320,6 +367,9 @@ def build_training_data(
         if has_states:
             assert rec.states is not None and state_stats is not None  # a state_dim_names source records states
             finite &= np.isfinite(rec.states).all(axis=1)
+        ex = None if executed is None else np.asarray(executed[k], dtype=np.float64)
+        if ex is not None:
+            finite &= np.isfinite(ex).all(axis=1)
         dropped_rows += int((~finite).sum())
         for s0, e0 in _runs(finite):
             w, c, _ = normalized_windows(a[s0:e0], window, 1, action_stats.normalize)
@@ -328,6 +378,9 @@ def build_training_data(
                 continue
             wins.append(np.asarray(w, dtype=np.float64))
             wtask.append(np.full(len(w), t_id, dtype=np.int64))
+            if ex is not None:
+                we, _, _ = normalized_windows(ex[s0:e0], window, 1, action_stats.normalize)
+                exec_wins.append(np.asarray(we, dtype=np.float64)[:, :m])
             if has_states:
                 assert rec.states is not None and state_stats is not None
                 s_norm, _ = state_stats.normalize(rec.states[s0:e0])
@@ -350,6 +403,10 @@ def build_training_data(
     # chunks and re-encode longer than any training chunk, so the layout leaves headroom (1.5× + 2 tokens);
     # training sequences are padded only to their own length buckets (see TrainingData.buckets).
     budget = int(np.ceil(1.5 * max_chunk)) + 2
+    executed_ids: list[list[int] | None] | None = None
+    if exec_wins and template == "realfast":
+        exec_all = tokenizer.encode(np.ascontiguousarray(np.concatenate(exec_wins)))
+        executed_ids = [list(x) if len(x) <= budget else None for x in exec_all]  # longer ones stay clean
 
     tasks_for_vocab = [t for t in task_texts if t]
     if max_task_tokens is None:  # the longest training instruction, at most 16 words (longer ones are cut)
@@ -382,5 +439,5 @@ def build_training_data(
         window_task=np.concatenate(wtask), task_texts=tuple(task_texts), chunk_ids=chunk_ids,
         action_stats=action_stats, state_stats=state_stats, horizon_steps=m,
         noise=noise or PrefixNoise(), fps=episodes.fps, n_episodes=len(records),
-        action_norm_source=norm_source, report=report,
+        action_norm_source=norm_source, report=report, executed_ids=executed_ids,
     )

@@ -196,6 +196,23 @@ def _init_params_from(bundle, cfg: ModelConfig, vocab, rng) -> Any:
     return jax.tree_util.tree_map(jnp.asarray, out)
 
 
+def _executed_actions(config: TrainConfig, *, strict: bool) -> list[np.ndarray] | None:
+    """Per episode the executed actions (feature ``action.executed``) of ``config.data``; None when the source has
+    none (an error when ``strict``: ``--prefix-noise executed`` was asked for)."""
+    from fasttok.errors import FasttokError
+    from fasttok.policy.data import EXECUTED_KEY
+    from fasttok.readers import ReadOptions, open_source
+
+    try:
+        src = open_source(config.data, ReadOptions(keys=(EXECUTED_KEY,), dims=config.dims, fps=config.fps))
+        return [np.asarray(a, dtype=np.float64) for a in src]
+    except FasttokError as exc:
+        if strict:
+            raise InputError(f"--prefix-noise executed: {config.data} has no '{EXECUTED_KEY}' feature ({exc})",
+                             hint="record with `fasttok record` (it writes it), or use --prefix-noise dct") from None
+        return None
+
+
 def prepare(config: TrainConfig) -> Prepared:
     """Open the tokenizer and source, build the training data, the model config and the initial parameters."""
     from fasttok.horizon import horizon_steps
@@ -213,6 +230,10 @@ def prepare(config: TrainConfig) -> Prepared:
 
         tables = load_given_tables(config.tables, tok, m, episodes.action_dim)
     noise = PrefixNoise(config.noise_mode, config.noise_prob, config.noise_std, config.noise_freqs)  # type: ignore[arg-type]
+    executed = None
+    if config.template == "realfast" and noise.mode in ("auto", "executed"):
+        executed = _executed_actions(config, strict=noise.mode == "executed")
+    noise = noise.resolved(executed is not None)
     bundle = load_bundle(config.init, tokenizer_sha256=tok.sha256) if config.init else None
     slots = config.n_state_slots if config.state_format == "slots" else 0
     data = build_training_data(
@@ -221,8 +242,9 @@ def prepare(config: TrainConfig) -> Prepared:
         vocab=None if bundle is None else bundle.vocab,
         action_stats=None if bundle is None else bundle.action_stats,
         state_stats=None if bundle is None else bundle.state_stats, noise=noise,
-        max_task_tokens=None if bundle is None else bundle.spec.max_task_tokens,
+        max_task_tokens=None if bundle is None else bundle.spec.max_task_tokens, executed=executed,
     )
+    data.report["prefix_noise"] = noise.mode
     data.length_buckets = config.length_buckets
     data.state_noise = config.state_noise
     vocab, spec = data.vocab, data.spec

@@ -6,7 +6,10 @@ episodes are kept (the seeds advance past failures) unless
 ``keep_failures``; ``episodes`` counts kept ones. With ``noise`` σ > 0 the
 executed action is clip(expert + n_t, −1, 1) (DART-style: the states
 visit the noisy neighbourhood) while the label is the clean, clipped expert
-action at that state. n_t is Gaussian with std σ per step; with
+action at that state; the executed actions are stored too, as the feature
+``action.executed`` (:data:`EXECUTED_KEY`; with noise 0 they equal the
+labels), so a prefix-conditioned policy can be trained on prefixes that were
+really executed (``finetune --prefix-noise executed``). n_t is Gaussian with std σ per step; with
 ``noise_corr`` τ > 1 (control steps) it is an Ornstein–Uhlenbeck process,
 n_t = ρ·n_{t−1} + √(1−ρ²)·σ·ε_t with ρ = exp(−1/τ), so the marginal std is
 still σ but the noise drifts the hand for about τ steps instead of
@@ -27,6 +30,8 @@ from fasttok.errors import InputError
 from fasttok.sim.env import ACTION_NAMES, MAX_STEPS, MT10, STATE_NAMES, resolve_tasks
 
 MAX_ATTEMPTS_FACTOR = 5
+EXECUTED_KEY = "action.executed"
+"""The feature holding the actions the simulator executed (label + DART noise, clipped), per step."""
 
 
 @dataclass(frozen=True)
@@ -71,6 +76,7 @@ class _Episode:
     actions: np.ndarray
     states: np.ndarray
     task: str
+    extra: dict[str, np.ndarray]
 
 
 class DartNoise:
@@ -95,13 +101,13 @@ class DartNoise:
 
 
 def rollout(sim, expert, seed: int, noise: float, rng: np.random.Generator,
-            noise_corr: float = 1.0) -> tuple[np.ndarray, np.ndarray, bool]:
-    """(states (T, 39), clean actions (T, 4), success) of one expert episode on seed's layout.
+            noise_corr: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """(states (T, 39), clean actions (T, 4), executed actions (T, 4), success) of one expert episode on seed's layout.
 
     ``noise`` σ (action units) and ``noise_corr`` τ (control steps): see :class:`DartNoise`.
     """
     obs = sim.reset(seed)
-    states, actions = [], []
+    states, actions, executed_actions = [], [], []
     success = False
     dart: DartNoise | None = None
     while not sim.done_steps:
@@ -111,10 +117,11 @@ def rollout(sim, expert, seed: int, noise: float, rng: np.random.Generator,
         if noise > 0 and dart is None:
             dart = DartNoise(noise, noise_corr, a.shape[0], rng)
         executed = a if dart is None else np.clip(a + dart.sample(), -1.0, 1.0)
+        executed_actions.append(executed)
         obs, success = sim.step(executed)
         if success:
             break
-    return np.asarray(states), np.asarray(actions), success
+    return np.asarray(states), np.asarray(actions), np.asarray(executed_actions), success
 
 
 def record(config: RecordConfig, on_episode: Callable[[int, int], None] | None = None) -> RecordReport:
@@ -151,9 +158,9 @@ def record(config: RecordConfig, on_episode: Callable[[int, int], None] | None =
                     hint="lower --noise, or pass --keep-failures",
                 )
             rng = np.random.default_rng([seed, 0xDA27])
-            states, actions, ok = rollout(sim, expert, seed, config.noise, rng, config.noise_corr)
+            states, actions, executed, ok = rollout(sim, expert, seed, config.noise, rng, config.noise_corr)
             if ok or config.keep_failures:
-                episodes.append(_Episode(actions, states, sim.instruction))
+                episodes.append(_Episode(actions, states, sim.instruction, {EXECUTED_KEY: executed}))
                 count.kept += 1
                 count.seeds.append(seed)
                 count.steps += len(actions)
@@ -186,5 +193,6 @@ def record(config: RecordConfig, on_episode: Callable[[int, int], None] | None =
         fps_source="1/env.dt",
         robot_type="sawyer",
         extra_info=recording,
+        extra_names={EXECUTED_KEY: [f"executed_{n}" for n in ACTION_NAMES]},
     )
     return RecordReport(res.path, fps, res.n_episodes, res.n_steps, config.noise, counts)

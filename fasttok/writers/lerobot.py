@@ -85,12 +85,15 @@ V21_DATA_PATH = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parq
 class FrameRecord:
     """One episode to write: ``actions`` (T, d), ``states`` (T, s) or None, its task text (None: default).
 
-    Anything with these three attributes works (``fasttok.episodes.EpisodeRecord`` does).
+    Anything with these three attributes works (``fasttok.episodes.EpisodeRecord`` does). ``extra``: more
+    per-step float features by name, each (T, k) (e.g. ``action.executed``); written when the writer is
+    given their dimension names (``extra_names``).
     """
 
     actions: np.ndarray
     states: np.ndarray | None = None
     task: str | None = None
+    extra: dict[str, np.ndarray] | None = None
 
 
 RecordFactory = Callable[[], Iterable[Any]]
@@ -121,8 +124,10 @@ def _iter_float32(episodes: Episodes) -> Iterator[np.ndarray]:
         yield a.astype(np.float32)
 
 
-def _iter_checked(factory: RecordFactory, d: int, s: int | None, source: str) -> Iterator[tuple[np.ndarray, np.ndarray | None, str]]:
-    """(actions float32 (T, d), states float32 (T, s) or None, task text) per record, shapes checked."""
+def _iter_checked(factory: RecordFactory, d: int, s: int | None, source: str,
+                  extra_dims: dict[str, int] | None = None) -> Iterator[tuple[np.ndarray, np.ndarray | None, str, dict[str, np.ndarray]]]:
+    """(actions float32 (T, d), states float32 (T, s) or None, task text, extra features float32 (T, k) by
+    name) per record, shapes checked."""
     for i, rec in enumerate(factory()):
         a = np.asarray(rec.actions)
         if a.ndim != 2 or a.shape[1] != d:
@@ -135,7 +140,13 @@ def _iter_checked(factory: RecordFactory, d: int, s: int | None, source: str) ->
             if st.shape != (a.shape[0], s):
                 raise InputError(f"episode {i} of {source} has state shape {st.shape}, expected ({a.shape[0]}, {s})")
             st = st.astype(np.float32)
-        yield a.astype(np.float32), st, str(rec.task) if rec.task else DEFAULT_TASK
+        extras: dict[str, np.ndarray] = {}
+        for key, k in (extra_dims or {}).items():
+            x = np.asarray((getattr(rec, "extra", None) or {}).get(key, np.zeros((0, 0))))
+            if x.shape != (a.shape[0], k):
+                raise InputError(f"episode {i} of {source} has {key} shape {x.shape}, expected ({a.shape[0]}, {k})")
+            extras[key] = x.astype(np.float32)
+        yield a.astype(np.float32), st, str(rec.task) if rec.task else DEFAULT_TASK, extras
 
 
 def _list_array(a32: np.ndarray, list_type: str):
@@ -159,6 +170,7 @@ def _frame_table(
     fps: float,
     list_type: str,
     s32: np.ndarray | None = None,
+    extras: dict[str, np.ndarray] | None = None,
 ):
     import pyarrow as pa
 
@@ -170,6 +182,7 @@ def _frame_table(
     columns.update(
         {
             "action": _list_array(a32, list_type),
+            **{k: _list_array(x, list_type) for k, x in (extras or {}).items()},
             "timestamp": pa.array((frames / fps).astype(np.float32)),
             "frame_index": pa.array(frames),
             "episode_index": pa.array(np.full(t, episode_index, dtype=np.int64)),
@@ -180,7 +193,8 @@ def _frame_table(
     return pa.table(columns)
 
 
-def _features(d: int, names: list[str], state_names: Sequence[str] | None = None) -> dict[str, Any]:
+def _features(d: int, names: list[str], state_names: Sequence[str] | None = None,
+              extra_names: dict[str, list[str]] | None = None) -> dict[str, Any]:
     scalar = {"shape": [1], "names": None}
     out: dict[str, Any] = {}
     if state_names is not None:
@@ -188,6 +202,7 @@ def _features(d: int, names: list[str], state_names: Sequence[str] | None = None
     out.update(
         {
             "action": {"dtype": "float32", "shape": [d], "names": list(names)},
+            **{k: {"dtype": "float32", "shape": [len(n)], "names": list(n)} for k, n in (extra_names or {}).items()},
             "timestamp": {"dtype": "float32", **scalar},
             "frame_index": {"dtype": "int64", **scalar},
             "episode_index": {"dtype": "int64", **scalar},
@@ -203,7 +218,8 @@ def _huggingface_metadata(features: dict[str, Any]) -> bytes:
     hf: dict[str, Any] = {}
     for key, f in features.items():
         value = {"dtype": f["dtype"], "_type": "Value"}
-        hf[key] = {"feature": value, "length": int(f["shape"][0]), "_type": "List"} if key in (STATE_KEY, "action") else value
+        is_list = f.get("names") is not None  # the vector features (state, action, extras); scalars have names None
+        hf[key] = {"feature": value, "length": int(f["shape"][0]), "_type": "List"} if is_list else value
     return json.dumps({"info": {"features": hf}}).encode()
 
 
@@ -329,10 +345,11 @@ def write_lerobot(
     )
 
 
-def frame_schema(d: int, s: int | None, hf_meta: bytes) -> Any:
+def frame_schema(d: int, s: int | None, hf_meta: bytes, extra_dims: dict[str, int] | None = None) -> Any:
     """The data files' Arrow schema (with the ``huggingface`` metadata)."""
     empty = _frame_table(np.zeros((0, d), np.float32), 0, 0, 0, 1.0, "fixed_size_list",
-                         None if s is None else np.zeros((0, s), np.float32))
+                         None if s is None else np.zeros((0, s), np.float32),
+                         {k: np.zeros((0, n), np.float32) for k, n in (extra_dims or {}).items()})
     return empty.schema.with_metadata({b"huggingface": hf_meta})
 
 
@@ -355,6 +372,7 @@ def write_lerobot_records(
     runner: Any = None,
     shard_source: tuple[Any, str | None] | None = None,
     plan: tuple[list[int], list[str]] | None = None,
+    extra_names: dict[str, list[str]] | None = None,
 ) -> WriteResult:
     """Write episode records (actions, optional states, task text) as a LeRobot v3.0 dataset at ``out``.
 
@@ -364,6 +382,9 @@ def write_lerobot_records(
     :func:`planned_episodes` does). ``fps`` in Hz; ``state_names`` (one per state dimension) turns
     on the ``observation.state`` feature. ``extra_info`` is merged into
     ``meta/info.json["fasttok"]`` (e.g. how a recording was made).
+    ``extra_names``: more float features of every record's ``extra`` (name →
+    dimension names), written after ``action`` with their own statistics
+    (one process only: not with ``runner``).
     ``data_file_mb``/``chunks_size``: the layout
     (:mod:`fasttok.writers.lerobot_files`). ``runner`` and ``shard_source``
     ((SourceRef, task) that reopen the records in a worker): see
@@ -377,12 +398,15 @@ def write_lerobot_records(
         raise InputError(f"a LeRobot dataset needs a positive fps, got {fps}")
     d = len(action_names)
     s = None if state_names is None else len(state_names)
-    layout = Layout.of(d, s, data_file_mb, chunks_size)
-    features = _features(d, list(action_names), state_names)
+    extra_dims = {k: len(n) for k, n in (extra_names or {}).items()}
+    layout = Layout.of(d + sum(extra_dims.values()), s, data_file_mb, chunks_size)
+    features = _features(d, list(action_names), state_names, extra_names)
     hf_meta = _huggingface_metadata(features)
-    schema = frame_schema(d, s, hf_meta)
-    keys = ["action"] if s is None else [STATE_KEY, "action"]
+    schema = frame_schema(d, s, hf_meta, extra_dims)
+    keys = (["action"] if s is None else [STATE_KEY, "action"]) + list(extra_dims)
     parallel = runner is not None and shard_source is not None and runner.engine.workers > 1
+    if parallel and extra_dims:
+        raise InputError("extra features are written by one process only", hint="use one worker")
     out = Path(out)
     with atomic_directory(out, LEROBOT_DIR) as tmp:
         if parallel:
@@ -395,10 +419,10 @@ def write_lerobot_records(
             task_ids: dict[str, int] = {}  # type: ignore[no-redef]
             writer = ShardWriter(tmp, layout, ShardStart(), fps, schema, hf_meta, keys)
             try:
-                for a32, s32, text in _iter_checked(records, d, s, source):
+                for a32, s32, text, extras in _iter_checked(records, d, s, source, extra_dims):
                     if a32.shape[0] == 0:
                         continue
-                    writer.add(a32, s32, task_ids.setdefault(text, len(task_ids)), text)
+                    writer.add(a32, s32, task_ids.setdefault(text, len(task_ids)), text, extras)
                     if on_episode is not None:
                         on_episode(writer.result.n_episodes)
             finally:
@@ -413,7 +437,7 @@ def write_lerobot_records(
         stats_json: dict[str, Any] = {}
         dropped = 0
         for key in keys:
-            acc = GlobalStats(s if key == STATE_KEY else d, in_memory_limit)  # type: ignore[arg-type]
+            acc = GlobalStats(s if key == STATE_KEY else extra_dims.get(key, d), in_memory_limit)  # type: ignore[arg-type]
             for r in results:
                 for block in r.moments[key]:
                     acc.add_block(block, 0)

@@ -128,15 +128,17 @@ class ShardWriter:
         self.meta_rows: list[dict[str, Any]] = []
         self.result = ShardResult(moments={k: [] for k in feature_keys}, dropped={k: 0 for k in feature_keys})
 
-    def add(self, a32: np.ndarray, s32: np.ndarray | None, task_index: int, task_text: str) -> None:
-        """Append one non-empty episode (T, d) float32 actions, (T, s) float32 states or None."""
+    def add(self, a32: np.ndarray, s32: np.ndarray | None, task_index: int, task_text: str,
+            extras: dict[str, np.ndarray] | None = None) -> None:
+        """Append one non-empty episode (T, d) float32 actions, (T, s) float32 states or None, and the
+        writer's extra float features (T, k) by name (their keys are among ``feature_keys``)."""
         from fasttok.writers.lerobot import STATE_KEY, _frame_table
         from fasttok.writers.lerobot_stats import episode_stats_row, finite_block
 
         t = int(a32.shape[0])
         if self.writer is None or self.layout.starts_new_file(self.rows_in_file, t):
             self._open_next()
-        table = _frame_table(a32, self.ep_index, self.frame, task_index, self.fps, "fixed_size_list", s32)
+        table = _frame_table(a32, self.ep_index, self.frame, task_index, self.fps, "fixed_size_list", s32, extras)
         self.buffer.append(table)
         self.buffered += t
         self.rows_in_file += t
@@ -149,14 +151,14 @@ class ShardWriter:
         }
         frames = np.arange(t, dtype=np.float64)
         features: list[tuple[str, np.ndarray]] = [] if s32 is None else [(STATE_KEY, s32)]
-        features += [("action", a32), ("timestamp", frames / self.fps), ("frame_index", frames),
+        features += [("action", a32), *(extras or {}).items(), ("timestamp", frames / self.fps), ("frame_index", frames),
                      ("episode_index", np.full(t, float(self.ep_index))), ("index", self.frame + frames),
                      ("task_index", np.full(t, float(task_index)))]
         row.update(episode_stats_row(features))
         self.meta_rows.append(row)
         if len(self.meta_rows) >= META_BATCH:
             self._flush_meta()
-        for key, values in (("action", a32), (STATE_KEY, s32)):
+        for key, values in (("action", a32), (STATE_KEY, s32), *(extras or {}).items()):
             if values is not None:
                 block, dropped = finite_block(values)
                 self.result.moments[key].append(block)

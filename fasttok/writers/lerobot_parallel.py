@@ -56,7 +56,7 @@ def shard_task(ref: Any, spec: ShardSpec) -> ShardResult:
     keys = ["action"] if spec.s is None else [STATE_KEY, "action"]
     writer = ShardWriter(Path(spec.root), spec.layout, spec.start, spec.fps, spec.schema, spec.hf_meta, keys)
     try:
-        for a32, s32, text in _iter_checked(factory, spec.d, spec.s, spec.source):
+        for a32, s32, text, _ in _iter_checked(factory, spec.d, spec.s, spec.source):
             if a32.shape[0] == 0:
                 continue
             if text not in spec.task_ids:

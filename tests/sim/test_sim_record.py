@@ -12,7 +12,7 @@ from conftest import LEROBOT_V3
 from fasttok.errors import InputError
 from fasttok.readers import ReadOptions, open_source
 from fasttok.sim.env import INSTRUCTIONS, SimTask
-from fasttok.sim.record import DartNoise, RecordConfig, record
+from fasttok.sim.record import EXECUTED_KEY, DartNoise, RecordConfig, record
 
 
 @pytest.fixture(scope="module")
@@ -42,18 +42,24 @@ def test_recording_reads_back_with_states_actions_fps_and_tasks(recorded):
 
 
 def test_recording_matches_the_lerobot_fixture_layout(recorded):
+    """LeRobot's own layout, plus one float feature: the executed actions (``action.executed``, 4-d)."""
     out, _ = recorded
     for rel in ("data/chunk-000/file-000.parquet", "meta/episodes/chunk-000/file-000.parquet", "meta/tasks.parquet"):
         ours, ref = pq.read_schema(out / rel), pq.read_schema(LEROBOT_V3 / rel)
-        assert ours.names == ref.names, rel
-        assert [f.type for f in ours] == [f.type for f in ref], rel
+        kept = [f for f in ours if EXECUTED_KEY not in f.name]
+        assert [f.name for f in kept] == ref.names, rel
+        assert [f.type for f in kept] == [f.type for f in ref], rel
+    data = pq.read_schema(out / "data/chunk-000/file-000.parquet")
+    assert data.field(EXECUTED_KEY).type == data.field("action").type
     ours = json.loads((out / "meta" / "info.json").read_text())
     ref = json.loads((LEROBOT_V3 / "meta" / "info.json").read_text())
     assert set(ref) <= set(ours)
+    assert ours["features"].pop(EXECUTED_KEY)["shape"] == [4]
     assert {k: (v["dtype"], v["shape"]) for k, v in ours["features"].items()} == \
         {k: (v["dtype"], v["shape"]) for k, v in ref["features"].items()}
     hf = json.loads(pq.read_schema(out / "data/chunk-000/file-000.parquet").metadata[b"huggingface"])
     ref_hf = json.loads(pq.read_schema(LEROBOT_V3 / "data/chunk-000/file-000.parquet").metadata[b"huggingface"])
+    assert hf["info"]["features"].pop(EXECUTED_KEY)["feature"]["dtype"] == "float32"
     assert hf["info"]["features"] == ref_hf["info"]["features"]
 
 
@@ -68,6 +74,23 @@ def test_states_are_the_observations_the_labels_were_taken_at(recorded):
         obs, ok = sim.step(a[t])
         assert np.allclose(s[t + 1], obs, atol=1e-5)
     assert sim.step(a[-1])[1]  # and ends in success
+    sim.close()
+    executed = next(iter(open_source(out, ReadOptions(keys=(EXECUTED_KEY,)))))
+    assert np.array_equal(executed, a)  # noise 0: the executed actions are the labels
+
+
+def test_the_executed_actions_are_what_drove_the_states(tmp_path):
+    record(RecordConfig(str(tmp_path / "n"), ("reach-v3",), episodes=1, seed=4, noise=0.2, noise_corr=8.0))
+    rep_seed = 4
+    labels = next(iter(open_source(tmp_path / "n")))
+    executed = next(iter(open_source(tmp_path / "n", ReadOptions(keys=(EXECUTED_KEY,)))))
+    states = next(iter(open_source(tmp_path / "n", ReadOptions(keys=("observation.state",)))))
+    assert not np.allclose(executed, labels) and np.abs(executed).max() <= 1.0
+    sim = SimTask("reach-v3")
+    sim.reset(rep_seed)
+    for t in range(len(executed) - 1):  # replaying the executed actions (not the labels) retraces the states
+        obs, _ = sim.step(executed[t])
+        assert np.allclose(states[t + 1, :4], obs[:4], atol=1e-4)  # hand xyz and gripper
     sim.close()
 
 
