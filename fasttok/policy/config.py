@@ -154,8 +154,9 @@ class TrainConfig:
     devices), ``lr`` (None: ``preset lr``, or ``finetune_lr`` with ``init``),
     ``weight_decay``, ``warmup_frac`` (linear warmup share of the steps, then
     cosine), ``clip_norm``, ``ema`` (decay, warmed up as min(ema, (1+t)/(10+t))).
-    Prefix perturbation (realfast): ``noise_mode`` (``auto``: executed
-    prefixes when the source records them, else ``dct``; ``executed``; ``dct``; ``none``),
+    Prefix perturbation (realfast): ``noise_mode`` (``dct``; ``executed``:
+    the recording's executed actions; ``auto``: executed when the source
+    records them, else dct; ``none``),
     ``noise_prob``, ``noise_std`` (per step, normalized units), ``noise_freqs``.
     ``state_noise``: std of Gaussian noise added to every varying dimension of
     the normalized training states, drawn per example (normalized units; 0: off).
@@ -191,7 +192,7 @@ class TrainConfig:
     clip_norm: float = 1.0
     ema: float = 0.999
     default_steps: int = 2000
-    noise_mode: str = "auto"
+    noise_mode: str = "dct"
     noise_prob: float = 0.5
     noise_std: float = 0.1
     noise_freqs: int = 2

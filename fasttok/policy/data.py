@@ -25,7 +25,7 @@ noise when it decodes the prefix chunk itself at an episode's start); its
 ``Action:`` header keeps its loss. Noise is drawn per step from
 ``(seed, step)``, so a resumed run sees the same batches.
 
-Executed prefixes (``mode="executed"``; ``"auto"``, the default, picks it
+Executed prefixes (``mode="executed"``; ``"auto"`` picks it
 when the source carries the feature :data:`EXECUTED_KEY`, as ``fasttok
 record`` writes, else ``"dct"``): a DART recording executes label + noise,
 so the states, and the expert's later labels, follow the *executed*
@@ -35,7 +35,8 @@ expert's answer to a prefix that really ran, off its own plan — the
 correction a deployed policy needs when its queued actions are its own
 imperfect plan (clean prefixes with a clean target teach it to ignore the
 prefix's errors instead). The loss on such a prefix's action tokens is
-off, as for noise.
+off, as for noise. Measured on one Meta-World triple (OU noise, τ = 8) it
+matched ``dct`` (150 against 151 of 180 episodes), so ``dct`` stays the default.
 
 State noise (``state_noise`` σ > 0, off by default): Gaussian noise of σ
 (normalized units) on each varying state dimension, drawn per example from

@@ -74,8 +74,10 @@ def test_finetune_reads_the_executed_feature_or_refuses_without_it(tmp_path):
     from fasttok.policy.train import prepare
 
     with_ex, without = write_dart(tmp_path / "with"), write_dart(tmp_path / "without", executed=False)
-    cfg = train_config("tiny", data=str(with_ex), out=str(tmp_path / "o"), horizon="4steps", length_buckets=1)
-    prep = prepare(cfg)  # the default, auto
+    cfg = train_config("tiny", data=str(with_ex), out=str(tmp_path / "o"), horizon="4steps", length_buckets=1,
+                       noise_mode="auto")
+    assert train_config("tiny").noise_mode == "dct"  # the default
+    prep = prepare(cfg)
     assert prep.data.noise.mode == "executed" and prep.data.report["prefix_noise"] == "executed"
     assert prepare(replace(cfg, data=str(without))).data.noise.mode == "dct"
     with pytest.raises(InputError, match=EXECUTED_KEY):

@@ -308,6 +308,6 @@ def test_small_preset_pins_the_measured_recipe():
     cfg = train_config("small", data="d", out="o")
     assert (cfg.model, cfg.total_steps, cfg.batch_size, cfg.learning_rate) == ("small", 2000, 32, 3e-3)
     assert (cfg.warmup_frac, cfg.ema, cfg.clip_norm, cfg.weight_decay) == (0.1, 0.999, 1.0, 0.01)
-    assert (cfg.noise_mode, cfg.noise_prob, cfg.noise_std, cfg.noise_freqs, cfg.state_noise) == ("auto", 0.5, 0.1, 2, 0.0)
+    assert (cfg.noise_mode, cfg.noise_prob, cfg.noise_std, cfg.noise_freqs, cfg.state_noise) == ("dct", 0.5, 0.1, 2, 0.0)
     assert (cfg.state_format, cfg.n_state_slots, cfg.length_buckets) == ("slots", 2, 3)
     assert cfg.total_steps * cfg.batch_size == 64_000  # the training examples that fit the 10 CPU-minute budget

@@ -67,7 +67,7 @@ def register(app: typer.Typer) -> None:
         state_key: Optional[str] = typer.Option(None, "--state-key", help="State feature/array (default observation.state / states)."),
         no_state: bool = typer.Option(False, "--no-state", help="Allow a source without states (a state-free policy)."),
         no_task: bool = typer.Option(False, "--no-task", help="Allow a source without task instructions."),
-        prefix_noise: str = typer.Option("auto", "--prefix-noise", help="Training prefixes off the clean labels: executed (the actions a DART recording really ran, feature action.executed, as `fasttok record` writes), dct (low-frequency noise), none; auto (default): executed when the source has them, else dct."),
+        prefix_noise: str = typer.Option("dct", "--prefix-noise", help="Training prefixes off the clean labels: dct (default: low-frequency noise), executed (the actions a DART recording really ran, feature action.executed, as `fasttok record` writes), auto (executed when the source has them, else dct) or none."),
         noise_std: Optional[float] = typer.Option(None, "--noise-std", help="Prefix noise per step, normalized units (default: the preset's)."),
         noise_prob: Optional[float] = typer.Option(None, "--noise-prob", help="Share of examples whose prefix is perturbed (default: the preset's)."),
         state_noise: Optional[float] = typer.Option(None, "--state-noise", help="Gaussian noise σ on the normalized training states (default: the preset's)."),
