@@ -154,7 +154,9 @@ class TrainConfig:
     devices), ``lr`` (None: ``preset lr``, or ``finetune_lr`` with ``init``),
     ``weight_decay``, ``warmup_frac`` (linear warmup share of the steps, then
     cosine), ``clip_norm``, ``ema`` (decay, warmed up as min(ema, (1+t)/(10+t))).
-    Prefix perturbation (realfast): ``noise_mode`` (``dct``/``none``),
+    Prefix perturbation (realfast): ``noise_mode`` (``dct``; ``executed``:
+    the recording's executed actions; ``auto``: executed when the source
+    records them, else dct; ``none``),
     ``noise_prob``, ``noise_std`` (per step, normalized units), ``noise_freqs``.
     ``state_noise``: std of Gaussian noise added to every varying dimension of
     the normalized training states, drawn per example (normalized units; 0: off).
