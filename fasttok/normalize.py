@@ -127,7 +127,6 @@ def compute_norm_stats(
     in_memory_limit: int = 8_000_000,
     gather_limit: int | None = None,
     run_pass: "PassRunner | None" = None,
-    run_moments: Callable[[], Iterable[BlockMoments]] | None = None,
 ) -> NormStats:
     """Exact statistics over all actions of ``episodes``.
 
@@ -138,11 +137,7 @@ def compute_norm_stats(
     :func:`streamed_quantiles`, gathering at most ``gather_limit`` values per
     pass (default ``max(1_000_000, in_memory_limit // 8)``); ``run_pass``
     runs those passes (e.g. over shards in worker processes, see
-    :func:`streamed_quantiles`). ``run_moments()``, when given, returns the
-    block moments of pass 1 (:func:`moment_blocks` of each shard, in source
-    order, e.g. from workers); merged in that order they give the same floats
-    as this process's own pass 1. A source of at most ``in_memory_limit``
-    values is still read here (its values are kept for in-memory quantiles).
+    :func:`streamed_quantiles`).
     """
     if mode not in ("quantile", "zscore"):
         raise InputError(f"unknown normalization '{mode}'", hint="use quantile or zscore")
@@ -154,14 +149,11 @@ def compute_norm_stats(
 
     # pass 1: count, moments, min/max; keep values while small
     acc = RunningMoments(in_memory_limit)
-    blocks = list(run_moments()) if run_moments is not None else None
-    if blocks is not None and sum(b[0] * b[1].size for b in blocks) > in_memory_limit:
-        for b in blocks:  # too many values to keep: the shards' moments, merged in source order
-            acc.add_moments(b)
-        acc.kept = None
-    else:
-        for a in _moment_rows(factory()):
-            acc.add(a)
+    for ep in factory():
+        a = _finite(ep)
+        if a is not None:  # an episode at a time (a very long one in blocks: bounded temporaries)
+            for s in range(0, len(a), MOMENTS_BLOCK_ROWS):
+                acc.add(a[s : s + MOMENTS_BLOCK_ROWS])
     if acc.mean is None or acc.count == 0:
         raise InputError("no finite actions to compute normalization statistics from")
     mean, std = acc.mean, acc.std
@@ -426,22 +418,6 @@ def merge_pass_results(results: Iterable[PassResult]) -> PassResult:
         for m, (hist, seen, lo, hi) in zip(merged_r, hists):
             m[0], m[1], m[2], m[3] = m[0] + hist, m[1] + seen, min(m[2], lo), max(m[3], hi)
     return [tuple(g) for g in merged_g or []], [tuple(h) for h in merged_r or []]
-
-
-def _moment_rows(episodes: Iterable[np.ndarray]) -> Iterator[np.ndarray]:
-    """The finite rows pass 1 adds at once: an episode (a very long one in blocks: bounded temporaries)."""
-    for ep in episodes:
-        a = _finite(ep)
-        if a is not None:
-            for s in range(0, len(a), MOMENTS_BLOCK_ROWS):
-                yield a[s : s + MOMENTS_BLOCK_ROWS]
-
-
-def moment_blocks(episodes: Any) -> list[BlockMoments]:
-    """Pass 1's block moments of ``episodes`` (an :class:`~fasttok.episodes.Episodes` or a re-iterable of
-    (T, d) arrays), in order: a shard's share of :func:`compute_norm_stats`'s ``run_moments``."""
-    rows = _rows_of(episodes, MOMENTS_BLOCK_ROWS) if hasattr(episodes, "iter_blocks") else iter(episodes)
-    return [block_moments(a) for a in _moment_rows(rows)]
 
 
 def _rows_of(episodes: Any, max_rows: int) -> Iterator[np.ndarray]:

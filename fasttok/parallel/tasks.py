@@ -182,32 +182,6 @@ def quantile_pass_task(ref: SourceRef, gather: list, refine: list, bins: int):
     return quantile_pass(ref.open(), gather, refine, bins)
 
 
-def moments_task(ref: SourceRef) -> list:
-    """Pass 1 of the normalization statistics over one shard (:func:`fasttok.normalize.moment_blocks`)."""
-    from fasttok.normalize import moment_blocks
-
-    return moment_blocks(ref.open())
-
-
-def moments_runner(refs: Sequence[SourceRef], runner: Runner) -> Callable | None:
-    """A ``run_moments`` for :func:`fasttok.normalize.compute_norm_stats`: the shards' block moments, in order;
-    None unless the shards follow the source's episode order (their moments merge in that order, floats and all):
-    ascending episode positions, or whole files in contiguous groups."""
-    seen: list[int] = []
-    for ref in refs:
-        if ref.positions is not None:
-            seen.extend(int(p) for p in ref.positions)
-        elif len(refs) > 1 and getattr(ref.options, "files", None) is None:
-            return None
-    if any(b <= a for a, b in zip(seen, seen[1:])):
-        return None
-
-    def run_moments() -> list:
-        return [b for part in runner.imap([(moments_task, (ref,)) for ref in refs]) for b in part]
-
-    return run_moments
-
-
 def pass_runner(refs: Sequence[SourceRef], runner: Runner) -> Callable:
     """A ``run_pass`` for :func:`fasttok.normalize.streamed_quantiles`: each pass mapped over ``refs``, merged exactly."""
     from fasttok.normalize import merge_pass_results

@@ -87,37 +87,6 @@ def test_streamed_quantile_passes_mapped_over_worker_shards_are_exact(tmp_path):
     np.testing.assert_array_equal(par.q99, ref.q99)
 
 
-def test_moments_pass_in_worker_shards_gives_the_same_floats(tmp_path):
-    """Pass 1 of the normalization statistics mapped over worker shards: its block moments merged in source
-    order give the floats of the one-process pass (mean, std, min, max, quantiles), bit for bit."""
-    from fasttok.normalize import compute_norm_stats
-    from fasttok.parallel import Engine, Runner
-    from fasttok.parallel.tasks import SourceRef, moments_runner, pass_runner, shard_refs
-    from fasttok.readers import ReadOptions, open_source
-
-    rng = np.random.default_rng(6)
-    eps = [rng.standard_normal((int(rng.integers(300, 900)), 4)) * 10.0 ** rng.integers(-3, 4) for _ in range(11)]
-    path = tmp_path / "m.npz"
-    np.savez(path, actions=np.concatenate(eps), episode_ends=np.cumsum([len(e) for e in eps]), fps=np.array(10.0))
-    source = open_source(path)
-    ref = compute_norm_stats(source, in_memory_limit=1000)
-    engine = Engine("local", 2)
-    refs = shard_refs(path, ReadOptions(), source.count(), engine)
-    with Runner(engine) as runner:
-        run_moments = moments_runner(refs, runner)
-        assert run_moments is not None and len(refs) == 2
-        par = compute_norm_stats(source, in_memory_limit=1000, run_moments=run_moments,
-                                 run_pass=pass_runner(refs, runner))
-        small = compute_norm_stats(source, run_moments=run_moments)  # few values: read here, kept in memory
-        assert moments_runner(refs[::-1], runner) is None  # shards out of source order: not merged
-        assert moments_runner([SourceRef(str(path), ReadOptions(), (0, 2)), SourceRef(str(path), ReadOptions(),
-                                                                               (1,))], runner) is None
-    for key in ("mean", "std", "min", "max", "q01", "q99"):
-        np.testing.assert_array_equal(getattr(par, key), getattr(ref, key))
-    np.testing.assert_array_equal(small.q01, compute_norm_stats(source).q01)
-    assert par.count == ref.count == sum(len(e) for e in eps)
-
-
 def test_train_evaluation_in_workers_gives_the_same_json(run_cli, tmp_path):
     src = _npz(tmp_path / "a.npz", 3)
     outs = []
