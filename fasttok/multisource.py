@@ -146,13 +146,27 @@ def _same_rate(a: float | None, b: float | None) -> bool:
     return math.isclose(a, b, rel_tol=1e-6)
 
 
-def check_files(text: str, scans: list[FileScan]) -> tuple[ManyFiles, list[str]]:
+NEEDS = ("states", "tasks")
+"""Per-episode facts a command may need from every file (``finetune``: per-step states and instructions)."""
+
+
+def check_files(text: str, scans: list[FileScan], *, needs: frozenset[str] = frozenset()
+                ) -> tuple[ManyFiles, list[str]]:
     """The files to use and one line per file left out (unreadable, another format, action dim or rate).
 
     The reference format, action dimension and rate are the most common among
     the readable files (ties: the first file's). The caller prints the lines,
     then :func:`refuse` stops the run unless the bad files may be skipped.
+
+    ``needs`` (of :data:`NEEDS`): ``states``: a file without per-step states,
+    or with other state dimensions than the most common, is left out while
+    some file has states; ``tasks``: so is a file without task instructions
+    while some file has them. When no file has them, no line is given: the
+    command refuses the whole source in one line (``fasttok.policy.data.check_source``).
     """
+    unknown = set(needs) - set(NEEDS)
+    if unknown:
+        raise ValueError(f"unknown needs {sorted(unknown)}; known: {NEEDS}")
     good = [s for s in scans if s.error is None]
     problems: list[tuple[str, str]] = [(s.path, f"cannot be read: {s.error}") for s in scans if s.error is not None]
     if good:
@@ -167,11 +181,35 @@ def check_files(text: str, scans: list[FileScan]) -> tuple[ManyFiles, list[str]]
                 problems.append((s.path, f"has action dimension {s.action_dim}, the others {d}"))
             elif not _same_rate(s.fps, fps):
                 problems.append((s.path, f"has rate {s.fps} Hz ({s.fps_source}), the others {fps} Hz"))
+        flagged = {p for p, _ in problems}
+        problems.extend(_missing_facts([s for s in good if s.path not in flagged], needs))
     bad = {p for p, _ in problems}
     used = [s for s in scans if s.path not in bad]
     order = {s.path: i for i, s in enumerate(scans)}
     problems.sort(key=lambda pr: order[pr[0]])
     return ManyFiles(text, used, problems), [f"{p} {why}" for p, why in problems]
+
+
+def _missing_facts(scans: list[FileScan], needs: frozenset[str]) -> list[tuple[str, str]]:
+    """(path, why) for each file that lacks a fact of ``needs`` which other files of ``scans`` have."""
+    out: list[tuple[str, str]] = []
+    with_states = [s for s in scans if s.state_dim_names is not None]
+    if "states" in needs and with_states:
+        ref = Counter(s.state_dim_names for s in with_states).most_common(1)[0][0]
+        assert ref is not None
+        for s in scans:
+            if s.state_dim_names is None:
+                out.append((s.path, f"has no per-step states, the others have {len(ref)}"))
+            elif len(s.state_dim_names) != len(ref):
+                out.append((s.path, f"has state dimension {len(s.state_dim_names)}, the others {len(ref)}"))
+            elif s.state_dim_names != ref:
+                out.append((s.path, f"names its states {', '.join(s.state_dim_names[:4])}…, the others "
+                                    f"{', '.join(ref[:4])}…"))
+    flagged = {p for p, _ in out}
+    if "tasks" in needs and any(s.tasks is not None and any(s.tasks) for s in scans):
+        out.extend((s.path, "has no task instructions, the others do") for s in scans
+                   if s.path not in flagged and (s.tasks is None or not any(s.tasks)))
+    return out
 
 
 def refuse(many: ManyFiles, *, skip_bad: bool) -> None:
@@ -186,7 +224,8 @@ def refuse(many: ManyFiles, *, skip_bad: bool) -> None:
 
 def open_many(text: str, options: Any, runner: Any = None, *, skip_bad: bool = False,
               precheck: Callable[[Path], None] | None = None, on_warning: Callable[[str], None] | None = None,
-              on_scan: Callable[[int], Callable[[int, Any], None]] | None = None) -> tuple[Episodes, Any]:
+              on_scan: Callable[[int], Callable[[int, Any], None]] | None = None,
+              files: Sequence[Path] | None = None, needs: frozenset[str] = frozenset()) -> tuple[Episodes, Any]:
     """A directory or glob of files as one source (the module docstring): expand, scan, check, combine.
 
     Returns (the episodes, ``options`` naming the used files: :func:`with_files`,
@@ -198,10 +237,13 @@ def open_many(text: str, options: Any, runner: Any = None, *, skip_bad: bool = F
     ``on_warning`` gets one line per bad file ("skipped …" with
     ``skip_bad``), before :func:`refuse` stops the run or the files are
     skipped. ``on_scan(n_files)`` returns the per-file progress callback.
+    ``files``: the listing :func:`expand` gave earlier (the CLI lists a
+    directory once, when it checks the sources); None lists it here.
+    ``needs``: per-episode facts every file must have (:func:`check_files`).
     """
     from fasttok.errors import FasttokError
 
-    files = expand(text)
+    files = expand(text) if files is None else [Path(f) for f in files]
     early: dict[Path, str] = {}
     if precheck is not None:
         by_suffix: dict[str, list[Path]] = {}
@@ -224,7 +266,7 @@ def open_many(text: str, options: Any, runner: Any = None, *, skip_bad: bool = F
         runner = Runner()
     by_path = {Path(s.path): s for s in scan_all(todo, options, runner, on_done=done)}
     scans = [by_path[f] if f in by_path else FileScan(str(f), error=early[f]) for f in files]
-    many, lines = check_files(text, scans)
+    many, lines = check_files(text, scans, needs=needs)
     for line in lines:
         if on_warning is not None:
             on_warning(("skipped " if skip_bad else "") + line)

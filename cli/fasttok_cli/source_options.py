@@ -281,33 +281,52 @@ class CliSource:
         return shard_refs(self.path, self.options, self.episodes.count(), engine)
 
 
-def check_data_sources(sources: list[Path] | tuple[Path, ...], options: SourceOptions) -> None:
+Listing = dict[str, list[Path]]
+"""A directory's or glob's files as :func:`check_data_sources` listed them, by the source's text."""
+
+
+def check_data_sources(sources: list[Path] | tuple[Path, ...], options: SourceOptions) -> Listing:
     """:func:`check_sources` for commands that also take a directory or quoted glob of files (one line, exit 2).
 
     A directory or glob must name some readable file (its files are checked
-    when it is opened); ``--skip-bad`` applies to those only.
+    when it is opened); ``--skip-bad`` applies to those only. Returns the
+    files of each directory or glob: pass it to :func:`open_data` (``listed=``),
+    which then reads those files without listing the directory again (a file
+    that appears in between is not half picked up).
     """
     from fasttok.multisource import expand, is_many
 
     many = [src for src in sources if is_many(src)]
-    for src in many:
-        expand(src)
+    listed: Listing = {str(src): expand(src) for src in many}
     if options.skip_bad and not many:
         raise InputError("--skip-bad applies to a directory or glob of files",
                          hint="drop --skip-bad, or give a directory or a quoted glob ('logs/*.mcap')")
     check_sources([src for src in sources if src not in many], options)
+    return listed
 
 
-def open_data(source: Path, options: SourceOptions, runner: Any = None, *, announce: bool = True) -> CliSource:
+def open_data(source: Path, options: SourceOptions, runner: Any = None, *, announce: bool = True,
+              listed: Listing | None = None, state_key: str | None = None,
+              needs: frozenset[str] = frozenset()) -> CliSource:
     """Open a source for a data command: a file or dataset (:func:`open_cli_source`), or a directory or glob
     of files of one format aggregated as one source (:func:`fasttok.multisource.open_many`: each file
     scanned, in ``runner``'s workers; bad files named in one line each, skipped with ``--skip-bad``, else
-    the run stops before any output)."""
+    the run stops before any output).
+
+    ``listed``: :func:`check_data_sources`'s listing (a directory is then not
+    listed again). ``state_key``: the per-step state feature (``finetune``'s
+    ``--state-key``). ``needs``: per-episode facts every file of a directory
+    must have (:data:`fasttok.multisource.NEEDS`; a file without them is named).
+    """
     from fasttok.multisource import is_many, open_many
 
-    if not is_many(source):
-        episodes = open_cli_source(source, options, announce=announce)
-        return CliSource(Path(source), episodes, options.read_options())
+    read_options = replace(options.read_options(), state_key=state_key)
+    single = str(source) not in listed if listed is not None else not is_many(source)
+    if single:
+        check_sources([source], options)
+        episodes = open_source(Path(source), read_options)
+        report_source(episodes, announce=announce)
+        return CliSource(Path(source), episodes, read_options)
     with console.progress() as bar:
         def on_scan(n: int) -> Any:
             job = bar.add_task(f"scanning {n} file(s) of {source}", total=n)
@@ -316,9 +335,10 @@ def open_data(source: Path, options: SourceOptions, runner: Any = None, *, annou
         def precheck(f: Path) -> None:  # the magic bytes are checked in each file's scan, in the workers
             check_sources([f], options, magic=False)
 
-        episodes, read = open_many(str(source), options.read_options(), runner, skip_bad=options.skip_bad,
+        episodes, read = open_many(str(source), read_options, runner, skip_bad=options.skip_bad,
                                    precheck=precheck, on_warning=lambda line: console.warn(escape(line)),
-                                   on_scan=on_scan)
+                                   on_scan=on_scan, files=None if listed is None else listed.get(str(source)),
+                                   needs=needs)
     files = episodes.metadata["files"]
     console.info(escape(f"{source}: {files['n_used']} file(s) used, {files['n_skipped']} skipped"))
     report_source(episodes, announce=announce)

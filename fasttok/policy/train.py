@@ -196,15 +196,20 @@ def _init_params_from(bundle, cfg: ModelConfig, vocab, rng) -> Any:
     return jax.tree_util.tree_map(jnp.asarray, out)
 
 
-def prepare(config: TrainConfig) -> Prepared:
-    """Open the tokenizer and source, build the training data, the model config and the initial parameters."""
+def prepare(config: TrainConfig, episodes: Any = None) -> Prepared:
+    """Open the tokenizer and source, build the training data, the model config and the initial parameters.
+
+    ``episodes``: the source, already opened by the caller (``fasttok finetune`` opens a directory or glob
+    of files as one source, :func:`fasttok_cli.source_options.open_data`); None opens ``config.data``.
+    """
     from fasttok.horizon import horizon_steps
     from fasttok.readers import ReadOptions, open_source
     from fasttok.tokenizer import FastTokenizer
 
     tok = FastTokenizer.load(config.tokenizer)
-    episodes = open_source(config.data, ReadOptions(keys=config.keys, dims=config.dims, fps=config.fps,
-                                                    state_key=config.state_key))
+    if episodes is None:
+        episodes = open_source(config.data, ReadOptions(keys=config.keys, dims=config.dims, fps=config.fps,
+                                                        state_key=config.state_key))
     check_source(episodes, allow_no_state=config.allow_no_state, allow_no_task=config.allow_no_task)
     m = horizon_steps(config.horizon, episodes.fps)
     tables = None
@@ -264,8 +269,11 @@ def _check_resume_config(stored: dict[str, Any], config: TrainConfig) -> None:
         )
 
 
-def main(config: TrainConfig, on_progress: Callable[[Progress], None] | None = None) -> TrainResult:
-    """Train a policy as ``config`` says and write the run bundle to ``config.out`` (no argument parsing here)."""
+def main(config: TrainConfig, on_progress: Callable[[Progress], None] | None = None,
+         episodes: Any = None) -> TrainResult:
+    """Train a policy as ``config`` says and write the run bundle to ``config.out`` (no argument parsing here).
+
+    ``episodes``: ``config.data`` already opened (see :func:`prepare`)."""
     if not config.data or not config.out:
         raise InputError("a training config needs data and out")
     out = ensure_replaceable(config.out, RUN_DIR)  # before any work
@@ -277,7 +285,7 @@ def main(config: TrainConfig, on_progress: Callable[[Progress], None] | None = N
 
         shutil.rmtree(out)  # ensure_replaceable proved it is a run fasttok wrote
     t_start = time.perf_counter()
-    prep = prepare(config)
+    prep = prepare(config, episodes)
     data, cfg, tok = prep.data, prep.model_config, prep.tokenizer
     total = config.total_steps
     mesh = data_mesh()

@@ -201,11 +201,18 @@ def _open_parquet(path: Path, options: ReadOptions) -> Episodes:
 
 
 def _sniff_parquet(p: Path) -> bool:
+    """A ``.parquet`` file, or a directory holding one outside any LeRobot dataset (a directory of LeRobot
+    datasets is a many-file source of datasets, :mod:`fasttok.multisource`, not one parquet table)."""
     if p.is_file():
         return p.suffix == ".parquet"
     if p.is_dir() and not (p / "meta" / "info.json").is_file():
-        return any(p.rglob("*.parquet"))
+        return any(not _in_dataset(f, p) for f in p.rglob("*.parquet"))
     return False
+
+
+def _in_dataset(f: Path, root: Path) -> bool:
+    """True when ``f`` lies inside a LeRobot dataset (a folder with meta/info.json) below ``root``."""
+    return any((d / "meta" / "info.json").is_file() for d in f.parents if root in d.parents)
 
 
 SPEC = ReaderSpec("parquet", _sniff_parquet, _open_parquet, ".parquet file/dir of array columns")

@@ -142,3 +142,22 @@ def test_a_shard_across_files_opens_only_its_files_and_equals_the_whole_subset(l
     assert [r.task for r in shard.iter_records()] == [r.task for r in sub.iter_records()]
     (root / "run1.npz").unlink()  # the shard never opens the file it does not need
     assert len(list(open_subset(str(root), options, positions))) == 3
+
+
+@pytest.mark.parametrize("cmd", ["stats", "convert"])
+def test_a_directory_is_listed_once_per_run(run_cli, logs, tmp_path, monkeypatch, cmd):
+    from fasttok import multisource
+
+    root, _ = logs
+    calls: list[str] = []
+    real = multisource.expand
+
+    def counted(path):
+        calls.append(str(path))
+        return real(path)
+
+    monkeypatch.setattr(multisource, "expand", counted)
+    args = ["stats", root, "--horizon", "500ms"] if cmd == "stats" else _args(cmd, root, tmp_path / "out")
+    code, _, err = run_cli(*args, "--skip-bad", "--json")
+    assert code == 0, err
+    assert calls == [str(root)]  # checked and opened from one listing

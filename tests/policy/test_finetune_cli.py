@@ -142,3 +142,52 @@ def test_noise_options_default_to_the_preset(demo, tmp_path, monkeypatch):
                  "--state-noise", "0", "--json"]) == 0
     train = json.loads((out2 / "policy.json").read_text())["train"]
     assert (train["noise_std"], train["noise_prob"], train["state_noise"]) == (0.2, 0.4, 0.0)
+
+
+@pytest.fixture()
+def demo_dir(tmp_path) -> Path:
+    """demos/: two demo .npz files (other instructions) and, sorted between them, one without states."""
+    root = tmp_path / "demos"
+    root.mkdir()
+    write_demo_npz(root / "a.npz")
+    np.savez(root / "b.npz", actions=np.random.default_rng(1).random((40, 2)), episode_ends=np.array([20, 40]),
+             tasks=np.array(["a", "b"]), fps=np.float64(20.0))
+    write_demo_npz(root / "c.npz", n_episodes=2, tasks=("open the door",))
+    return root
+
+
+def test_a_directory_trains_as_one_source_and_a_file_without_states_is_named(demo_dir, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["finetune", str(demo_dir), "-o", str(out), *TINY, "--steps", "2"]) == 2
+    err = capsys.readouterr().err
+    assert sum(1 for line in err.splitlines() if "b.npz has no per-step states, the others have 3" in line) == 1
+    assert "fasttok: error: 1 of 3 file(s)" in err and "--skip-bad" in err and not out.exists()
+    assert main(["finetune", str(demo_dir), "-o", str(out), *TINY, "--steps", "2", "--skip-bad", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    policy = json.loads((out / "policy.json").read_text())
+    assert policy["n_episodes"] == 5 and policy["source"] == str(demo_dir)  # 3 + 2 episodes, b.npz skipped
+    assert summary["n_windows"] == 5 * (20 - 8 + 1) and policy["state_dim"] == 3
+    words = set(json.loads((out / "vocab.json").read_text())["words"])
+    assert {"push", "reach", "open", "door"} <= words  # instructions of both used files
+
+
+def test_skip_bad_on_one_file_is_refused(demo, tmp_path, capsys):
+    assert main(["finetune", str(demo), "-o", str(tmp_path / "r"), *TINY, "--skip-bad"]) == 2
+    assert "--skip-bad applies to a directory or glob" in _one_line_error(capsys)
+
+
+def test_a_directory_of_lerobot_datasets_prepares_as_one_source(tmp_path):
+    from fasttok.policy.config import train_config
+    from fasttok.policy.train import prepare
+    from fasttok_cli.source_options import check_data_sources, open_data
+    from fasttok_cli.source_params import SourceOptions
+
+    root = tmp_path / "datasets"
+    for name in ("one", "two"):
+        shutil.copytree(LEROBOT_V3, root / name)
+    opts = SourceOptions()
+    opened = open_data(root, opts, listed=check_data_sources([root], opts), needs=frozenset({"states", "tasks"}))
+    single = prepare(train_config("tiny", data=str(LEROBOT_V3), out="unused")).data
+    both = prepare(train_config("tiny", data=str(root), out="unused"), opened.episodes).data
+    assert opened.many and both.n_episodes == 2 * single.n_episodes and both.n_windows == 2 * single.n_windows
+    assert both.state_dim == 39 and set(both.task_texts) == set(single.task_texts)

@@ -89,7 +89,7 @@ def register(app: typer.Typer) -> None:
         check_fps(opts.fps)
         from fasttok_cli.source_options import check_data_sources, open_data
 
-        check_data_sources([coverage] if coverage is not None else [], opts)  # a file, directory or glob
+        listed = check_data_sources([coverage] if coverage is not None else [], opts)  # a file, directory or glob
         request = BudgetRequest(B=B, auto_B=auto_B, latency_profile=latency_profile, horizon=horizon, steps=steps,
                                 fps=opts.fps, action_dim=action_dim, control_period=control_period,
                                 external_latency=external_latency, has_coverage=coverage is not None)
@@ -125,7 +125,7 @@ def register(app: typer.Typer) -> None:
 
         with Runner(run_on) as runner:
             if coverage is not None:
-                opened = open_data(coverage, opts, runner)
+                opened = open_data(coverage, opts, runner, listed=listed)
                 episodes = opened.episodes
             spec = resolve_budget(
                 request, tok, source_fps=episodes.fps if episodes is not None else None,

@@ -70,10 +70,10 @@ def convert(
     elif workers > 1:
         raise InputError("--workers applies to LeRobot output only (an .npz is written whole)",
                          hint="drop --workers, or write a LeRobot directory")
-    check_data_sources([source], opts)
+    listed = check_data_sources([source], opts)
 
     with Runner(run_on) as runner:
-        opened = open_data(source, opts, runner)  # a file, dataset, directory or glob (its files scanned)
+        opened = open_data(source, opts, runner, listed=listed)  # a file, dataset, directory or glob (its files scanned)
         episodes = opened.episodes
         result = _write(episodes, opened, out, fmt, task, data_file_mb, runner)
 

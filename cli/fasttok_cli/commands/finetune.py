@@ -8,7 +8,13 @@ from typing import Any, Optional
 import typer
 
 from fasttok_cli import console
-from fasttok_cli.common import DIMS_OPTION, FPS_HELP, KEY_OPTION, TOKENIZER_HELP
+from fasttok_cli.common import TOKENIZER_HELP
+from fasttok_cli.source_params import SOURCE, SourceOptions, source_options
+
+SKIP_BAD_HELP = (
+    "A directory or glob of files: skip (and count) the files that cannot be read, differ in action dimension, "
+    "format or rate, or lack the states or instructions the others have, each named on stderr; without it "
+    "they stop the run before any output.")
 
 
 def _progress_renderer():
@@ -49,8 +55,11 @@ def _progress_renderer():
 
 def register(app: typer.Typer) -> None:
     @app.command("finetune")
+    @source_options(help={"skip_bad": SKIP_BAD_HELP})
     def finetune_cmd(
-        data: Path = typer.Argument(..., help="Demonstrations: LeRobot v3.0/v2.1 dir or .npz (actions, states, episode_ends, tasks)."),
+        data: Path = typer.Argument(
+            ..., help="Demonstrations: LeRobot v3.0/v2.1 dir or .npz (actions, states, episode_ends, tasks); or a "
+                      "directory or quoted glob ('demos/*.npz') of such files or datasets, read as one source."),
         out: Path = typer.Option(..., "-o", "--out", "--output", help="RUN directory: the self-contained policy bundle."),
         tokenizer: str = typer.Option("fast-plus", "--tokenizer", "-t", help=TOKENIZER_HELP),
         template: str = typer.Option("realfast", "--template", help="realfast (prefix-conditioned, H = 2m) or fast."),
@@ -72,9 +81,7 @@ def register(app: typer.Typer) -> None:
         noise_prob: Optional[float] = typer.Option(None, "--noise-prob", help="Share of examples whose prefix is perturbed (default: the preset's)."),
         state_noise: Optional[float] = typer.Option(None, "--state-noise", help="Gaussian noise σ on the normalized training states (default: the preset's)."),
         bf16: bool = typer.Option(False, "--bf16", help="bfloat16 compute (parameters stay float32)."),
-        fps: Optional[float] = typer.Option(None, "--fps", help=FPS_HELP),
-        key: str = KEY_OPTION,
-        dims: Optional[str] = DIMS_OPTION,
+        opts: SourceOptions = SOURCE,
         json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
     ) -> None:
         """Train the bundled JAX policy on demonstrations (states, actions, instructions) and write a RUN bundle.
@@ -82,20 +89,25 @@ def register(app: typer.Typer) -> None:
         RUN holds policy.json, vocab.json, tokenizer/, norm_stats.json, params/ (EMA weights),
         constraints/, metrics.jsonl, loss.png and checkpoints/ (for --resume; Ctrl-C saves one).
         An earlier run in -o is replaced unless --resume continues it; any other directory is
-        refused. Uses every local device (data-parallel); see the README for multi-host."""
+        refused. Uses every local device (data-parallel); see the README for multi-host.
+        A directory or quoted glob of files trains as one source (each file scanned first: a
+        file that cannot be read, or that lacks the states or instructions the others have, is
+        named in one line; --skip-bad skips them)."""
+        from fasttok.artifacts import ensure_replaceable
         from fasttok.errors import InputError
         from fasttok.policy.config import train_config
-        from fasttok_cli.source_options import read_options
+        from fasttok_cli.source_options import check_data_sources, open_data
 
         if state_format not in ("slots", "bins"):
             raise InputError(f"--state-format must be slots or bins, got '{state_format}'")
-        opts = read_options(key=key, dims=dims, fps=fps)
+        read = opts.read_options()
+        fps = opts.fps
         overrides = dict(
             data=str(data), out=str(out), tokenizer=tokenizer, template=template, horizon=horizon, steps=steps,
             init=str(init) if init else None, tables=str(tables) if tables else None, resume=resume, lr=lr,
             seed=seed, state_format=state_format, state_key=state_key, allow_no_state=no_state,
             allow_no_task=no_task, noise_mode=prefix_noise, bf16=bf16,
-            fps=fps, keys=opts.keys, dims=opts.dims,
+            fps=fps, keys=read.keys, dims=read.dims,
         )
         for name, value in (("batch_size", batch_size), ("noise_std", noise_std), ("noise_prob", noise_prob),
                             ("state_noise", state_noise)):
@@ -105,11 +117,17 @@ def register(app: typer.Typer) -> None:
         from fasttok.policy.data import PrefixNoise
 
         PrefixNoise(cfg.noise_mode, cfg.noise_prob, cfg.noise_std, cfg.noise_freqs)  # type: ignore[arg-type]  # validate early
+        from fasttok.policy.checkpoints import RUN_DIR
+
+        ensure_replaceable(out, RUN_DIR)  # before any work (the run checks it again)
+        listed = check_data_sources([data], opts)  # a file, dataset, directory or glob
+        needs = frozenset(n for n, allowed in (("states", no_state), ("tasks", no_task)) if not allowed)
+        opened = open_data(data, opts, listed=listed, state_key=state_key, needs=needs)
         from fasttok.policy.train import main
 
         on_progress, close = _progress_renderer()
         try:
-            result = main(cfg, on_progress=on_progress)
+            result = main(cfg, on_progress=on_progress, episodes=opened.episodes)
         except KeyboardInterrupt:
             close()
             console.err.print(f"fasttok: interrupted; the last step is checkpointed in {out}/checkpoints: "

@@ -69,13 +69,13 @@ def register(app: typer.Typer) -> None:
         parse_horizon(horizon)  # its syntax; the steps may need the source's rate
         from fasttok_cli.source_options import check_data_sources, open_data
 
-        check_data_sources([on] if on is not None else [], opts)  # a file, dataset, directory or glob
+        listed = check_data_sources([on] if on is not None else [], opts)  # a file, dataset, directory or glob
         check_rehorizon_options(retrain=retrain, has_data=on is not None, val_fraction=val_episodes,
                                 code_start=code_start, stride=stride)
         tok = load_tokenizer(tokenizer)
         episodes = None
         if on is not None:
-            episodes = open_data(on, opts).episodes
+            episodes = open_data(on, opts, listed=listed).episodes
         rate = episodes.fps if episodes is not None else opts.fps
         new_steps = resolve_steps(horizon, rate)
         with console.progress() as bar:

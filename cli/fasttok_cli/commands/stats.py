@@ -41,12 +41,12 @@ def source_info(episodes) -> dict:
 
 
 def _measure_all(sources, opts, horizons, tok, tokenizer, norm_spec, stride, robot_units, run_on, runner,
-                 results: list, labels: list) -> None:
+                 results: list, labels: list, listed: dict | None = None) -> None:
     """Measure every source at every horizon into ``results``/``labels`` (warnings on stderr)."""
     from fasttok_cli.source_options import open_data
 
     for src in sources:
-        opened = open_data(src, opts, runner)
+        opened = open_data(src, opts, runner, listed=listed)
         episodes = opened.episodes
         refs = None if run_on.name == "local" and run_on.workers <= 1 else opened.refs(run_on)
         steps_per_horizon = [horizon_to_steps(h, episodes.fps) for h in horizons]  # fail fast, before any work
@@ -147,7 +147,7 @@ def register(app: typer.Typer) -> None:
         horizons = parse_horizon_list(horizon)
         read = SourceOptions(key=opts.key, dims=opts.dims).read_options()  # the keys and dims a stats file is for
         norm_spec = norm_stats_from_spec(norm_stats, read.keys, read.dims) or norm_stats
-        check_data_sources(sources, opts)  # before any work: each path, glob or directory
+        listed = check_data_sources(sources, opts)  # before any work: each path, glob or directory
         tok = load_tokenizer(tokenizer)
         check_norm_spec(norm_spec, tok.norm_stats, tokenizer)
         results: list[Any] = []
@@ -156,7 +156,7 @@ def register(app: typer.Typer) -> None:
 
         with Runner(run_on) as runner:
             _measure_all(sources, opts, horizons, tok, tokenizer, norm_spec, stride, robot_units, run_on, runner,
-                         results, labels)
+                         results, labels, listed)
         if not any(r.n_chunks for r in results):
             raise InputError(
                 f"no source has a full chunk at {horizon}", hint="use a shorter --horizon"

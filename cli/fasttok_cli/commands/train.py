@@ -89,9 +89,9 @@ def register(app: typer.Typer) -> None:
 
         run_on = check_engine(engine, workers, address)
         parse_horizon(horizon)  # its syntax; the steps need the source's rate
-        check_data_sources([source], opts)
+        listed = check_data_sources([source], opts)
         with Runner(run_on) as runner:
-            opened = open_data(source, opts, runner)  # a file, dataset, directory or glob
+            opened = open_data(source, opts, runner, listed=listed)  # a file, dataset, directory or glob
             episodes = opened.episodes
             steps = resolve_steps(horizon, episodes.fps)
             evaluate = None
