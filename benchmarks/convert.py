@@ -28,14 +28,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "cli"), str(ROOT / "benchmarks")]
 
-
-def _best(fn, repeat: int = 3) -> tuple[float, object]:
-    best, out = float("inf"), None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t)
-    return best, out
+from timing import best_of  # noqa: E402 - the benchmarks' one timing loop, found through sys.path above
 
 
 def _files(root: Path) -> dict[str, bytes]:
@@ -60,8 +53,8 @@ def main() -> int:
         if not src.exists():
             synth(src, a.steps)
     episodes = open_source(src)
-    t_meta, plan = _best(lambda: planned_episodes(episodes, None))
-    t_rows, old = _best(lambda: _read_plan(_episode_records(episodes, None)[0]))
+    t_meta, plan = best_of(lambda: planned_episodes(episodes, None))
+    t_rows, old = best_of(lambda: _read_plan(_episode_records(episodes, None)[0]))
     assert plan == old, "the plan from the reader differs from the pass over the rows"
     print(f"source {src}: {episodes.n_episodes} episodes, {episodes.n_steps} steps")
     print(f"plan from the reader {t_meta * 1e3:.2f} ms; a pass over the rows (before) {t_rows * 1e3:.1f} ms")

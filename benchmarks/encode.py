@@ -28,9 +28,9 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
 
 import numpy as np
+from timing import best_of  # benchmarks/timing.py: the benchmarks' one timing loop (this script's folder)
 
 from fasttok.testing.data import walk_chunks
 
@@ -86,23 +86,13 @@ def reference_decode(ref, ids, h, d, scale, min_token):
     return out
 
 
-def best_of(repeats, fn):
-    """(best wall seconds over ``repeats`` runs, the last result)."""
-    best, out = float("inf"), None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
-
-
 def bench(name, tok, ref, batches, repeats):
     n = sum(len(b) for b in batches)
     tok.encode(batches[0][:100], engine="hf"), tok.encode(batches[0][:100], engine="tiktoken")  # warm
     reference_encode(ref, batches[0][:100], tok.scale, tok.min_token)
-    t_ref, ref_ids = best_of(repeats, lambda: [reference_encode(ref, b, tok.scale, tok.min_token) for b in batches])
-    t_hf, hf_ids = best_of(repeats, lambda: [tok.encode(b, engine="hf") for b in batches])
-    t_tt, tt_ids = best_of(repeats, lambda: [tok.encode(b, engine="tiktoken") for b in batches])
+    t_ref, ref_ids = best_of(lambda: [reference_encode(ref, b, tok.scale, tok.min_token) for b in batches], repeats)
+    t_hf, hf_ids = best_of(lambda: [tok.encode(b, engine="hf") for b in batches], repeats)
+    t_tt, tt_ids = best_of(lambda: [tok.encode(b, engine="tiktoken") for b in batches], repeats)
     assert hf_ids == ref_ids, "HF engine ids differ from the reference"
     assert tt_ids == ref_ids, "tiktoken engine ids differ from the reference"
     distinct = len({tuple(s) for ids in ref_ids for s in ids}) / n
@@ -111,10 +101,10 @@ def bench(name, tok, ref, batches, repeats):
           f"reference {n / t_ref:7.0f}/s | hf {n / t_hf:7.0f}/s ({t_ref / t_hf:5.2f}x) | "
           f"tiktoken {n / t_tt:7.0f}/s ({t_ref / t_tt:5.2f}x) | tiktoken/hf {t_hf / t_tt:4.2f}x", flush=True)
     shape = [(b.shape[1], b.shape[2]) for b in batches]
-    t_rd, ref_dec = best_of(repeats, lambda: [reference_decode(ref, ids, h, d, tok.scale, tok.min_token)
-                                              for ids, (h, d) in zip(ref_ids, shape)])
-    t_od, our_dec = best_of(repeats, lambda: [tok.decode(ids, horizon=h, action_dim=d)
-                                              for ids, (h, d) in zip(ref_ids, shape)])
+    t_rd, ref_dec = best_of(lambda: [reference_decode(ref, ids, h, d, tok.scale, tok.min_token)
+                                              for ids, (h, d) in zip(ref_ids, shape)], repeats)
+    t_od, our_dec = best_of(lambda: [tok.decode(ids, horizon=h, action_dim=d)
+                                              for ids, (h, d) in zip(ref_ids, shape)], repeats)
     for r, o in zip(ref_dec, our_dec):
         assert o.valid.all()
         np.testing.assert_array_equal(r, o.actions)

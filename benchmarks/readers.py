@@ -24,11 +24,13 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from timing import best_of  # noqa: E402 - the benchmarks' one timing loop
 
 from fasttok.readers import open_source  # noqa: E402
 from fasttok.testing.mcap_writer import write_mcap_json, write_mcap_protobuf, write_mcap_ros2  # noqa: E402
@@ -103,15 +105,6 @@ def bare_rosbags(path: Path) -> int:
 def fasttok_read(path: Path) -> int:
     eps = open_source(path)
     return sum(len(a) for a in eps)
-
-
-def best_of(fn: Callable[[], int], repeat: int) -> tuple[float, int]:
-    best, n = float("inf"), 0
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        n = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, n
 
 
 def main(argv: list[str] | None = None) -> int:
