@@ -22,100 +22,22 @@ from typing import Any, Callable, Iterable, Iterator
 import numpy as np
 
 from fasttok.errors import InputError
+from fasttok.moments import (  # noqa: F401 - re-exported: the moments pass lives in fasttok.moments
+    MOMENTS_BLOCK_ROWS,
+    BlockMoments,
+    MomentBlocks,
+    MomentsRunner,
+    RunningMoments,
+    block_moments,
+    finite_blocks,
+    finite_rows,
+    moment_blocks,
+    rows_of,
+)
 from fasttok.normstats import EPS, NORM_FORMAT, Mode, NormStats  # noqa: F401 - re-exported
 
 DEFAULT_GATHER_LIMIT = 1_000_000  # values (8 MB of float64) gathered per streamed-quantile pass, at least
 PASS_BLOCK_ROWS = 1 << 15  # rows (of d float64) a quantile pass handles at once (episodes joined or cut)
-MOMENTS_BLOCK_ROWS = 1 << 18  # the moments pass adds an episode at once, one longer than this in such blocks
-
-
-BlockMoments = tuple  # (n rows, mean (d,), m2 (d,), min (d,), max (d,)) of one block, float64
-
-
-def block_moments(a: np.ndarray) -> BlockMoments:
-    """The moments of one (n, d) float64 block of finite rows, n ≥ 1 (for :meth:`RunningMoments.add_moments`)."""
-    with np.errstate(over="ignore", invalid="ignore"):
-        mean_b = a.mean(axis=0)
-        m2_b = ((a - mean_b) ** 2).sum(axis=0)
-        return int(a.shape[0]), mean_b, m2_b, a.min(axis=0), a.max(axis=0)
-
-
-class RunningMoments:
-    """Streaming count, mean, variance, min and max of (n, d) blocks, with the values kept while small.
-
-    Blocks are merged with Chan et al.'s parallel update (numerically stable,
-    exact for the first block). ``keep_limit``: the values (float64) are kept
-    in :attr:`kept` while they number at most this many, so that small sources
-    get in-memory quantiles; beyond it ``kept`` becomes None.
-
-    Attributes: ``count`` (rows), ``mean``/``m2``/``lo``/``hi`` ((d,) float64,
-    None before the first row; ``m2`` is the sum of squared deviations, in
-    squared action units).
-    """
-
-    def __init__(self, keep_limit: int) -> None:
-        self.count = 0
-        self.mean: np.ndarray | None = None
-        self.m2: np.ndarray | None = None
-        self.lo: np.ndarray | None = None
-        self.hi: np.ndarray | None = None
-        self.kept: list[np.ndarray] | None = []
-        self.kept_size = 0
-        self.keep_limit = keep_limit
-
-    def add(self, a: np.ndarray) -> None:
-        """Add one (n, d) float64 block of finite rows (the caller drops NaN/inf rows)."""
-        if a.shape[0] == 0:
-            return
-        self.add_moments(block_moments(a))
-        if self.kept is not None:
-            self.kept.append(a)
-            self.kept_size += a.size
-            if self.kept_size > self.keep_limit:
-                self.kept = None
-
-    def add_moments(self, block: "BlockMoments") -> None:
-        """Merge one block's moments (:func:`block_moments`) only; :attr:`kept` is left alone.
-
-        Merging the blocks of a source in one order gives the same floats
-        whether the blocks were computed here or in other processes (an
-        accumulator fed only this way has no kept values for :meth:`quantiles`).
-        """
-        n_b, mean_b, m2_b, lo_b, hi_b = block
-        if n_b == 0:
-            return
-        with np.errstate(over="ignore", invalid="ignore"):  # huge values are reported by the caller
-            if self.mean is None:
-                self.mean, self.m2, self.lo, self.hi = mean_b, m2_b, lo_b, hi_b
-            else:
-                if mean_b.shape[0] != self.mean.shape[0]:
-                    raise InputError(f"episodes have varying action dimension ({self.mean.shape[0]} and {mean_b.shape[0]})")
-                assert self.m2 is not None and self.lo is not None and self.hi is not None  # set with mean
-                total = self.count + n_b
-                delta = mean_b - self.mean
-                self.mean = self.mean + delta * n_b / total
-                self.m2 = self.m2 + m2_b + delta**2 * self.count * n_b / total
-                self.lo, self.hi = np.minimum(self.lo, lo_b), np.maximum(self.hi, hi_b)
-        self.count += n_b
-
-    @property
-    def std(self) -> np.ndarray:
-        """(d,) population standard deviation (ddof 0), action units."""
-        if self.m2 is None:
-            raise InputError("no finite actions to compute a standard deviation from")
-        with np.errstate(over="ignore", invalid="ignore"):
-            return np.sqrt(self.m2 / self.count)
-
-    def quantiles(self, factory: Callable[[], Iterator[np.ndarray]], qs: tuple[float, ...], *,
-                  gather_limit: int = DEFAULT_GATHER_LIMIT, run_pass: "PassRunner | None" = None
-                  ) -> tuple[np.ndarray, ...]:
-        """Exact (d,) quantiles per q: in memory if the values were kept, else :func:`streamed_quantiles` over ``factory``."""
-        if self.kept is not None:
-            return tuple(np.quantile(np.concatenate(self.kept), list(qs), axis=0))
-        if self.lo is None or self.hi is None:
-            raise InputError("no finite actions to compute quantiles from")
-        return streamed_quantiles(factory, self.count, self.lo, self.hi, tuple(qs), gather_limit=gather_limit,
-                                  run_pass=run_pass)
 
 
 def compute_norm_stats(
@@ -127,6 +49,7 @@ def compute_norm_stats(
     in_memory_limit: int = 8_000_000,
     gather_limit: int | None = None,
     run_pass: "PassRunner | None" = None,
+    run_moments: MomentsRunner | None = None,
 ) -> NormStats:
     """Exact statistics over all actions of ``episodes``.
 
@@ -137,23 +60,27 @@ def compute_norm_stats(
     :func:`streamed_quantiles`, gathering at most ``gather_limit`` values per
     pass (default ``max(1_000_000, in_memory_limit // 8)``); ``run_pass``
     runs those passes (e.g. over shards in worker processes, see
-    :func:`streamed_quantiles`).
+    :func:`streamed_quantiles`). ``run_moments`` runs the first pass (count,
+    moments, min/max) over shards in workers (:mod:`fasttok.moments`: the
+    same floats) when the source holds more than ``in_memory_limit`` values
+    or does not say how many (``n_steps``); the quantile passes then stream.
     """
     if mode not in ("quantile", "zscore"):
         raise InputError(f"unknown normalization '{mode}'", hint="use quantile or zscore")
     factory = episodes if callable(episodes) and not hasattr(episodes, "__iter__") else (lambda: iter(episodes))
     rows_factory = factory
     if hasattr(episodes, "iter_blocks"):  # Episodes: a long episode in blocks, never whole in memory
-        factory = lambda: _rows_of(episodes, MOMENTS_BLOCK_ROWS)  # noqa: E731
-        rows_factory = lambda: _rows_of(episodes, PASS_BLOCK_ROWS)  # noqa: E731
+        factory = lambda: rows_of(episodes, MOMENTS_BLOCK_ROWS)  # noqa: E731
+        rows_factory = lambda: rows_of(episodes, PASS_BLOCK_ROWS)  # noqa: E731
 
     # pass 1: count, moments, min/max; keep values while small
     acc = RunningMoments(in_memory_limit)
-    for ep in factory():
-        a = _finite(ep)
-        if a is not None:  # an episode at a time (a very long one in blocks: bounded temporaries)
-            for s in range(0, len(a), MOMENTS_BLOCK_ROWS):
-                acc.add(a[s : s + MOMENTS_BLOCK_ROWS])
+    if run_moments is not None and not _fits(episodes, in_memory_limit):
+        for part in run_moments(MOMENTS_BLOCK_ROWS):  # the workers' blocks, merged in the source's order
+            acc.add_blocks(part)
+    else:
+        for a in finite_blocks(factory(), MOMENTS_BLOCK_ROWS):  # an episode at a time (a long one in blocks)
+            acc.add(a)
     if acc.mean is None or acc.count == 0:
         raise InputError("no finite actions to compute normalization statistics from")
     mean, std = acc.mean, acc.std
@@ -169,6 +96,12 @@ def compute_norm_stats(
         mode=mode, q01=np.asarray(q01), q99=np.asarray(q99), mean=mean, std=std, min=acc.lo, max=acc.hi,
         count=int(acc.count), names=names or [], source=source,
     )
+
+
+def _fits(episodes: Any, limit: int) -> bool:
+    """True when ``episodes`` says it holds at most ``limit`` values (then one process keeps them all)."""
+    steps, dim = getattr(episodes, "n_steps", None), getattr(episodes, "action_dim", None)
+    return isinstance(steps, int) and isinstance(dim, int) and steps * dim <= limit
 
 
 def _numpy_ranks(count: int, q: float) -> tuple[int, int, float]:
@@ -388,7 +321,7 @@ def quantile_pass(episodes: Iterable[np.ndarray], gather: list, refine: list, bi
     seen_r = [0] * len(refine)
     mn = [np.inf] * len(refine)
     mx = [-np.inf] * len(refine)
-    for a in _row_blocks(_rows_of(episodes, PASS_BLOCK_ROWS), PASS_BLOCK_ROWS):
+    for a in _row_blocks(rows_of(episodes, PASS_BLOCK_ROWS), PASS_BLOCK_ROWS):
         for k, (j, chain) in enumerate(gather):
             x = _members(a[:, j], chain, bins)
             if x.size:
@@ -420,15 +353,6 @@ def merge_pass_results(results: Iterable[PassResult]) -> PassResult:
     return [tuple(g) for g in merged_g or []], [tuple(h) for h in merged_r or []]
 
 
-def _rows_of(episodes: Any, max_rows: int) -> Iterator[np.ndarray]:
-    """The (T, d) arrays of ``episodes``; from an :class:`~fasttok.episodes.Episodes`, its blocks of at most
-    ``max_rows`` rows (:meth:`~fasttok.episodes.Episodes.iter_blocks`: a long episode never whole in memory)."""
-    blocks = getattr(episodes, "iter_blocks", None)
-    if blocks is None:
-        return iter(episodes)
-    return (b for _, b in blocks(max_rows))
-
-
 def _row_blocks(episodes: Iterable[np.ndarray], rows: int) -> Iterator[np.ndarray]:
     """The finite rows of ``episodes`` ((T_i, d) arrays) in (n, d) float64 blocks of about ``rows`` rows.
 
@@ -439,7 +363,7 @@ def _row_blocks(episodes: Iterable[np.ndarray], rows: int) -> Iterator[np.ndarra
     pending: list[np.ndarray] = []
     n = 0
     for ep in episodes:
-        a = _finite(ep)
+        a = finite_rows(ep)
         if a is None:
             continue
         if len(a) >= rows // 4:
@@ -456,12 +380,3 @@ def _row_blocks(episodes: Iterable[np.ndarray], rows: int) -> Iterator[np.ndarra
             pending, n = [], 0
     if pending:
         yield np.concatenate(pending) if len(pending) > 1 else pending[0]
-
-
-def _finite(ep) -> np.ndarray | None:
-    a = np.asarray(ep, dtype=np.float64)
-    if a.ndim != 2 or a.shape[0] == 0:
-        return None
-    if not np.isfinite(a).all():
-        a = a[np.isfinite(a).all(axis=1)]
-    return a if a.shape[0] else None

@@ -399,6 +399,7 @@ def resolve_norm_stats(
     mode: Mode = "quantile",
     tokenizer_name: str | None = None,
     run_pass: Any = None,
+    run_moments: Any = None,
 ) -> NormChoice:
     """The normalization for ``episodes``: the one rule used by stats, re-horizon, coverage and training.
 
@@ -410,7 +411,8 @@ def resolve_norm_stats(
     (checked when ``episodes`` knows its ``action_dim``; one line naming the file).
     ``episodes``: an :class:`~fasttok.episodes.Episodes` or any re-iterable of (T, d) arrays.
     ``run_pass``: runs the streamed quantile passes of ``source`` (see
-    :func:`fasttok.normalize.streamed_quantiles`; workers).
+    :func:`fasttok.normalize.streamed_quantiles`; workers); ``run_moments``
+    runs its moments pass there too (:func:`fasttok.normalize.compute_norm_stats`).
     """
     source = getattr(episodes, "source", None)
     data = f"the actions of {source}" if source is not None else "the data"
@@ -434,7 +436,7 @@ def resolve_norm_stats(
 
         data_eps = episodes if fit_on is None else fit_on
         stats = compute_norm_stats(data_eps, mode, names=getattr(episodes, "dim_names", None), source=source,
-                                   run_pass=run_pass)
+                                   run_pass=run_pass, run_moments=run_moments)
         return NormChoice(stats, "source", "quantile q01/q99 computed exactly from the source")
     own = getattr(episodes, "source_stats", None)
     if own is None or not own.stats:

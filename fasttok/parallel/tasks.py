@@ -192,6 +192,23 @@ def pass_runner(refs: Sequence[SourceRef], runner: Runner) -> Callable:
     return run_pass
 
 
+def moments_task(ref: SourceRef, block_rows: int):
+    """The moments pass over one shard (:func:`fasttok.moments.moment_blocks`)."""
+    from fasttok.moments import moment_blocks
+
+    return moment_blocks(ref.open(), block_rows)
+
+
+def moments_runner(refs: Sequence[SourceRef], runner: Runner) -> Callable:
+    """A ``run_moments`` for :func:`fasttok.normalize.compute_norm_stats`: the moments pass mapped over
+    ``refs`` (in order; :class:`~fasttok.moments.MomentBlocks` per shard, merged by the caller in that order)."""
+
+    def run_moments(block_rows: int):
+        return runner.imap([(moments_task, (ref, int(block_rows))) for ref in refs])
+
+    return run_moments
+
+
 def stats_evaluator(path: str | Path, options: Any, runner: Runner, n_shards: int) -> Callable:
     """A drop-in for :func:`~fasttok.stats.token_stats` over episodes of the source at ``path`` (or a subset of
     them, such as train's split): the episodes' positions are cut into ``n_shards`` shards measured by

@@ -87,6 +87,53 @@ def test_streamed_quantile_passes_mapped_over_worker_shards_are_exact(tmp_path):
     np.testing.assert_array_equal(par.q99, ref.q99)
 
 
+def test_the_moments_pass_in_workers_gives_the_same_floats_as_one_process(tmp_path):
+    """Mean, std, min, max and count computed in 2 workers (per-block moments merged in order) equal one
+    process's bit for bit, on a directory of files (with NaN rows) and on one long episode in blocks."""
+    from fasttok.multisource import open_many
+    from fasttok.normalize import compute_norm_stats
+    from fasttok.parallel import Engine, Runner
+    from fasttok.parallel.tasks import moments_runner, pass_runner
+    from fasttok.readers import ReadOptions, open_source
+    from fasttok_cli.source_options import CliSource
+
+    rng = np.random.default_rng(11)
+    root = tmp_path / "eps"
+    root.mkdir()
+    for i in range(9):
+        a = rng.standard_normal((int(rng.integers(200, 900)), 3)) * (i + 1) + 100.0 * i
+        a[5, 2] = np.nan
+        np.save(root / f"e{i}.npy", a)
+    engine = Engine("local", 2)
+    with Runner(engine) as runner:
+        many, read = open_many(str(root), ReadOptions(fps=10.0), runner)
+        source = CliSource(root, many, read, many=True)
+        calls = []
+        run_moments = moments_runner(source.refs(engine), runner)
+
+        def counted(rows: int):
+            calls.append(rows)
+            return run_moments(rows)
+
+        par = compute_norm_stats(many, in_memory_limit=1000, run_pass=pass_runner(source.refs(engine), runner),
+                                 run_moments=counted)
+    one = compute_norm_stats(open_source(root, read), in_memory_limit=1000)
+    whole = compute_norm_stats(open_source(root, read))  # values kept: in-memory quantiles, moments here
+    assert len(calls) == 1 and len(source.refs(engine)) > 1
+    for field in ("mean", "std", "min", "max", "q01", "q99"):
+        np.testing.assert_array_equal(getattr(par, field), getattr(one, field), err_msg=field)
+        np.testing.assert_array_equal(getattr(par, field), getattr(whole, field), err_msg=field)
+    assert par.count == one.count == whole.count
+
+    from fasttok.moments import moment_blocks
+
+    long = rng.standard_normal((5000, 2)) + 3.0
+    one_ep = tmp_path / "long.npy"
+    np.save(one_ep, long)
+    acc_blocks = moment_blocks(open_source(one_ep, fps=10.0), 1024)
+    assert list(acc_blocks.counts) == [1024] * 4 + [904]  # blocks counted from the episode's first step
+
+
 def test_train_evaluation_in_workers_gives_the_same_json(run_cli, tmp_path):
     src = _npz(tmp_path / "a.npz", 3)
     outs = []

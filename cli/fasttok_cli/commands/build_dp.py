@@ -108,11 +108,13 @@ def register(app: typer.Typer) -> None:
                 rep = token_lengths(tok, episodes, m, action_dim=d, stride=stride, distinct_sample=DISTINCT_SAMPLE)
             else:
                 from fasttok.normstats import resolve_norm_stats
-                from fasttok.parallel.tasks import parallel_coverage
+                from fasttok.parallel.tasks import moments_runner, parallel_coverage, pass_runner
 
-                choice = resolve_norm_stats("auto", episodes=episodes, tokenizer_stats=tok.norm_stats)
                 assert opened is not None  # the resolver measures only with --coverage
                 refs = opened.refs(run_on)
+                choice = resolve_norm_stats("auto", episodes=episodes, tokenizer_stats=tok.norm_stats,
+                                            run_pass=pass_runner(refs, runner),
+                                            run_moments=moments_runner(refs, runner))
                 rep = parallel_coverage(tok, refs, m, d, norm=choice.stats, stride=stride, runner=runner,
                                         distinct_sample=DISTINCT_SAMPLE,
                                         norm_source="source (exact quantiles)" if choice.kind == "source"

@@ -50,13 +50,13 @@ def _measure_all(sources, opts, horizons, tok, tokenizer, norm_spec, stride, rob
         episodes = opened.episodes
         refs = None if run_on.name == "local" and run_on.workers <= 1 else opened.refs(run_on)
         steps_per_horizon = [horizon_to_steps(h, episodes.fps) for h in horizons]  # fail fast, before any work
-        run_pass = None
-        if refs is not None:
-            from fasttok.parallel.tasks import pass_runner
+        run_pass = run_moments = None
+        if refs is not None:  # every pass over the data runs in the workers
+            from fasttok.parallel.tasks import moments_runner, pass_runner
 
-            run_pass = pass_runner(refs, runner)
+            run_pass, run_moments = pass_runner(refs, runner), moments_runner(refs, runner)
         choice = resolve_norm_stats(norm_spec, episodes=episodes, tokenizer_stats=tok.norm_stats,
-                                    tokenizer_name=tokenizer, run_pass=run_pass)
+                                    tokenizer_name=tokenizer, run_pass=run_pass, run_moments=run_moments)
         norm, norm_text = choice.stats, choice.text
         console.info(f"{src}: normalization from {norm_text}")
         for h, steps in zip(horizons, steps_per_horizon):
