@@ -142,6 +142,23 @@ class LengthPass:
             setattr(self, name, getattr(self, name) + getattr(other, name))
 
 
+@dataclass(frozen=True)
+class StepRange:
+    """A shard that is part of one long episode (``fasttok.parallel.tasks.SourceRef.steps``), in steps.
+
+    Its rows start at step ``start`` of an episode of ``total`` steps; the
+    first ``own`` rows are its own, the rows after them (at most H − 1) only
+    complete the windows that start in its own rows. A pass over it counts
+    the windows starting in its own rows on the episode's stride grid, the
+    values of its own rows, and the episode itself only in the range that
+    starts it (``start`` 0): the ranges of an episode add up to the episode.
+    """
+
+    start: int
+    own: int
+    total: int
+
+
 def _blocks(episodes: Iterable[np.ndarray], h: int) -> Iterator[tuple[int, np.ndarray]]:
     """(episode index, rows) blocks: an Episodes' own blocks of at least 4·H rows, else one per episode."""
     blocks = getattr(episodes, "iter_blocks", None)
@@ -158,6 +175,7 @@ def measure_lengths(
     batch_chunks: int = 32768,
     on_batch: Callable[[np.ndarray, list[list[int]], np.ndarray], None] | None = None,
     on_episode: Callable[[int], None] | None = None,
+    steps: StepRange | None = None,
 ) -> LengthPass:
     """Encode every full window of ``horizon_steps`` steps (at ``stride``) of every episode; count token lengths.
 
@@ -167,6 +185,7 @@ def measure_lengths(
     horizon are counted and skipped. ``on_batch(x, ids, lengths)`` sees each
     encoded batch: x (n, H, d) normalized chunks, their ids and lengths (n,).
     ``on_episode(n_steps)`` is called after each episode (progress bars).
+    ``steps``: ``episodes`` is one step range of a long episode (:class:`StepRange`).
     """
     if stride < 1:
         raise InputError(f"--stride must be ≥ 1, got {stride}")
@@ -188,8 +207,9 @@ def measure_lengths(
         if on_batch is not None:
             on_batch(x, ids, lengths)
 
+    part = steps
     cur: int | None = None  # the episode being windowed (its index among the blocks)
-    steps = 0  # its rows seen so far
+    seen = 0  # its rows seen so far
     skip = False  # it is shorter than the horizon
     next_start = 0  # the first window start (a row of the episode) not yet cut
     buf_y: np.ndarray | None = None  # its normalized rows from buf_start on (the next window's start)
@@ -205,20 +225,28 @@ def measure_lengths(
             raise InputError(f"episodes have varying action dimension ({out.action_dim} and {a.shape[1]})")
         if n != cur:  # a new episode (its first block holds min(T, max_rows ≥ H) rows)
             if cur is not None and on_episode:
-                on_episode(steps)
-            cur, steps, next_start, buf_y, buf_fin, buf_start = n, 0, 0, None, None, 0
-            out.n_episodes += 1
-            skip = len(a) < h
-            if skip:
+                on_episode(seen)
+            cur, seen, buf_y, buf_fin, buf_start = n, 0, None, None, 0
+            next_start = 0 if part is None else (-part.start) % stride  # the episode's stride grid
+            counted = part is None or part.start == 0  # a range counts its episode once: in its first range
+            out.n_episodes += counted
+            skip = len(a) < h if part is None else part.total < h
+            if skip and counted:
                 out.n_short_episodes += 1
-        first = steps
-        steps += len(a)
+        first = seen
+        seen += len(a)
         if skip:
             continue
         finite = np.asarray(np.isfinite(a).all(axis=1))  # (rows,) bool; non-finite rows zeroed before normalizing
-        y, clipped = normalize(a if finite.all() else np.where(finite[:, None], a, 0.0))
+        safe = a if finite.all() else np.where(finite[:, None], a, 0.0)
+        own = len(a) if part is None else max(0, min(len(a), part.own - first))  # rows past a range's own: context
+        if own == len(a):
+            y, clipped = normalize(safe)
+        else:
+            (y_own, clipped), (y_ctx, _) = normalize(safe[:own]), normalize(safe[own:])
+            y = np.concatenate((y_own, y_ctx))
         out.normalization_clipped += int(clipped)
-        out.n_values += a.size
+        out.n_values += own * a.shape[1]
         if buf_y is not None and buf_fin is not None and len(buf_y):  # rows of windows begun in earlier blocks
             y, finite, first = np.concatenate((buf_y, y)), np.concatenate((buf_fin, finite)), buf_start
         off = next_start - first
@@ -234,10 +262,10 @@ def measure_lengths(
                 pending.append(w)
                 pending_n += len(w)
         keep = next_start - first
-        buf_y, buf_fin, buf_start = (y[keep:], finite[keep:], next_start) if keep < len(y) else (None, None, steps)
+        buf_y, buf_fin, buf_start = (y[keep:], finite[keep:], next_start) if keep < len(y) else (None, None, seen)
         if pending_n >= batch_chunks:
             flush()
     if cur is not None and on_episode:
-        on_episode(steps)
+        on_episode(seen)
     flush()
     return out

@@ -31,7 +31,7 @@ import numpy as np
 
 from fasttok.errors import InputError
 from fasttok.exactsum import ExactSum
-from fasttok.lengths import LengthHistogram, LengthPass, measure_lengths
+from fasttok.lengths import LengthHistogram, LengthPass, StepRange, measure_lengths
 from fasttok.normalize import NormStats
 from fasttok.tokenizer import FastTokenizer, codec
 from fasttok.tokenizer.results import EncodeReport
@@ -183,8 +183,12 @@ def measure_stats(
     batch_chunks: int = 32768,
     robot_units: bool = False,
     on_episode: Callable[[int], None] | None = None,
+    steps: StepRange | None = None,
 ) -> StatsPartial:
-    """The counting half of :func:`token_stats`: lengths and exact error sums over ``episodes`` (mergeable)."""
+    """The counting half of :func:`token_stats`: lengths and exact error sums over ``episodes`` (mergeable).
+
+    ``steps``: ``episodes`` is one step range of a long episode (:class:`~fasttok.lengths.StepRange`): the
+    chunks that start in it are measured, so the ranges' partials add up to the episode's."""
     h = int(horizon_steps)
     capacity = tok.capacity_per_id().astype(np.int64)
     part = StatsPartial(LengthPass())
@@ -205,7 +209,7 @@ def measure_stats(
             part.sq_robot.add((er**2).reshape(-1, x.shape[2]))
 
     part.lengths = measure_lengths(tok, episodes, h, norm.normalize, stride=stride, batch_chunks=batch_chunks,
-                                   on_batch=measure_errors, on_episode=on_episode)
+                                   on_batch=measure_errors, on_episode=on_episode, steps=steps)
     return part
 
 

@@ -258,9 +258,12 @@ class CliSource:
     options: ReadOptions
     many: bool = False
 
-    def refs(self, engine: Any) -> list:
+    def refs(self, engine: Any, *, step_ranges: bool = False) -> list:
         """The shards a command maps over with ``engine``: each used file of a directory or glob, else the
-        source's natural pieces or one per worker (:func:`fasttok.parallel.tasks.shard_refs`)."""
+        source's natural pieces or one per worker (:func:`fasttok.parallel.tasks.shard_refs`).
+
+        ``step_ranges``: a pass that measures step ranges (``stats``) gets a shard of one long episode
+        cut into contiguous step ranges (a single huge ``.npy`` episode spreads over the workers)."""
         from fasttok.parallel.tasks import SourceRef, shard_refs
 
         if engine.name == "local" and engine.workers <= 1:
@@ -278,7 +281,13 @@ class CliSource:
                 at += int(n)
             return [SourceRef(str(self.path), replace(self.options, files=group))
                     for group in file_groups(files, per_file, getattr(engine, "workers", 1))]
-        return shard_refs(self.path, self.options, self.episodes.count(), engine)
+        lengths = None
+        if step_ranges:
+            eps = self.episodes
+            lengths = eps.episode_lengths
+            if lengths is None and eps.n_episodes == 1 and eps.n_steps is not None:
+                lengths = (int(eps.n_steps),)
+        return shard_refs(self.path, self.options, self.episodes.count(), engine, lengths=lengths)
 
 
 Listing = dict[str, list[Path]]

@@ -11,6 +11,7 @@ check only the shard's rows, the others open everything and filter.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,25 +51,72 @@ class TokenizerRef:
 @dataclass(frozen=True)
 class SourceRef:
     """A source to reopen in a worker: ``path``, its ReadOptions, and the episode positions of this shard
-    (None: all of them)."""
+    (None: all of them).
+
+    ``steps`` = (start, end, episode steps): the shard is rows [start, end) of the one episode at
+    ``positions`` (a long episode cut into contiguous step ranges, :func:`step_ranges`).
+    """
 
     path: str
     options: Any
     positions: tuple[int, ...] | None = None
+    steps: tuple[int, int, int] | None = None
 
-    def open(self):
-        """The shard's episodes; a reader that can seek (npz, npy) reads and checks only their rows."""
-        from fasttok.readers import open_source, open_subset
+    def open(self, context: int = 0):
+        """The shard's episodes; a reader that can seek (npz, npy) reads and checks only their rows.
 
+        A step range opens as one episode of its rows plus the ``context``
+        rows after it (H − 1 for windows of H steps: the windows that start in
+        the range end there), cut at the episode's end."""
+        from fasttok.readers import open_source, open_steps, open_subset
+
+        if self.steps is not None:
+            assert self.positions is not None and len(self.positions) == 1
+            start, end, _ = self.steps
+            return open_steps(Path(self.path), self.options, self.positions[0], start, end + max(0, int(context)))
         if self.positions is None:
             return open_source(Path(self.path), self.options)
         return open_subset(Path(self.path), self.options, self.positions)
 
+    def step_range(self):
+        """The :class:`fasttok.lengths.StepRange` a measuring pass over this shard counts (None: whole episodes)."""
+        if self.steps is None:
+            return None
+        from fasttok.lengths import StepRange
 
-def shard_refs(path: str | Path, options: Any, n_episodes: int, engine: Engine) -> list[SourceRef]:
+        start, end, total = self.steps
+        return StepRange(start, end - start, total)
+
+
+RANGE_STEPS = 1 << 20
+"""Steps per shard of a long episode cut into step ranges (at least 4 ranges per worker): like a
+many-file source's groups (``fasttok.multisource.GROUP_STEPS``), one task per ~1M steps."""
+
+
+def step_ranges(n_steps: int, workers: int, range_steps: int | None = None) -> list[tuple[int, int]]:
+    """[start, end) step ranges cutting an episode of ``n_steps`` steps into contiguous shards: at least 4
+    per worker, about ``range_steps`` (default :data:`RANGE_STEPS`) each, every start a multiple of
+    ``fasttok.normalize.MOMENTS_BLOCK_ROWS`` (so the moments pass sees the blocks one process sees). One
+    range (the whole episode) when it is too short to cut."""
+    from fasttok import normalize
+
+    align = int(normalize.MOMENTS_BLOCK_ROWS)
+    n = int(n_steps)
+    per = int(range_steps or RANGE_STEPS)
+    pieces = max(4 * max(1, int(workers)), math.ceil(n / max(1, per)))
+    size = max(align, math.ceil(n / pieces / align) * align)
+    return [(a, min(n, a + size)) for a in range(0, max(n, 1), size)]
+
+
+def shard_refs(path: str | Path, options: Any, n_episodes: int, engine: Engine,
+               lengths: Sequence[int] | None = None) -> list[SourceRef]:
     """The shards of a source: its natural pieces where the reader has them and there are at least as many as
     workers (LeRobot v3.0: one per data file), else one per worker (contiguous episode positions); the
-    whole source for one worker."""
+    whole source for one worker.
+
+    ``lengths`` (steps per episode, for a pass that measures step ranges, :meth:`SourceRef.step_range`):
+    a shard of one long episode is cut into contiguous step ranges (:func:`step_ranges`), so a source of
+    one huge episode still spreads over the workers."""
     if engine.name == "local" and engine.workers <= 1:
         return [SourceRef(str(path), options)]
     from fasttok.readers import find_reader
@@ -77,15 +125,24 @@ def shard_refs(path: str | Path, options: Any, n_episodes: int, engine: Engine) 
     natural = spec.natural_shards(Path(path), options, n_episodes) if spec.natural_shards is not None else None
     if natural is not None and len(natural) >= engine.workers:
         return [SourceRef(str(path), options, tuple(p)) for p in natural]
-    return [SourceRef(str(path), options, tuple(p)) for p in shard_positions(n_episodes, engine.workers)]
+    out: list[SourceRef] = []
+    for shard in shard_positions(n_episodes, engine.workers):
+        ranges = step_ranges(lengths[shard[0]], engine.workers) if lengths is not None and len(shard) == 1 else []
+        if len(ranges) > 1:
+            total = int(lengths[shard[0]])  # type: ignore[index]  # ranges only when lengths is given
+            out.extend(SourceRef(str(path), options, tuple(shard), (a, b, total)) for a, b in ranges)
+        else:
+            out.append(SourceRef(str(path), options, tuple(shard)))
+    return out
 
 
 def stats_task(ref: SourceRef, tok: TokenizerRef, horizon_steps: int, norm: Any, stride: int,
                robot_units: bool):
-    """Measure one shard (a :class:`~fasttok.stats.StatsPartial`)."""
+    """Measure one shard (a :class:`~fasttok.stats.StatsPartial`; a step range: the windows that start in it)."""
     from fasttok.stats import measure_stats
 
-    return measure_stats(tok.load(), ref.open(), horizon_steps, norm=norm, stride=stride, robot_units=robot_units)
+    return measure_stats(tok.load(), ref.open(context=int(horizon_steps) - 1), horizon_steps, norm=norm,
+                         stride=stride, robot_units=robot_units, steps=ref.step_range())
 
 
 def parallel_stats(tok, refs: Sequence[SourceRef], horizon_steps: int, *, norm: Any, stride: int = 1,
@@ -109,6 +166,7 @@ def coverage_task(ref: SourceRef, tok: TokenizerRef, horizon_steps: int, action_
     """Token lengths of one shard (a :class:`~fasttok.constraints.coverage.CoverageReport` with its distinct sample)."""
     from fasttok.constraints.coverage import token_lengths
 
+    _whole_episodes(ref)
     return token_lengths(tok.load(), ref.open(), horizon_steps, action_dim=action_dim, norm_stats=norm,
                          stride=stride, distinct_sample=distinct_sample)
 
@@ -157,6 +215,7 @@ def sample_task(ref: SourceRef, horizon_steps: int, norm: Any, stride: int, max_
     """Train's chunk-sample candidates of one shard (a :class:`~fasttok.sampling.SamplePart`)."""
     from fasttok.sampling import sample_part
 
+    _whole_episodes(ref)
     episodes = ref.open()
     positions = ref.positions if ref.positions is not None else range(episodes.count())
     return sample_part(episodes, positions, horizon_steps, norm, stride=stride, max_chunks=max_chunks, seed=seed)
@@ -190,6 +249,12 @@ def pass_runner(refs: Sequence[SourceRef], runner: Runner) -> Callable:
         return merge_pass_results(runner.imap([(quantile_pass_task, (ref, gather, refine, bins)) for ref in refs]))
 
     return run_pass
+
+
+def _whole_episodes(ref: SourceRef) -> None:
+    """Refuse a step-range shard in a pass that measures whole episodes only."""
+    if ref.steps is not None:
+        raise ValueError("this pass measures whole episodes: build its shards without episode lengths")
 
 
 def moments_task(ref: SourceRef, block_rows: int):

@@ -78,7 +78,10 @@ class ReaderSpec:
     only the episodes at those positions (0-based, iteration order), reading and checking only their data
     (a worker's shard); without it :func:`open_subset` opens everything and filters. Optional
     ``natural_shards(path, options, n_episodes)``: the episode positions of each natural piece of the
-    source (LeRobot v3.0: each data file), or None; :func:`fasttok.parallel.tasks.shard_refs` uses them."""
+    source (LeRobot v3.0: each data file), or None; :func:`fasttok.parallel.tasks.shard_refs` uses them.
+    Optional ``open_steps(path, options, position, start, end)``: rows [start, end) of one episode as a source
+    of one episode, reading and checking only those rows (a worker's share of a long episode, see
+    :func:`open_steps`)."""
 
     name: str
     sniff: Callable[[Path], bool]
@@ -86,6 +89,7 @@ class ReaderSpec:
     description: str = ""
     open_subset: Callable[[Path, ReadOptions, Sequence[int]], Episodes] | None = None
     natural_shards: Callable[[Path, ReadOptions, int], list[list[int]] | None] | None = None
+    open_steps: Callable[[Path, ReadOptions, int, int, int], Episodes] | None = None
 
 
 BUILTIN_READERS: tuple[str, ...] = (
@@ -188,6 +192,26 @@ def open_subset(path: str | Path, options: ReadOptions, positions: Sequence[int]
     else:
         episodes = spec.open_subset(p, options, positions)
     return given_fps(episodes, options.fps)
+
+
+def open_steps(path: str | Path, options: ReadOptions, position: int, start: int, end: int) -> Episodes:
+    """Rows [start, end) (steps, cut at the episode's end) of the episode at ``position`` as a source of one
+    episode: a worker's share of a long episode (:class:`fasttok.parallel.tasks.SourceRef` ``steps``).
+
+    Readers that can seek (``ReaderSpec.open_steps``: ``.npy``) read and check only those rows; for the
+    others the episode is opened (:func:`open_subset`) and its blocks cut. Either way the blocks of
+    ``iter_blocks(n)`` are those of the whole episode's ``iter_blocks(n)`` cut to the range, so a range
+    that starts at a multiple of n has blocks of n rows counted from its start.
+    """
+    if options.files is not None:
+        raise SourceError("a step range is a part of one episode of one file, not of a many-file source")
+    p = Path(path)
+    spec = find_reader(p)
+    if spec.open_steps is not None:
+        return given_fps(spec.open_steps(p, options, int(position), int(start), int(end)), options.fps)
+    from fasttok.readers.steps import cut_steps
+
+    return cut_steps(open_subset(p, options, [int(position)]), int(start), int(end))
 
 
 def given_fps(episodes: Episodes, fps: float | None) -> Episodes:

@@ -109,8 +109,10 @@ def _load(path: Path) -> tuple[np.ndarray | None, StoredArray | None]:
     return None, npy_array(path)
 
 
-def _open_npy(path: Path, options: ReadOptions, positions: Sequence[int] | None = None) -> Episodes:
-    """The one episode of a ``.npy`` (``positions``: a shard, which can only be ``[0]``)."""
+def _open_npy(path: Path, options: ReadOptions, positions: Sequence[int] | None = None,
+              steps: tuple[int, int] | None = None) -> Episodes:
+    """The one episode of a ``.npy`` (``positions``: a shard, which can only be ``[0]``; ``steps``: only
+    rows [start, end) of it, cut at its end, read and checked)."""
     whole, stored = _load(Path(path))
     held: np.ndarray | StoredArray = whole if whole is not None else stored  # type: ignore[assignment]
     shape, dtype = held.shape, held.dtype
@@ -126,8 +128,14 @@ def _open_npy(path: Path, options: ReadOptions, positions: Sequence[int] | None 
     if positions is not None and list(positions) != [0]:
         raise SourceError(f"{path}: holds one episode (position 0), not positions {list(positions)[:5]}")
     idx, names = select_dims(options.dims, d, [f"a{i}" for i in range(d)], str(path))
+    lo, hi = 0, t
+    if steps is not None:
+        lo, hi = max(0, int(steps[0])), min(t, int(steps[1]))
+        if lo >= hi:
+            raise SourceError(f"{path}: step range [{steps[0]}, {steps[1]}) outside its {t} steps")
+    n = hi - lo
     if whole is not None:
-        rows = whole if idx is None else whole[:, idx]
+        rows = whole[lo:hi] if idx is None else whole[lo:hi, idx]
         rows = np.ascontiguousarray(rows, dtype=np.float64)  # a no-op view for C-ordered float64
 
         def factory() -> Iterator[np.ndarray]:
@@ -135,27 +143,33 @@ def _open_npy(path: Path, options: ReadOptions, positions: Sequence[int] | None 
 
         def blocks(max_rows: int) -> Iterator[tuple[int, np.ndarray]]:
             step = max(1, max_rows)
-            return ((0, rows[s : s + step]) for s in range(0, max(t, 1), step))
+            return ((0, rows[s : s + step]) for s in range(0, max(n, 1), step))
     else:
         assert stored is not None
         read = stored.iter_ranges
 
         def factory() -> Iterator[np.ndarray]:
-            return read([(0, t)], idx)
+            return read([(lo, hi)], idx)
 
         def blocks(max_rows: int) -> Iterator[tuple[int, np.ndarray]]:
-            return iter_blocks(read, [(0, t)], max_rows, idx)
+            return iter_blocks(read, [(lo, hi)], max_rows, idx)
 
     nonfinite = NonFinite(str(path), options.strict)
     for _, a in blocks(CHECK_BLOCK_ROWS):  # a window at a time: a long episode is never in memory whole
         nonfinite.check(a, 0)
     ep = Episodes(
         source=str(path), fps=None, dim_names=names, iter_factory=factory, block_factory=blocks,
-        n_episodes=1, n_steps=int(t), format="npy", episode_labels=(0,),
-        metadata={} if positions is None else {"subset": "shard"},
+        n_episodes=1, n_steps=int(n), format="npy", episode_labels=(0,),
+        metadata=({} if positions is None else {"subset": "shard"}) if steps is None
+        else {"subset": "steps", "steps": (lo, hi)},
     )
     return nonfinite.finish(ep)
 
 
+def _open_npy_steps(path: Path, options: ReadOptions, position: int, start: int, end: int) -> Episodes:
+    """Rows [start, end) of the one episode (``position`` 0), reading and checking only those rows."""
+    return _open_npy(path, options, [position], (start, end))
+
+
 SPEC = ReaderSpec("npy", lambda p: p.is_file() and p.suffix == ".npy", _open_npy, ".npy (one (T, d) episode)",
-                  open_subset=_open_npy)
+                  open_subset=_open_npy, open_steps=_open_npy_steps)

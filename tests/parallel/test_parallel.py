@@ -177,3 +177,46 @@ def test_stats_json_names_the_bpe_engine_and_workers_encode_with_the_callers_eng
         tok = FastTokenizer.load("fast-plus", engine=engine)
         rebuilt = TokenizerRef.of(tok).load()  # what a worker process encodes with
         assert rebuilt.engine == tok.engine and rebuilt.engine_request == engine
+
+
+def test_one_long_episode_is_cut_into_step_ranges_and_the_json_is_identical(run_cli, tmp_path, monkeypatch):
+    """A single-episode .npy spreads over the workers in step ranges (forced small here): windows that
+    straddle a range boundary are measured once (each range reads H − 1 steps past its end), on the
+    episode's stride grid; the episode, its values and clips are counted once. --json equals --workers 1."""
+    from fasttok import normalize
+    from fasttok.normalize import compute_norm_stats
+    from fasttok.parallel import Engine, Runner, tasks
+    from fasttok.parallel.tasks import moments_runner, pass_runner
+    from fasttok_cli.source_options import open_data
+    from fasttok_cli.source_params import SourceOptions
+
+    monkeypatch.setattr(normalize, "MOMENTS_BLOCK_ROWS", 256)
+    monkeypatch.setattr(tasks, "RANGE_STEPS", 512)
+    rng = np.random.default_rng(2)
+    a = np.cumsum(rng.standard_normal((5003, 3)) * 0.05, axis=0)
+    a[767, 1] = np.nan  # a dropped row next to a range boundary (768)
+    path = tmp_path / "long.npy"
+    np.save(path, a)
+    engine = Engine("local", 2)
+    refs = open_data(path, SourceOptions(fps=10.0)).refs(engine, step_ranges=True)
+    bounds = [r.steps for r in refs]
+    assert len(bounds) > 4 and bounds[0][0] == 0 and bounds[-1][1] == 5003
+    assert all(s % 256 == 0 and e == nxt for (s, e, _), (nxt, _, _) in zip(bounds, bounds[1:]))
+    docs = {}
+    for w in ("1", "2"):
+        code, out, err = run_cli("stats", path, "--fps", "10", "--horizon", "1s,2500ms", "--stride", "3",
+                                 "--robot-units", "--json", "--workers", w)
+        assert code == 0, err
+        docs[w] = json.loads(out)
+        docs[w].pop("engine", None)
+    first = docs["1"]["results"][0]
+    assert first["n_episodes"] == 1 and first["n_chunks"] == len(range(0, 5003 - 10 + 1, 3)) - 3
+    assert first["nonfinite_chunks_dropped"] == 3 and first["n_values"] == 5003 * 3
+    assert docs["1"] == docs["2"]  # every float bit for bit
+    source = open_data(path, SourceOptions(fps=10.0)).episodes
+    one = compute_norm_stats(source, in_memory_limit=100)
+    with Runner(engine) as runner:
+        par = compute_norm_stats(source, in_memory_limit=100, run_pass=pass_runner(refs, runner),
+                                 run_moments=moments_runner(refs, runner))
+    for field in ("mean", "std", "min", "max", "q01", "q99"):
+        np.testing.assert_array_equal(getattr(par, field), getattr(one, field), err_msg=field)

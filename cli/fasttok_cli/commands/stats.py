@@ -48,7 +48,7 @@ def _measure_all(sources, opts, horizons, tok, tokenizer, norm_spec, stride, rob
     for src in sources:
         opened = open_data(src, opts, runner, listed=listed)
         episodes = opened.episodes
-        refs = None if run_on.name == "local" and run_on.workers <= 1 else opened.refs(run_on)
+        refs = None if run_on.name == "local" and run_on.workers <= 1 else opened.refs(run_on, step_ranges=True)
         steps_per_horizon = [horizon_to_steps(h, episodes.fps) for h in horizons]  # fail fast, before any work
         run_pass = run_moments = None
         if refs is not None:  # every pass over the data runs in the workers
