@@ -9,6 +9,9 @@ that every format holds the same numbers:
 * ``npy``: a directory of ``.npy`` files, one (T, d) episode each (sorted
   names keep the npz's episode order; ``--fps 15`` on the command line);
 * ``lerobot``: the npz converted by ``fasttok convert`` (LeRobot v3.0);
+* ``npy1``: the same steps as one ``.npy`` holding a single episode (the
+  episodes end to end; ``--fps 15``): ``stats --workers N`` cuts it into step
+  ranges; only ``stats`` runs (its counts differ from the others: one episode);
 * ``mcap``: a directory of ROS2 MCAP logs (``std_msgs/msg/Float64MultiArray``
   on ``/robot/cmd``, 15 Hz, a 2 s gap between episodes). MCAP at DROID size
   is bounded by per-message CDR decoding, so its size is its own:
@@ -55,6 +58,7 @@ D = 8
 HORIZON = "400ms"
 ARRAY_FORMATS = ("npz", "npy", "lerobot")
 MANY_FILE_FORMATS = ("npy", "mcap")  # directories of files
+STATS_ONLY = ("npy1",)  # one huge episode: only stats cuts an episode into step ranges
 # stats JSON keys that name the source, the time or the engine (not the data)
 _SOURCE_KEYS = {"label", "source", "source_info", "engine", "bpe_engine", "format", "fps_source", "time_s",
                 "elapsed_s"}
@@ -131,6 +135,20 @@ def make_npy(path: Path, steps: int, seed: int) -> Path:
     return _atomic(path, write)
 
 
+def make_npy1(path: Path, steps: int, seed: int) -> Path:
+    """One ``.npy`` of ``steps`` rows: every episode of :func:`episodes`, end to end, as a single episode."""
+    def write(tmp: Path) -> None:
+        rows = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float64, shape=(steps, D))
+        at = 0
+        for ep in episodes(steps, seed):
+            rows[at:at + len(ep)] = ep
+            at += len(ep)
+        rows.flush()
+        del rows
+
+    return _atomic(path, write)
+
+
 def make_lerobot(path: Path, npz: Path) -> Path:
     def write(tmp: Path) -> None:
         run_measured(cli("convert", str(npz), "-o", str(tmp), "--format", "lerobot"))
@@ -166,6 +184,8 @@ def source_for(fmt: str, steps: int, seed: int, cache: Path, args) -> Path:
     cache.mkdir(parents=True, exist_ok=True)
     if fmt == "mcap":
         return make_mcap(cache / f"mcap-{steps}-{args.mcap_files}-s{seed}", steps, args.mcap_files, seed)
+    if fmt == "npy1":
+        return make_npy1(cache / f"npy1-{steps}-s{seed}.npy", steps, seed)
     npz = make_npz(cache / f"npz-{steps}-s{seed}.npz", steps, seed)
     if fmt == "npz":
         return npz
@@ -173,7 +193,7 @@ def source_for(fmt: str, steps: int, seed: int, cache: Path, args) -> Path:
         return make_npy(cache / f"npy-{steps}-s{seed}", steps, seed)
     if fmt == "lerobot":
         return make_lerobot(cache / f"lerobot-{steps}-s{seed}", npz)
-    raise SystemExit(f"unknown format '{fmt}' (npz, npy, lerobot, mcap)")
+    raise SystemExit(f"unknown format '{fmt}' (npz, npy, npy1, lerobot, mcap)")
 
 
 # ---------------------------------------------------------------- the measured commands
@@ -184,7 +204,7 @@ def cli(*args: str) -> list[str]:
 
 
 def fps_args(fmt: str) -> list[str]:
-    return ["--fps", str(FPS)] if fmt == "npy" else []
+    return ["--fps", str(FPS)] if fmt in ("npy", "npy1") else []
 
 
 def measure(fmt: str, src: Path, workers: int, out_dir: Path) -> dict[str, Any]:
@@ -193,7 +213,7 @@ def measure(fmt: str, src: Path, workers: int, out_dir: Path) -> dict[str, Any]:
     row: dict[str, Any] = {}
     wall, rss, out = run_measured(cli("stats", str(src), "--horizon", HORIZON, "--json", *w, *fps_args(fmt)))
     row["stats"] = {"s": wall, "rss_mib": rss, "json": json.loads(out)}
-    if fmt in MANY_FILE_FORMATS:  # build-dp and train take one dataset or file; only stats takes a directory of logs
+    if fmt in MANY_FILE_FORMATS or fmt in STATS_ONLY:  # the measured commands: stats only
         row["coverage"] = row["sample"] = None
     else:
         _single(row, fmt, src, w, out_dir)

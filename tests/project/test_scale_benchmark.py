@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_scale_benchmark_tiny(tmp_path):
     env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{ROOT / 'cli'}"}
     out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "scale.py"), "--steps", "4000", "--formats",
-                          "npz,npy", "--workers", "1", "--fraction", "0", "--json", "--cache", str(tmp_path)],
+                          "npz,npy,npy1", "--workers", "1", "--fraction", "0", "--json", "--cache", str(tmp_path)],
                          env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     res = json.loads(out.stdout)
@@ -24,3 +24,5 @@ def test_scale_benchmark_tiny(tmp_path):
         assert npz[key]["s"] > 0 and npz[key]["rss_mib"] > 10
     assert npz["sample"]["json"]["n_windows"] > 0 and npy["coverage"] is None  # a directory: stats only
     assert "stats results equal across npz, npy" in out.stderr
+    one = res["npy1"]["1.0"]  # the same steps as one episode: stats only
+    assert one["stats"]["s"] > 0 and one["coverage"] is None and one["steps"] == 4000
