@@ -89,7 +89,7 @@ def register(app: typer.Typer) -> None:
         check_fps(opts.fps)
         from fasttok_cli.source_options import check_data_sources, open_data
 
-        check_data_sources([coverage] if coverage is not None else [], opts)  # a file, directory or glob
+        listed = check_data_sources([coverage] if coverage is not None else [], opts)  # a file, directory or glob
         request = BudgetRequest(B=B, auto_B=auto_B, latency_profile=latency_profile, horizon=horizon, steps=steps,
                                 fps=opts.fps, action_dim=action_dim, control_period=control_period,
                                 external_latency=external_latency, has_coverage=coverage is not None)
@@ -108,11 +108,13 @@ def register(app: typer.Typer) -> None:
                 rep = token_lengths(tok, episodes, m, action_dim=d, stride=stride, distinct_sample=DISTINCT_SAMPLE)
             else:
                 from fasttok.normstats import resolve_norm_stats
-                from fasttok.parallel.tasks import parallel_coverage
+                from fasttok.parallel.tasks import moments_runner, parallel_coverage, pass_runner
 
-                choice = resolve_norm_stats("auto", episodes=episodes, tokenizer_stats=tok.norm_stats)
                 assert opened is not None  # the resolver measures only with --coverage
                 refs = opened.refs(run_on)
+                choice = resolve_norm_stats("auto", episodes=episodes, tokenizer_stats=tok.norm_stats,
+                                            run_pass=pass_runner(refs, runner),
+                                            run_moments=moments_runner(refs, runner))
                 rep = parallel_coverage(tok, refs, m, d, norm=choice.stats, stride=stride, runner=runner,
                                         distinct_sample=DISTINCT_SAMPLE,
                                         norm_source="source (exact quantiles)" if choice.kind == "source"
@@ -125,7 +127,7 @@ def register(app: typer.Typer) -> None:
 
         with Runner(run_on) as runner:
             if coverage is not None:
-                opened = open_data(coverage, opts, runner)
+                opened = open_data(coverage, opts, runner, listed=listed)
                 episodes = opened.episodes
             spec = resolve_budget(
                 request, tok, source_fps=episodes.fps if episodes is not None else None,
