@@ -27,7 +27,9 @@ from __future__ import annotations
 
 from typing import Any, NamedTuple
 
-from fasttok.errors import MissingExtraError
+import numpy as np
+
+from fasttok.errors import InputError, MissingExtraError
 
 try:
     import jax
@@ -58,10 +60,17 @@ class DeviceTables:
     "impossible" (``ConstraintTables._need_exact``/``_need_capacity``); with
     it the mask is one row gather and a compare per trajectory instead of a
     gather per (trajectory, token) — the same answer.
+
+    ``row_need`` (R+1, V+1) int16 and ``row_next`` (R+1, V) int32: the
+    *row-state* form a decode loop uses (:func:`row_mask`, :func:`row_advance`);
+    a row state packs (automaton state, capacity used) into one int32, R =
+    S·(C+2) of them plus an invalid sink R. Built by :meth:`from_tables`.
     """
 
-    def __init__(self, C_v, T_DP, next_t, finish, need=None, *, exact: bool, B: int, C: int) -> None:
+    def __init__(self, C_v, T_DP, next_t, finish, need=None, row_need=None, row_next=None, *, exact: bool, B: int,
+                 C: int) -> None:
         self.C_v, self.T_DP, self.next_t, self.finish, self.need = C_v, T_DP, next_t, finish, need
+        self.row_need, self.row_next = row_need, row_next
         self.exact, self.B, self.C = bool(exact), int(B), int(C)
 
     @classmethod
@@ -75,12 +84,15 @@ class DeviceTables:
         need = None
         if row_masks:
             need = jnp.asarray(tables._need_exact() if mode == "exact" else tables._need_capacity(), dtype=jnp.int16)
+        row_need, row_next = row_tables(tables, mode)
         return cls(
             jnp.asarray(tables.C_v, dtype=jnp.int32),
             jnp.asarray(tables.T_DP, dtype=jnp.bool_),
             jnp.asarray(tables.next_state.T, dtype=jnp.int32),
             jnp.asarray(tables.finish, dtype=jnp.bool_),
             need,
+            jnp.asarray(row_need),
+            jnp.asarray(row_next),
             exact=(mode == "exact"),
             B=tables.B,
             C=tables.C,
@@ -90,8 +102,14 @@ class DeviceTables:
     def vocab_size(self) -> int:
         return int(self.C_v.shape[0])
 
+    @property
+    def sink(self) -> int:
+        """The invalid row state R = S·(C+2): nothing but the terminator, never decodable, never left."""
+        return int(self.next_t.shape[0]) * (self.C + 2)
+
     def tree_flatten(self):
-        return (self.C_v, self.T_DP, self.next_t, self.finish, self.need), (self.exact, self.B, self.C)
+        children = (self.C_v, self.T_DP, self.next_t, self.finish, self.need, self.row_need, self.row_next)
+        return children, (self.exact, self.B, self.C)
 
     @classmethod
     def tree_unflatten(cls, aux, children):
@@ -170,6 +188,74 @@ def decodable(tables: DeviceTables, state: DecodeState):
 def masked_logits(tables: DeviceTables, state: DecodeState, logits):
     """``logits`` (n, V) with forbidden ids set to −inf (a convenience for samplers)."""
     return jnp.where(allowed_mask(tables, state), logits, -jnp.inf)
+
+
+# ---------------------------------------------------------------------- row states (the decode loop's form)
+def row_tables(tables, mode: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Numpy ``(row_need (R+1, V+1) int16, row_next (R+1, V) int32)`` of a ``ConstraintTables`` in ``mode``.
+
+    A row state r = auto·(C+2) + min(used, C+1) (R = S·(C+2) of them) plus
+    the invalid sink R. ``row_need[r, v]`` (v < V): the fewest tokens still
+    needed after emitting v, B+1 if impossible, and B+1 for every id of a
+    complete row (the terminator is forced there); ``row_need[r, V]``: the
+    smallest of the row's action entries, so that the terminator is allowed
+    exactly when no action id is (``left < row_need[r, V]``).
+    ``row_next[r, v]``: the row state after emitting v (the sink stays).
+    Capacity used never decreases (C_v ≥ 0), so clipping it at C+1 (any
+    over-full row) changes no answer.
+    """
+    mode = mode or tables.mode
+    exact = mode == "exact"
+    S, C, V, B = tables.n_states, tables.C, tables.vocab_size, tables.B
+    W = C + 2
+    C_v = np.asarray(tables.C_v, dtype=np.int64)
+    if C_v.min(initial=0) < 0:
+        raise InputError("the tables' capacity per token C_v holds a negative count", hint="rebuild them with build-dp")
+    need = tables._need_exact() if exact else np.broadcast_to(tables._need_capacity()[None], (S, W, V))
+    need = np.array(need, dtype=np.int16)  # (S, C+2, V), a copy
+    complete = np.arange(W)[None, :] == C  # (1, C+2); exact mode: idle automaton only
+    complete = complete & (np.arange(S)[:, None] == 0) if exact else np.broadcast_to(complete, (S, W))
+    need[complete] = B + 1
+    row_need = np.full((S * W + 1, V + 1), B + 1, dtype=np.int16)
+    row_need[:-1, :V] = need.reshape(S * W, V)
+    row_need[:-1, V] = row_need[:-1, :V].min(axis=1)
+    nxt_auto = np.asarray(tables.next_state, dtype=np.int64).T  # (S, V)
+    nxt_used = np.minimum(np.arange(W)[:, None] + C_v[None, :], C + 1)  # (C+2, V)
+    row_next = np.full((S * W + 1, V), S * W, dtype=np.int32)
+    row_next[:-1] = (nxt_auto[:, None, :] * W + nxt_used[None, :, :]).reshape(S * W, V)
+    return row_need, row_next
+
+
+def row_of(tables: DeviceTables, state: DecodeState):
+    """(n,) int32 row states of a :class:`DecodeState` (invalid rows → the sink)."""
+    r = state.auto * (tables.C + 2) + jnp.clip(state.used, 0, tables.C + 1)
+    return jnp.where(state.invalid, tables.sink, r).astype(jnp.int32)
+
+
+def row_mask(tables: DeviceTables, row, step):
+    """(..., V+1) bool: allowed ids, then the terminator (allowed when complete, and then alone; or when nothing
+    else is), for row states ``row`` (...) int32 after ``step`` (...) int32 tokens.
+
+    One row gather and one compare per trajectory; the same answer as
+    :func:`fasttok.policy.masks.support_mask` on the matching ``DecodeState``.
+    """
+    left = (tables.B - 1 - step)[..., None]  # tokens still allowed after this one
+    is_term = jnp.arange(tables.vocab_size + 1) == tables.vocab_size
+    return (tables.row_need[row].astype(jnp.int32) <= left) != is_term
+
+
+def row_advance(tables: DeviceTables, row, token_ids, active):
+    """Row states (...) after active rows emit ``token_ids`` (...) int32; an id outside [0, V) sends its row to the
+    sink (like :func:`advance`'s ``invalid``); inactive rows keep theirs."""
+    ids = token_ids.astype(jnp.int32)
+    ok = (ids >= 0) & (ids < tables.vocab_size)
+    nxt = jnp.where(ok, tables.row_next[row, jnp.clip(ids, 0, tables.vocab_size - 1)], tables.sink)
+    return jnp.where(active, nxt, row)
+
+
+def row_decodable(tables: DeviceTables, row):
+    """(n,) bool: the chunk so far decodes (automaton idle, capacity exactly C): row state C."""
+    return row == tables.C
 
 
 allowed_mask_jit = jax.jit(allowed_mask)

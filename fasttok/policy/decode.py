@@ -39,7 +39,7 @@ import numpy as np
 
 from fasttok.errors import InputError, MissingExtraError
 from fasttok.policy.config import ModelConfig
-from fasttok.policy.masks import check_mode, chunk_valid, support_logits, support_mask, to_model_ids
+from fasttok.policy.masks import check_mode, step_mask, support_logits, to_model_ids
 from fasttok.typing import JaxMask, JaxState, JaxTokens
 
 try:
@@ -124,7 +124,13 @@ def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state,
     chunk = jnp.zeros((b, N), jnp.int32)
     sup0 = support_logits(jnp.broadcast_to(last[:, None, :], (b, N, last.shape[-1])), support, terminators[chunk])
     cache = init_decode_cache(cfg, batch=b, n=N, max_new=spec.max_new)
-    dec = cj.initial_state(b * N)
+    if tables is not None and tables.row_need is None:
+        raise InputError("the device tables lack their row-state form", hint="build them with DeviceTables.from_tables")
+    # per trajectory: action tokens of the current chunk (b, N), and with tables its row state (b, N)
+    # (automaton state and capacity used packed into one int32, cj.row_of): the mask is one row gather
+    dec = {"step": jnp.zeros((b, N), jnp.int32)}
+    if tables is not None:
+        dec["row"] = jnp.zeros((b, N), jnp.int32)
     score = jnp.zeros((b, N), jnp.float32)
     if spec.beam:  # all beams start equal: only the first may expand at the first step
         score = jnp.where(jnp.arange(N)[None, :] == 0, 0.0, -jnp.inf) * jnp.ones((b, 1), jnp.float32)
@@ -143,7 +149,7 @@ def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state,
     def choose(c):
         """Emit token t of every trajectory from the support logits ``c["sup"]`` (t → t + 1)."""
         dec, done, chunk = c["dec"], c["done"], c["chunk"]
-        mask = support_mask(tables, dec, n_fast, B).reshape(b, N, S)
+        mask = step_mask(tables, dec.get("row"), dec["step"], n_fast, B)  # (b, N, S)
         masked = jnp.where(mask, c["sup"], -jnp.inf)
         shifted = masked - jnp.max(masked, axis=-1, keepdims=True)
         e = jnp.exp(shifted)  # one exp pass serves the log-likelihood and, at τ = 1, the sampling
@@ -157,7 +163,7 @@ def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state,
             score, idx = jax.lax.top_k(total, N)
             parent, choice = idx // S, (idx % S).astype(jnp.int32)
             take = lambda x: jnp.take_along_axis(x, parent.reshape(parent.shape + (1,) * (x.ndim - 2)), axis=1)  # noqa: E731
-            dec = cj.DecodeState(*(_flat(take(a.reshape(b, N))) for a in dec))
+            dec = {k: take(a) for k, a in dec.items()}
             done, chunk = take(done), take(chunk)
             valid_k, clen, fast, ntok = take(c["valid"]), take(c["clen"]), take(c["fast"]), take(c["ntok"])
             cache = jax.tree_util.tree_map(lambda a: jnp.take_along_axis(
@@ -177,24 +183,23 @@ def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state,
         active = ~done
         is_term = choice == n_fast
         here = k_grid == chunk[..., None]  # (b, N, K): the current chunk
-        step = dec.step.reshape(b, N)
+        step = dec["step"]
         put = (active & ~is_term)[..., None, None] & here[..., None] & (j_grid == step[..., None, None])
         fast = jnp.where(put, choice[..., None, None], fast)
         ending = active & is_term
-        ok = chunk_valid(tables, dec).reshape(b, N)
+        ok = jnp.ones((b, N), bool) if tables is None else cj.row_decodable(tables, dec["row"])
         valid_k = jnp.where(ending[..., None] & here, ok[..., None], valid_k)
         clen = jnp.where(ending[..., None] & here, step[..., None], clen)
-        adv = _flat(active & ~is_term)
-        if tables is None:
-            dec = dec._replace(step=dec.step + adv.astype(jnp.int32))
-        else:
-            dec = cj.advance(tables, dec, _flat(choice), adv)
+        adv = active & ~is_term
+        dec = dict(dec, step=dec["step"] + adv.astype(jnp.int32))
+        if tables is not None:
+            dec["row"] = cj.row_advance(tables, dec["row"], choice, adv)
         tok = to_model_ids(choice, support, terminators[chunk])  # the terminator of the chunk that ends
         last_chunk = chunk == K - 1
         done = done | (ending & last_chunk)
         nxt = ending & ~last_chunk
         chunk = chunk + nxt.astype(jnp.int32)
-        dec = cj.reset_rows(dec, _flat(nxt))
+        dec = {k: jnp.where(nxt, 0, a) for k, a in dec.items()}  # a new chunk: row state 0 = idle, nothing used
         ntok = ntok + active.astype(jnp.int32)
         return dict(t=c["t"] + 1, sup=c["sup"], tok=tok, cache=cache, dec=dec, chunk=chunk, done=done,
                     valid=valid_k, clen=clen, fast=fast, score=score, ntok=ntok)

@@ -107,6 +107,17 @@ def support_mask(tables, state: cj.DecodeState, n_fast: int, B: int):
     return jnp.concatenate([act, term[:, None]], axis=-1)
 
 
+def step_mask(tables, row, step, n_fast: int, B: int):
+    """(..., n_fast + 1) bool: :func:`support_mask` in the decode loop's row-state form (``cj.row_mask``).
+
+    ``row`` (...) int32 row states (``cj.row_of``; None without tables),
+    ``step`` (...) int32 action tokens emitted in the current chunk.
+    """
+    if tables is None:
+        return (step[..., None] < B) | (jnp.arange(n_fast + 1) == n_fast)
+    return cj.row_mask(tables, row, step)
+
+
 def chunk_valid(tables, state: cj.DecodeState):
     """(n,) bool: the chunk's tokens decode to exactly C coefficients (constrained modes; ``none``: unknown → True)."""
     if tables is None:

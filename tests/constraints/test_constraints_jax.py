@@ -96,3 +96,48 @@ def test_active_rows_and_out_of_range_ids_set_invalid():
     assert not np.asarray(cj.allowed_mask_jit(dev, later))[1:].any()
     assert not np.asarray(cj.is_complete_jit(dev, later))[1:].any()
     assert not np.asarray(cj.decodable(dev, later))[1:].any()
+
+
+@pytest.mark.parametrize("mode", ["exact", "capacity"])
+@pytest.mark.parametrize("which", ["fast-plus", "scale100"])
+def test_row_state_mask_equals_the_support_mask_on_random_states(mode, which):
+    """The decode loop's precomputed row-state mask (one gather + compare) is the support mask it replaced, on
+    random (automaton state, capacity, step, invalid) including over-full and invalid rows; its advance and
+    decodability agree with ``advance``/``decodable`` on random walks with forbidden and out-of-range ids."""
+    from fasttok.policy.masks import support_mask
+
+    tok = FastTokenizer.load("fast-plus") if which == "fast-plus" else trained_tokenizer(100, 1)
+    m, d, B = (6, 4, 16) if which == "fast-plus" else (4, 3, 12)
+    tables = build_tables(tok, B=B, horizon_steps=m, action_dim=d, mode=mode)
+    dev = cj.DeviceTables.from_tables(tables)
+    V, C, S = tables.vocab_size, tables.C, tables.n_states
+    assert dev.row_need.shape == (S * (C + 2) + 1, V + 1) and dev.sink == S * (C + 2)
+    rng = np.random.default_rng(1)
+    n = 512
+    state = cj.DecodeState(
+        step=jnp.asarray(rng.integers(0, B + 1, n), jnp.int32),
+        used=jnp.asarray(np.where(rng.random(n) < 0.3, C, rng.integers(0, C + 4, n)), jnp.int32),  # many full rows
+        auto=jnp.asarray(np.where(rng.random(n) < 0.5, 0, rng.integers(0, S, n)), jnp.int32),
+        invalid=jnp.asarray(rng.random(n) < 0.1),
+    )
+    row = jax.jit(cj.row_of)(dev, state)
+    new = np.asarray(jax.jit(cj.row_mask)(dev, row, state.step))
+    old = np.asarray(jax.jit(support_mask, static_argnums=(2, 3))(dev, state, V, B))
+    np.testing.assert_array_equal(new, old)
+    assert new[:, -1].any() and new[:, :-1].any() and (new[:, -1] & ~new[:, :-1].any(1)).any()
+    np.testing.assert_array_equal(np.asarray(cj.row_decodable(dev, row)), np.asarray(cj.decodable(dev, state)))
+
+    advance, row_advance = jax.jit(cj.advance), jax.jit(cj.row_advance)
+    state, row = cj.initial_state(n), jnp.zeros((n,), jnp.int32)
+    for _ in range(B + 2):
+        mask = np.asarray(cj.row_mask(dev, row, state.step))
+        np.testing.assert_array_equal(mask, np.asarray(support_mask(dev, state, V, B)))
+        logits = np.where(mask[:, :-1], rng.standard_normal((n, V)), -np.inf)
+        ids = np.where(rng.random(n) < 0.85, logits.argmax(1), rng.integers(-2, V + 3, n)).astype(np.int32)
+        forced = ~mask[:, :-1].any(1)  # the terminator alone: such rows mostly stop (sometimes go on regardless)
+        active = jnp.asarray((rng.random(n) < 0.9) & (~forced | (rng.random(n) < 0.1)))
+        state = advance(dev, state, jnp.asarray(ids), active)
+        row = row_advance(dev, row, jnp.asarray(ids), active)
+        np.testing.assert_array_equal(np.asarray(row), np.asarray(cj.row_of(dev, state)))
+        np.testing.assert_array_equal(np.asarray(cj.row_decodable(dev, row)), np.asarray(cj.decodable(dev, state)))
+    assert np.asarray(state.invalid).any() and (np.asarray(state.used) == C).any()  # the walk reached both ends
