@@ -166,8 +166,8 @@ def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state,
             dec = {k: take(a) for k, a in dec.items()}
             done, chunk = take(done), take(chunk)
             valid_k, clen, fast, ntok = take(c["valid"]), take(c["clen"]), take(c["fast"]), take(c["ntok"])
-            cache = jax.tree_util.tree_map(lambda a: jnp.take_along_axis(
-                a, parent[None, :, :, None, None, None], axis=2), c["cache"])
+            cache = jax.tree_util.tree_map(lambda a: jnp.take_along_axis(  # (b·N·H, max_new, Dh) per layer
+                a.reshape(b, N, -1), parent[:, :, None], axis=1).reshape(a.shape), c["cache"])
         else:
             if spec.temperature == 0.0:
                 choice = jnp.argmax(masked, axis=-1).astype(jnp.int32)

@@ -63,7 +63,13 @@ class PrefixCache(NamedTuple):
 
 
 class SharedPrefix(NamedTuple):
-    """A :class:`PrefixCache` laid out head-major for decoding: ``k``, ``v`` (n_layers, B, H, P, Dh)."""
+    """A :class:`PrefixCache` laid out for decoding: ``k`` n_layers arrays (B, H, P, Dh), ``v`` n_layers (B, H, Dh, P).
+
+    One array per layer, in the layout the step's matmuls read (keys
+    head-major, values transposed), so that a decode step reads them in
+    place: a slice of a stacked (n_layers, …) array, or a transpose, inside
+    the decode loop is a copy on every step.
+    """
 
     k: Any
     v: Any
@@ -72,7 +78,14 @@ class SharedPrefix(NamedTuple):
 
 
 class DecodeCache(NamedTuple):
-    """Keys/values of the decoded tokens, per trajectory: ``k``, ``v`` (n_layers, B, N, H, max_new, Dh)."""
+    """Keys/values of the decoded tokens, per trajectory: ``k``, ``v`` tuples of n_layers arrays (B·N·H, max_new, Dh).
+
+    One array per layer, rows ordered (prompt, trajectory, head): a step
+    writes its token's slot in place and its attention matmul reads the
+    same array (no per-step slice copy, as a stacked array costs; no
+    reshape between the write and the read, which made XLA duplicate the
+    write and copy the cache).
+    """
 
     k: Any
     v: Any
@@ -259,24 +272,27 @@ def prefill(params: Params, cfg: ModelConfig, tokens: JaxTokens, ar_mask: JaxMas
 
 
 def init_decode_cache(cfg: ModelConfig, batch: int, n: int, max_new: int) -> DecodeCache:
-    """Zeroed per-trajectory cache for up to ``max_new`` decoded tokens: (L, batch, n, H, max_new, Dh).
+    """Zeroed per-trajectory cache for up to ``max_new`` decoded tokens: L arrays (batch·n·H, max_new, Dh) each.
 
     Head-major (heads before token slots), so that each layer's attention
-    over its own tokens is a batched matmul over (batch, n, H) without a
+    over its own tokens is one batched matmul over batch·n·H without a
     transpose of the cache on every step.
     """
-    shape = (cfg.n_layers, batch, n, cfg.n_heads, max_new, cfg.head_dim)
-    z = jnp.zeros(shape, _compute_dtype(cfg))
-    return DecodeCache(z, z)
+    shape = (batch * n * cfg.n_heads, max_new, cfg.head_dim)
+    zeros = lambda: tuple(jnp.zeros(shape, _compute_dtype(cfg)) for _ in range(cfg.n_layers))  # noqa: E731
+    return DecodeCache(zeros(), zeros())
 
 
 def shared_prefix(prefix: PrefixCache) -> SharedPrefix:
-    """The prompt's cache laid out for :func:`decode_step`: k, v (n_layers, B, H, P, Dh), one copy per prompt.
+    """The prompt's cache laid out for :func:`decode_step` (:class:`SharedPrefix`), one copy per prompt.
 
     Call it once per prompt (outside the decode loop); :func:`decode_step`
     also accepts the :class:`PrefixCache` itself and converts it.
     """
-    return SharedPrefix(jnp.swapaxes(prefix.k, 2, 3), jnp.swapaxes(prefix.v, 2, 3), prefix.valid, prefix.length)
+    L = prefix.k.shape[0]
+    k = tuple(jnp.transpose(prefix.k[i], (0, 2, 1, 3)) for i in range(L))  # (B, H, P, Dh)
+    v = tuple(jnp.transpose(prefix.v[i], (0, 2, 3, 1)) for i in range(L))  # (B, H, Dh, P): as the weights·V matmul reads it
+    return SharedPrefix(k, v, prefix.valid, prefix.length)
 
 
 def decode_step(params: Params, cfg: ModelConfig, prefix: PrefixCache | SharedPrefix, cache: DecodeCache,
@@ -299,23 +315,27 @@ def decode_step(params: Params, cfg: ModelConfig, prefix: PrefixCache | SharedPr
     positions = prefix.length[:, None] + step  # (B, N) by broadcasting
     positions = jnp.broadcast_to(positions, tokens.shape)
     x = _embed(params, cfg, tokens, positions, None, dt, prompt=False)  # decoded tokens are never state slots
-    max_new = cache.k.shape[4]
-    P = prefix.k.shape[3]
+    max_new = cache.k[0].shape[1]
+    P = prefix.k[0].shape[2]
     ok = jnp.concatenate([  # (B, 1, 1, P + max_new): valid prompt tokens, then own tokens 0…step
         jnp.broadcast_to(prefix.valid[:, None, None, :], (tokens.shape[0], 1, 1, P)),
         jnp.broadcast_to((jnp.arange(max_new) <= step)[None, None, None, :], (tokens.shape[0], 1, 1, max_new)),
     ], axis=-1)
     scale = 1.0 / math.sqrt(cfg.head_dim)
-    ck, cv = cache.k, cache.v
+    Bn, N, H, Dh = tokens.shape + (cfg.n_heads, cfg.head_dim)
+    ks, vs = [], []
     for i in range(cfg.n_layers):
         lp = _layer(params, i, dt)
         q, k, v = _qkv(lp, x, cfg)  # (B, N, H, Dh)
-        ck = jax.lax.dynamic_update_slice(ck, k[None, :, :, :, None].astype(ck.dtype), (i, 0, 0, 0, step, 0))
-        cv = jax.lax.dynamic_update_slice(cv, v[None, :, :, :, None].astype(cv.dtype), (i, 0, 0, 0, step, 0))
-        kp, vp = prefix.k[i].astype(dt), prefix.v[i].astype(dt)  # (B, H, P, Dh): shared by all N
+        ck = jax.lax.dynamic_update_slice(cache.k[i], k.reshape(Bn * N * H, 1, Dh).astype(cache.k[i].dtype), (0, step, 0))
+        cv = jax.lax.dynamic_update_slice(cache.v[i], v.reshape(Bn * N * H, 1, Dh).astype(cache.v[i].dtype), (0, step, 0))
+        kp, vp = prefix.k[i].astype(dt), prefix.v[i].astype(dt)  # (B, H, P, Dh), (B, H, Dh, P): shared by all N
         s_pre = jnp.einsum("bnhd,bhpd->bnhp", q, kp) * scale  # rows: the N queries of one (prompt, head)
-        s_own = jnp.einsum("bnhd,bnhjd->bnhj", q, ck[i]) * scale
+        s_own = jnp.einsum("xd,xjd->xj", q.reshape(-1, Dh), ck.astype(dt)).reshape(Bn, N, H, max_new) * scale
         w = _softmax_masked(jnp.concatenate([s_pre, s_own], axis=-1), ok).astype(dt)
-        attn = jnp.einsum("bnhp,bhpd->bnhd", w[..., :P], vp) + jnp.einsum("bnhj,bnhjd->bnhd", w[..., P:], cv[i])
+        attn = jnp.einsum("bnhp,bhdp->bnhd", w[..., :P], vp) + jnp.einsum(
+            "xj,xjd->xd", w[..., P:].reshape(-1, max_new), cv.astype(dt)).reshape(Bn, N, H, Dh)
         x = _mlp_out(lp, x, attn)
-    return _logits(params, cfg, x, head), DecodeCache(ck, cv)
+        ks.append(ck)
+        vs.append(cv)
+    return _logits(params, cfg, x, head), DecodeCache(tuple(ks), tuple(vs))

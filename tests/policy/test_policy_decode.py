@@ -209,6 +209,43 @@ def test_prefix_cache_is_never_copied_per_trajectory():
     assert any(s[-4:] == (1, P, cfg.n_heads, cfg.head_dim) for s in shapes)  # the one shared copy
 
 
+def _while_body(hlo: str) -> list[str]:
+    """The instructions of the decode loop's body in an optimized HLO module (the while whose op is ``…/while``)."""
+    import re
+
+    body = next(re.search(r"body=%([\w.\-]+)", ln).group(1) for ln in hlo.splitlines()
+                if " while(" in ln and 'op_name="jit(_decode)/while"' in ln)
+    lines = hlo.split(f"%{body} ", 1)[1].split("\n}", 1)[0].splitlines()[1:]
+    return [ln.strip() for ln in lines]
+
+
+@pytest.mark.parametrize("n", [1, 3])
+def test_decode_step_copies_no_cache_or_prompt_array(n):
+    """Per loop iteration nothing of size of a layer's decoded-token cache or of the prompt's keys/values is copied:
+    the cache is written in place and read where it lies, the prompt's arrays are read in the layout the matmuls
+    use (a stacked cache or a transpose in the loop cost a copy per layer per step)."""
+    tables = fast_plus_tables()
+    cfg, params = tiny_model()
+    P = 7
+    tokens, ar, valid = prompt(np.random.default_rng(0), P=P)
+    spec = DecodeSpec(n=n, B=tables.B, mode="exact", temperature=1.0)
+    sup = jnp.asarray(support_ids(HandIdMap(BASE, 2048, EOS, cfg.vocab_size)))
+    hlo = compiled_decoder(cfg, spec).lower(params, device_tables(tables, "exact"), sup, jnp.asarray([EOS]), tokens,
+                                            ar, valid, None, jax.random.key(0), jnp.int32(0),
+                                            jnp.int32(spec.max_new)).compile().as_text()
+    H, Dh = cfg.n_heads, cfg.head_dim
+    big = {f"f32[{n * H},{spec.max_new},{Dh}]", f"f32[{H},{P},{Dh}]", f"f32[{H},{Dh},{P}]",
+           f"f32[1,{H},{P},{Dh}]", f"f32[1,{H},{Dh},{P}]"}
+    body = _while_body(hlo)
+    assert len(body) > 20
+    made = [ln for ln in body if ln.split(" = ", 1)[-1].split(" ", 1)[0].split("{")[0] in big]
+    # the only ops producing such arrays: the in-place slot writes (and free reinterpretations)
+    bad = [ln for ln in made if not any(k in ln for k in ("dynamic-update-slice", "get-tuple-element(", " bitcast(",
+                                                            " parameter("))]
+    assert not bad, bad[:3]
+    assert sum("dynamic-update-slice" in ln for ln in made) == 2 * cfg.n_layers
+
+
 def test_one_compilation_per_spec():
     _run(n=4, tau=1.0, seed=0)
     _run(n=4, tau=1.0, seed=1)
