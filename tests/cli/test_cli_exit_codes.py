@@ -32,7 +32,7 @@ def _no_leftovers(folder: Path, keep: set[str]) -> list[str]:
 def test_sigint_during_stats_exits_130_and_writes_no_plot(tmp_path: Path):
     """A real SIGINT to a running ``fasttok stats``: exit 130, one line, no plot or temp file left."""
     rng = np.random.default_rng(0)
-    n_eps, steps, d = 300, 400, 7
+    n_eps, steps, d = 600, 1000, 7  # ~600k windows: seconds of encoding even with the fastest engine
     actions = np.cumsum(rng.normal(0, 0.05, size=(n_eps * steps, d)), axis=0)
     src = tmp_path / "big.npz"
     np.savez(src, actions=actions, episode_ends=np.arange(1, n_eps + 1) * steps, fps=np.float64(50.0))

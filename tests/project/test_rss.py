@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+import time
 
 import numpy as np
 
@@ -34,8 +35,10 @@ def test_peak_rss_sees_an_allocation_in_the_block():
         pass
     with PeakRSS(interval=0.05) as peak:
         a = np.ones(200 << 20, np.uint8)
+        time.sleep(0.4)  # several sampling intervals while it is held (the exit sample comes after the del)
         del a
-    assert peak.peak_max - before.peak_max > 150 << 20
+    # the sum, not the largest process: in a long pytest run a descendant (a worker pool) may be the largest
+    assert peak.peak_sum - before.peak_sum > 150 << 20
     assert tree_pids(12345678) == [12345678]  # a pid that does not exist: itself only, no error
 
 
