@@ -37,9 +37,13 @@ def test_sigint_during_stats_exits_130_and_writes_no_plot(tmp_path: Path):
     src = tmp_path / "big.npz"
     np.savez(src, actions=actions, episode_ends=np.arange(1, n_eps + 1) * steps, fps=np.float64(50.0))
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "cli")]), "NO_COLOR": "1"}
+    # A shell gives a foreground command SIGINT's default action, but a background job of a non-interactive
+    # shell (as some CI runners start the suite) inherits it *ignored*: restore the default in the child first.
+    argv = ["fasttok", "stats", str(src), "--horizon", "20steps", "--plot", str(tmp_path / "lengths.png")]
+    boot = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            f"sys.argv = {argv!r}; runpy.run_module('fasttok_cli.app', run_name='__main__')")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "fasttok_cli.app", "stats", str(src), "--horizon", "20steps",
-         "--plot", str(tmp_path / "lengths.png")],
+        [sys.executable, "-c", boot],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path,
     )
     seen = []
