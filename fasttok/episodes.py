@@ -30,6 +30,10 @@ import numpy as np
 from fasttok.errors import InputError
 from fasttok.sourceinfo import RateEstimate, ReadCounts, SourceStats, TopicChoice
 
+EXECUTED_KEY = "action.executed"
+"""The per-step feature holding the actions a recording executed (label + DART noise, clipped), when it has one:
+``fasttok record`` writes it, ``finetune --prefix-noise executed`` reads it."""
+
 
 @dataclass(frozen=True)
 class EpisodeRecord:

@@ -51,7 +51,7 @@ from typing import TYPE_CHECKING, Literal, Sequence
 import numpy as np
 
 from fasttok.chunks import normalized_windows
-from fasttok.episodes import Episodes
+from fasttok.episodes import EXECUTED_KEY, Episodes
 from fasttok.errors import InputError, SourceError
 from fasttok.normalize import NormStats, compute_norm_stats
 from fasttok.policy.prompt import PromptSpec, Sequences, training_batch
@@ -61,8 +61,6 @@ if TYPE_CHECKING:
     from fasttok.tokenizer import FastTokenizer
 
 
-EXECUTED_KEY = "action.executed"
-"""The per-step feature holding the actions a recording executed (label + DART noise), when it has one."""
 PREFIX_MODES = ("auto", "dct", "executed", "none")
 
 

@@ -26,12 +26,11 @@ from typing import Any, Callable
 
 import numpy as np
 
+from fasttok.episodes import EXECUTED_KEY
 from fasttok.errors import InputError
 from fasttok.sim.env import ACTION_NAMES, MAX_STEPS, MT10, STATE_NAMES, resolve_tasks
 
 MAX_ATTEMPTS_FACTOR = 5
-EXECUTED_KEY = "action.executed"
-"""The feature holding the actions the simulator executed (label + DART noise, clipped), per step."""
 
 
 @dataclass(frozen=True)

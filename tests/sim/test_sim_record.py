@@ -12,7 +12,8 @@ from conftest import LEROBOT_V3
 from fasttok.errors import InputError
 from fasttok.readers import ReadOptions, open_source
 from fasttok.sim.env import INSTRUCTIONS, SimTask
-from fasttok.sim.record import EXECUTED_KEY, DartNoise, RecordConfig, record
+from fasttok.episodes import EXECUTED_KEY
+from fasttok.sim.record import DartNoise, RecordConfig, record
 
 
 @pytest.fixture(scope="module")
