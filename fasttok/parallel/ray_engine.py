@@ -9,7 +9,14 @@ by the caller) is used as it is and left running.
 
 Task errors: a :class:`~fasttok.errors.FasttokError` raised in a task comes
 back as the same one-line error (the class, message and hint travel; Ray's
-traceback does not).
+traceback does not). The tasks still in flight are then left to finish and
+their results dropped, never ``ray.cancel``-ed: in Ray 2.61 a cancel that
+races with the task's own completion aborts the driver process
+(``Check failed: it != submissible_tasks_.end()`` in
+``TaskManager::CompletePendingTask``, exit status 1, nothing on stderr when
+Ray's logging is off; ray-project/ray#54798 fixed one path of that race).
+A local instance started for the run is shut down at the end anyway; on a
+joined cluster the abandoned tasks run to completion.
 """
 
 from __future__ import annotations
@@ -77,8 +84,7 @@ class RaySession:
             return out, set(rest)
 
         def cancel(pending: set) -> None:
-            for ref in pending:
-                ray.cancel(ref)
+            pending.clear()  # drop the refs, never ray.cancel (module docstring: it can abort the driver)
 
         yield from ordered_window(len(tasks), lambda i: self.remote.remote(tasks[i][0], tuple(tasks[i][1])),
                                   wait_some, cancel, window, on_done)

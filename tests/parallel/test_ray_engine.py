@@ -56,3 +56,35 @@ def test_without_an_address_the_run_starts_and_stops_its_own_instance(run_cli, n
     assert not ray.is_initialized()
     res.pop("engine")
     assert res == _run(run_cli, npz)
+
+
+_ERRORS_UNDER_LOAD = """
+import ray
+from fasttok.errors import HorizonError
+from fasttok.horizon import parse_horizon
+from fasttok.parallel import Engine, run_tasks
+
+ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False,
+         configure_logging=False)
+errors = 0
+for _ in range(40):
+    tasks = [(parse_horizon, ("400ms",))] * 3 + [(parse_horizon, ("four",))] + [(parse_horizon, ("1s",))] * 6
+    try:
+        run_tasks(tasks, Engine("ray", 2))
+    except HorizonError:
+        errors += 1
+ray.shutdown()
+print("errors", errors)
+"""
+
+
+def test_a_task_error_with_tasks_in_flight_never_aborts_the_driver():
+    # Cancelling the in-flight tasks after an error raced with their completion inside Ray (a failed RAY_CHECK
+    # that ends the process with status 1): with ray.cancel this loop died within a few rounds, every time.
+    # It runs in a subprocess so that such an abort is reported here instead of ending pytest.
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", _ERRORS_UNDER_LOAD], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.split()[-2:] == ["errors", "40"]
