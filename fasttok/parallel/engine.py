@@ -164,12 +164,13 @@ def _cancel_local(pending: set) -> None:
 
 
 def ordered_window(n: int, submit: Callable[[int], Any], wait_some: Callable[[set], tuple[list, set]],
-                   cancel: Callable[[set], None], window: int,
+                   cancel: Callable[[set], None] | None, window: int,
                    on_done: Callable[[int, Any], None] | None = None) -> Iterator[Any]:
     """Results of tasks 0..n−1 in order: at most ``window`` submitted ahead of the next one to yield.
 
     ``submit(i)`` returns a handle; ``wait_some(pending)`` returns ([(handle, result), ...] finished, still
-    pending) and raises a task's error; ``cancel(pending)`` drops the rest on an error or an early close.
+    pending) and raises a task's error; ``cancel(pending)`` drops the rest on an error or an early close
+    (None: they are left to finish, their results unread).
     """
     index: dict[Any, int] = {}
     ready: dict[int, Any] = {}
@@ -191,7 +192,7 @@ def ordered_window(n: int, submit: Callable[[int], Any], wait_some: Callable[[se
                         on_done(i, result)
             yield ready.pop(want)
     finally:  # an error, or the caller stopped early (generator closed): drop what is still queued
-        if pending:
+        if pending and cancel is not None:
             cancel(pending)
 
 

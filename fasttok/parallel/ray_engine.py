@@ -83,11 +83,9 @@ class RaySession:
                 out.append((ref, reply[1]))
             return out, set(rest)
 
-        def cancel(pending: set) -> None:
-            pending.clear()  # drop the refs, never ray.cancel (module docstring: it can abort the driver)
-
+        # cancel=None: tasks in flight after an error are left to finish, never ray.cancel-ed (module docstring)
         yield from ordered_window(len(tasks), lambda i: self.remote.remote(tasks[i][0], tuple(tasks[i][1])),
-                                  wait_some, cancel, window, on_done)
+                                  wait_some, None, window, on_done)
 
     def close(self) -> None:
         if self.started:
