@@ -45,6 +45,9 @@ class ModelConfig:
     tokens ``state_slot_base … state_slot_base + n_state_slots − 1``;
     ``state_hidden``: width of one GELU hidden layer in front of that
     projection (0: the projection is linear in the state).
+    ``chunk_head``: width k = (chunk steps) · d of the auxiliary chunk-regression
+    head (training only: the normalized actions of each chunk regressed from the
+    final hidden state at its header token; 0: no head). Decoding never reads it.
     ``dtype``: compute dtype (parameters stay float32; logits are float32).
     """
 
@@ -58,6 +61,7 @@ class ModelConfig:
     n_state_slots: int = 0
     state_slot_base: int = 0
     state_hidden: int = 0
+    chunk_head: int = 0
     dtype: str = "float32"
     tie_embeddings: bool = True
     init_std: float = 0.02
@@ -67,7 +71,7 @@ class ModelConfig:
         for f in ("d_model", "n_layers", "n_heads", "d_ff", "max_len"):
             if int(getattr(self, f)) <= 0:
                 raise InputError(f"model config: {f} must be positive, got {getattr(self, f)}")
-        for f in ("vocab_size", "state_dim", "n_state_slots", "state_slot_base", "state_hidden"):
+        for f in ("vocab_size", "state_dim", "n_state_slots", "state_slot_base", "state_hidden", "chunk_head"):
             if int(getattr(self, f)) < 0:
                 raise InputError(f"model config: {f} must be ≥ 0, got {getattr(self, f)}")
         if self.d_model % self.n_heads:
@@ -110,6 +114,8 @@ class ModelConfig:
             n += width * self.n_state_slots * D + self.n_state_slots * D
             if self.state_hidden:
                 n += self.state_dim * self.state_hidden + self.state_hidden
+        if self.chunk_head:
+            n += D * self.chunk_head + self.chunk_head
         return n
 
     def to_dict(self) -> dict[str, Any]:
@@ -165,6 +171,10 @@ class TrainConfig:
     the recording's executed actions; ``auto``: executed when the source
     records them, else dct; ``none``),
     ``noise_prob``, ``noise_std`` (per step, normalized units), ``noise_freqs``.
+    ``chunk_loss``: weight of the auxiliary chunk regression (the mean squared
+    error of each chunk's normalized actions, predicted from the final hidden state
+    at its header, ``Action:`` / ``Next Action:``), added to the token loss; it
+    makes the state and the prefix be read precisely (0: off, no head).
     ``state_noise``: std of Gaussian noise added to every varying dimension of
     the normalized training states, drawn per example (normalized units; 0: off).
     Run: ``out`` (RUN dir), ``init`` (a RUN to fine-tune from), ``resume``,
@@ -205,6 +215,7 @@ class TrainConfig:
     noise_std: float = 0.1
     noise_freqs: int = 2
     state_noise: float = 0.0
+    chunk_loss: float = 1.0
     init: str | None = None
     resume: bool = False
     tables: str | None = None
@@ -230,6 +241,8 @@ class TrainConfig:
             raise InputError(f"coverage must be in (0, 1], got {self.coverage}")
         if not 0.0 <= self.state_noise <= 1.0:
             raise InputError(f"state noise must be in [0, 1] (normalized units), got {self.state_noise}")
+        if not 0.0 <= self.chunk_loss <= 100.0:
+            raise InputError(f"chunk loss weight must be in [0, 100], got {self.chunk_loss}", hint="0 turns it off")
         if self.log_every < 1 or self.log_every > 5:
             raise InputError(f"log_every must be 1…5 steps, got {self.log_every}")
 

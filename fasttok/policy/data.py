@@ -100,11 +100,18 @@ class PrefixNoise:
 
 @dataclass(frozen=True)
 class Batch:
-    """One training batch: the padded prompts plus ``states`` float32 (n, S) (None without states)."""
+    """One training batch: the padded prompts plus ``states`` float32 (n, S) (None without states).
+
+    With the chunk regression on (:attr:`TrainingData.chunk_regression`): ``chunk_headers`` int32 (n, P), the
+    positions of the P header tokens (realfast: ``Action:`` and ``Next Action:``; fast: ``Action:``), and
+    ``chunk_targets`` float32 (n, P, steps · d), the clean normalized actions of the chunk after each header.
+    """
 
     seqs: Sequences
     states: np.ndarray | None
     n_perturbed: int = 0
+    chunk_headers: np.ndarray | None = None
+    chunk_targets: np.ndarray | None = None
 
 
 @dataclass
@@ -113,7 +120,8 @@ class TrainingData:
 
     ``windows`` (N, H, d) normalized actions; ``states`` (N, S) float32
     normalized (or None); ``window_task`` (N,) indices into ``task_texts``;
-    ``chunk_ids[i]`` the clean FAST ids of window i's chunk(s).
+    ``chunk_ids[i]`` the clean FAST ids of window i's chunk(s). ``chunk_regression``: batches carry the
+    chunk-regression headers and targets (see :class:`Batch`).
     """
 
     vocab: Vocabulary
@@ -134,6 +142,7 @@ class TrainingData:
     report: dict = field(default_factory=dict)
     length_buckets: int = 3
     state_noise: float = 0.0
+    chunk_regression: bool = False
     executed_ids: list[list[int] | None] | None = None
     _lengths: np.ndarray | None = field(default=None, init=False, repr=False)
     _buckets: list | None = field(default=None, init=False, repr=False)
@@ -149,6 +158,11 @@ class TrainingData:
     @property
     def state_dim(self) -> int:
         return 0 if self.states is None else int(self.states.shape[1])
+
+    @property
+    def chunk_width(self) -> int:
+        """k = (steps of one chunk) · d: the width of the chunk-regression head (m · d for realfast, H · d for fast)."""
+        return int(self.horizon_steps) * self.action_dim
 
     def first_target(self) -> int:
         """Index (in the shifted frame: logits[:, :-1] against tokens[:, 1:]) of the earliest possible loss target.
@@ -221,7 +235,17 @@ class TrainingData:
         if perturbed.any():
             in_prefix = _prefix_chunk_positions(seqs, self.vocab)
             seqs.loss_mask[perturbed] &= ~in_prefix[perturbed]
-        return Batch(seqs, states, int(perturbed.sum()))
+        if not self.chunk_regression:
+            return Batch(seqs, states, int(perturbed.sum()))
+        headers, targets = self._chunk_regression(idx, seqs)
+        return Batch(seqs, states, int(perturbed.sum()), headers, targets)
+
+    def _chunk_regression(self, idx: np.ndarray, seqs: Sequences) -> tuple[np.ndarray, np.ndarray]:
+        """(headers int32 (n, P), targets float32 (n, P, k)): each header's position and the clean chunk after it."""
+        ids = [self.vocab.action_id] + ([self.vocab.next_action_id] if self.spec.template == "realfast" else [])
+        headers = np.stack([np.argmax(seqs.tokens == h, axis=1) for h in ids], axis=1).astype(np.int32)
+        w = self.windows[idx]  # (n, P·steps, d): realfast's window is the two chunks, fast's is one
+        return headers, w.reshape(len(idx), len(ids), self.chunk_width).astype(np.float32)
 
     def sample(self, step: int, batch_size: int, seed: int = 0) -> Batch:
         """The batch of training step ``step``, deterministic in ``(seed, step)``.

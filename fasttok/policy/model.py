@@ -135,6 +135,9 @@ def init_params(cfg: ModelConfig, rng) -> Params:
             params["state_b1"] = zeros(cfg.state_hidden)
         params["state_w"] = normal((width, cfg.n_state_slots, D), 1.0 / math.sqrt(width))
         params["state_b"] = zeros(cfg.n_state_slots, D)
+    if cfg.chunk_head:  # drawn last: the other parameters are those of a model without the head
+        params["chunk_w"] = normal((D, cfg.chunk_head), std)
+        params["chunk_b"] = zeros(cfg.chunk_head)
     return params
 
 
@@ -271,6 +274,21 @@ def forward(params: Params, cfg: ModelConfig, tokens: JaxTokens, ar_mask: JaxMas
     """
     x, _, _ = _full(params, cfg, tokens, ar_mask, valid, state)
     return _logits(params, cfg, x[:, start:] if start else x)
+
+
+def forward_with_chunks(params: Params, cfg: ModelConfig, tokens: JaxTokens, ar_mask: JaxMask, valid: JaxMask,
+                        state: JaxState | None, headers, *, start: int = 0) -> tuple[JaxLogits, Any]:
+    """(logits as :func:`forward`, chunk regression float32 (B, P, cfg.chunk_head)) in one pass.
+
+    ``headers`` int32 (B, P): the positions of the P header tokens (``Action:``, ``Next Action:``) whose final
+    hidden state (after the last norm) the ``chunk_w``/``chunk_b`` head maps to the normalized actions of the
+    chunk that follows (training only).
+    """
+    x, _, _ = _full(params, cfg, tokens, ar_mask, valid, state)
+    logits = _logits(params, cfg, x[:, start:] if start else x)
+    h = jnp.take_along_axis(x, headers.astype(jnp.int32)[..., None], axis=1)  # (B, P, D)
+    h = _rms(h, params["ln_f"]).astype(jnp.float32)
+    return logits, h @ params["chunk_w"] + params["chunk_b"]
 
 
 def prefill(params: Params, cfg: ModelConfig, tokens: JaxTokens, ar_mask: JaxMask, valid: JaxMask,

@@ -11,7 +11,11 @@ same ``seed``: batches are a function of (seed, step)). Test on CPU with
 ``XLA_FLAGS=--xla_force_host_platform_device_count=2``.
 
 Loss: next-token cross-entropy on the targets of ``loss_mask`` (action
-headers, action tokens, EOS; see :mod:`fasttok.policy.prompt`).
+headers, action tokens, EOS; see :mod:`fasttok.policy.prompt`), plus
+``chunk_loss`` times the chunk regression's mean squared error (each chunk's
+normalized actions regressed from the final hidden state at its header; an
+auxiliary target that only training reads). ``metrics.jsonl`` logs the token
+loss as ``loss`` and the regression as ``chunk_mse``.
 """
 
 from __future__ import annotations
@@ -80,14 +84,23 @@ class TrainResult:
 
 
 # ---------------------------------------------------------------------- the step
-def loss_fn(params: Any, cfg: ModelConfig, batch: dict[str, Any], start: int = 0) -> tuple[Any, dict[str, Any]]:
-    """Mean next-token NLL over ``loss_mask`` targets of the batch; aux: target count and accuracy.
+def loss_fn(params: Any, cfg: ModelConfig, batch: dict[str, Any], start: int = 0,
+            chunk_loss: float = 0.0) -> tuple[Any, dict[str, Any]]:
+    """Mean next-token NLL over ``loss_mask`` targets of the batch (+ ``chunk_loss`` · chunk MSE); aux: the token
+    loss, target count and accuracy (and ``chunk_mse``).
 
     ``start`` (static): logits are computed from position ``start`` on only (:meth:`TrainingData.first_target`:
     no target lies before it; the loss is the same as with 0, at ~10 % less compute per step).
+    ``chunk_loss`` (static): weight of the chunk regression; used when > 0, the model has the head
+    (``cfg.chunk_head``) and the batch carries ``chunk_headers``/``chunk_targets``.
     """
-    logits = model_lib.forward(params, cfg, batch["tokens"], batch["ar_mask"], batch["valid"], batch.get("state"),
-                               start=start)
+    regress = chunk_loss > 0 and cfg.chunk_head > 0 and "chunk_targets" in batch
+    if regress:
+        logits, chunks = model_lib.forward_with_chunks(params, cfg, batch["tokens"], batch["ar_mask"], batch["valid"],
+                                                       batch.get("state"), batch["chunk_headers"], start=start)
+    else:
+        logits = model_lib.forward(params, cfg, batch["tokens"], batch["ar_mask"], batch["valid"], batch.get("state"),
+                                   start=start)
     logits = logits[:, :-1]
     targets = batch["tokens"][:, start + 1:]
     mask = batch["loss_mask"][:, start + 1:].astype(jnp.float32)
@@ -96,28 +109,36 @@ def loss_fn(params: Any, cfg: ModelConfig, batch: dict[str, Any], start: int = 0
     n = jnp.maximum(mask.sum(), 1.0)
     loss = (nll * mask).sum() / n
     acc = ((jnp.argmax(logits, axis=-1) == targets) * mask).sum() / n
-    return loss, {"n_targets": mask.sum(), "accuracy": acc}
+    aux = {"token_loss": loss, "n_targets": mask.sum(), "accuracy": acc}
+    if not regress:
+        return loss, aux
+    mse = jnp.mean((chunks - batch["chunk_targets"]) ** 2)
+    return loss + chunk_loss * mse, {**aux, "chunk_mse": mse}
 
 
-def make_train_step(cfg: ModelConfig, optimizer: optax.GradientTransformation, ema: float, start: int = 0) -> Callable:
-    """A jitted ``train_step(state, batch) -> (state, metrics)`` (state donated); ``start`` as :func:`loss_fn`'s."""
+def make_train_step(cfg: ModelConfig, optimizer: optax.GradientTransformation, ema: float, start: int = 0,
+                    chunk_loss: float = 0.0) -> Callable:
+    """A jitted ``train_step(state, batch) -> (state, metrics)`` (state donated); ``start``, ``chunk_loss`` as
+    :func:`loss_fn`'s. ``metrics["loss"]`` is the token loss; the gradient is that of the total."""
 
     def train_step(state: TrainState, batch: dict[str, Any]):
-        (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, cfg, batch, start)
+        (_, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, cfg, batch, start, chunk_loss)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         new_ema = ema_update(state.ema, params, state.step, ema)
-        metrics = {"loss": loss, "grad_norm": optax.tree.norm(grads), **aux}
+        aux = dict(aux)
+        metrics = {"loss": aux.pop("token_loss"), "grad_norm": optax.tree.norm(grads), **aux}
         return TrainState(state.step + 1, params, opt_state, new_ema), metrics
 
     return jax.jit(train_step, donate_argnums=0)
 
 
 @functools.lru_cache(maxsize=8)
-def _compiled(cfg: ModelConfig, lr: float, total: int, wd: float, warmup: float, clip: float, ema: float, start: int = 0):
+def _compiled(cfg: ModelConfig, lr: float, total: int, wd: float, warmup: float, clip: float, ema: float, start: int = 0,
+              chunk_loss: float = 0.0):
     """(optimizer, jitted train_step) for one setting; cached so that runs in one process (resume) compile once."""
     optimizer = make_optimizer(lr, total, weight_decay=wd, warmup_frac=warmup, clip_norm=clip)
-    return optimizer, make_train_step(cfg, optimizer, ema, start)
+    return optimizer, make_train_step(cfg, optimizer, ema, start, chunk_loss)
 
 
 def data_mesh() -> Mesh:
@@ -135,6 +156,8 @@ def batch_arrays(b: Batch) -> dict[str, np.ndarray]:
     out = {"tokens": b.seqs.tokens, "ar_mask": b.seqs.ar_mask, "valid": b.seqs.valid, "loss_mask": b.seqs.loss_mask}
     if b.states is not None:
         out["state"] = b.states.astype(np.float32)
+    if b.chunk_targets is not None and b.chunk_headers is not None:
+        out["chunk_headers"], out["chunk_targets"] = b.chunk_headers, b.chunk_targets
     return out
 
 
@@ -186,6 +209,8 @@ def _init_params_from(bundle, cfg: ModelConfig, vocab, rng) -> Any:
             n = min(len(rows), len(value))
             rows[:n] = value[:n]
             out["pos"] = rows
+        elif key in ("chunk_w", "chunk_b") and key in out and np.shape(value) != np.shape(out[key]):
+            continue  # another chunk width (e.g. a fast base fine-tuned into realfast): the head starts fresh
         elif key in out:
             if jax.tree_util.tree_structure(value) != jax.tree_util.tree_structure(out[key]) or any(  # type: ignore[operator]  # PyTreeDef compares at run time
                 a.shape != b.shape for a, b in zip(jax.tree_util.tree_leaves(value), jax.tree_util.tree_leaves(out[key]))
@@ -259,6 +284,8 @@ def prepare(config: TrainConfig, episodes: Any = None) -> Prepared:
     data.report["prefix_noise"] = noise.mode
     data.length_buckets = config.length_buckets
     data.state_noise = config.state_noise
+    data.chunk_regression = config.chunk_loss > 0
+    chunk_head = data.chunk_width if data.chunk_regression else 0
     vocab, spec = data.vocab, data.spec
     need = spec.max_len(vocab)
     dtype = "bfloat16" if config.bf16 else "float32"
@@ -269,7 +296,7 @@ def prepare(config: TrainConfig, episodes: Any = None) -> Prepared:
         base = model_config(config.model)
         cfg = model_config(config.model, vocab_size=vocab.size, state_dim=slot_state, n_state_slots=vocab.n_state_slots if slot_state else 0,
                            state_slot_base=vocab.state_slot_base, max_len=max(base.max_len, need), dtype=dtype,
-                           state_hidden=config.state_hidden if slot_state else 0)
+                           state_hidden=config.state_hidden if slot_state else 0, chunk_head=chunk_head)
         params = model_lib.init_params(cfg, rng)
     else:
         if bundle.state_dim != data.state_dim or bundle.action_dim != data.action_dim:
@@ -280,7 +307,7 @@ def prepare(config: TrainConfig, episodes: Any = None) -> Prepared:
             )
         old = bundle.model_config
         cfg = replace(old, vocab_size=vocab.size, state_slot_base=vocab.state_slot_base, max_len=max(old.max_len, need),
-                      dtype=dtype)
+                      dtype=dtype, chunk_head=chunk_head)
         params = _init_params_from(bundle, cfg, vocab, rng)
         facts = {"init": str(config.init), "init_template": bundle.template,
                  "new_words": [w for w in vocab.words if w not in bundle.vocab.index]}
@@ -325,7 +352,7 @@ def main(config: TrainConfig, on_progress: Callable[[Progress], None] | None = N
                          hint=f"use a multiple of {n_dev}")
     start_pos = data.first_target()
     optimizer, train_step = _compiled(cfg, config.learning_rate, total, config.weight_decay, config.warmup_frac,
-                                      config.clip_norm, config.ema, start_pos)
+                                      config.clip_norm, config.ema, start_pos, float(config.chunk_loss))
     schedule = lr_schedule(config.learning_rate, total, config.warmup_frac)
     replicated = NamedSharding(mesh, PartitionSpec())
     state = init_state(prep.params, optimizer, mesh)
@@ -369,7 +396,8 @@ def main(config: TrainConfig, on_progress: Callable[[Progress], None] | None = N
                 eta = (now - t_loop) / max(done - timed_from, 1) * (total - done)
                 metrics.append({"step": done, "loss": loss, "accuracy": float(m["accuracy"]),
                                 "grad_norm": float(m["grad_norm"]), "lr": float(schedule(step)),
-                                "tokens_per_s": round(rate, 1), "elapsed_s": round(now - t_start, 3)})
+                                "tokens_per_s": round(rate, 1), "elapsed_s": round(now - t_start, 3),
+                                **({"chunk_mse": float(m["chunk_mse"])} if "chunk_mse" in m else {})})
                 _write_metrics(out, metrics)
                 if on_progress is not None:
                     on_progress(Progress(done, total, loss, rate, eta))

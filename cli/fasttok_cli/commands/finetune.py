@@ -81,6 +81,7 @@ def register(app: typer.Typer) -> None:
         noise_std: Optional[float] = typer.Option(None, "--noise-std", help="Prefix noise per step, normalized units (default: the preset's)."),
         noise_prob: Optional[float] = typer.Option(None, "--noise-prob", help="Share of examples whose prefix is perturbed (default: the preset's)."),
         state_noise: Optional[float] = typer.Option(None, "--state-noise", help="Gaussian noise σ on the normalized training states (default: the preset's)."),
+        chunk_loss: Optional[float] = typer.Option(None, "--chunk-loss", help="Weight of the auxiliary chunk regression: each chunk's normalized actions regressed from the hidden state at its header, added to the token loss so the state and prefix are read precisely (training only; 0: off; default: the preset's, 1)."),
         bf16: bool = typer.Option(False, "--bf16", help="bfloat16 compute (parameters stay float32)."),
         opts: SourceOptions = SOURCE,
         json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
@@ -111,7 +112,7 @@ def register(app: typer.Typer) -> None:
             fps=fps, keys=read.keys, dims=read.dims,
         )
         for name, value in (("batch_size", batch_size), ("noise_std", noise_std), ("noise_prob", noise_prob),
-                            ("state_noise", state_noise), ("state_hidden", state_hidden)):
+                            ("state_noise", state_noise), ("state_hidden", state_hidden), ("chunk_loss", chunk_loss)):
             if value is not None:  # else the preset's
                 overrides[name] = value
         cfg = train_config(config, **overrides)
