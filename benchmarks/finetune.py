@@ -17,6 +17,11 @@ Run: ``.venv/bin/python benchmarks/finetune.py [--episodes 150] [--steps N] [--c
    same model trained with and without prefix perturbation, then the
    teacher-forced loss on the ``Next Action:`` chunk given a clean prefix and
    given a perturbed one (ratio perturbed/clean: lower is more robust).
+4. With ``--chunk-ab``: the cost of the auxiliary chunk regression per
+   training step: the jitted ``train_step`` with ``--chunk-loss 1`` (the
+   default) and ``0`` on the same batches, compiled first, then timed in
+   alternating rounds; prints the medians and their ratio (process CPU and
+   wall time per step).
 """
 
 from __future__ import annotations
@@ -139,6 +144,44 @@ def noise_ab(args) -> None:
               f"with a perturbed prefix (std {args.eval_std}) {out[1]:.4f}, ratio {out[1] / out[0]:.2f}")
 
 
+def chunk_ab(args, rounds: int = 15, per_round: int = 10) -> None:
+    import jax
+
+    from fasttok.policy.config import train_config
+    from fasttok.policy.train import _compiled, batch_arrays, data_mesh, init_state, prepare, shard_batch
+
+    tmp = Path(tempfile.mkdtemp(prefix="fasttok-bench-"))
+    data = demo_set(args.episodes, tmp / "demo.npz")
+    mesh = data_mesh()
+    arms = {}
+    for weight in (1.0, 0.0):
+        cfg = train_config(args.config, data=str(data), out=str(tmp / "unused"), horizon="8steps", chunk_loss=weight)
+        prep = prepare(cfg)
+        opt, step = _compiled(prep.model_config, cfg.learning_rate, cfg.total_steps, cfg.weight_decay, cfg.warmup_frac,
+                              cfg.clip_norm, cfg.ema, prep.data.first_target(), float(weight))
+        batches = [shard_batch(batch_arrays(prep.data.sample(i, cfg.batch_size, cfg.seed)), mesh) for i in range(per_round)]
+        state = init_state(prep.params, opt, mesh)
+        for b in batches:  # compile every length bucket drawn
+            state, m = step(state, b)
+        jax.block_until_ready(m["loss"])
+        arms[weight] = [step, batches, state]
+    times: dict[float, list[tuple[float, float]]] = {1.0: [], 0.0: []}
+    for _ in range(rounds):
+        for weight, arm in arms.items():
+            step, batches, state = arm
+            t0, c0 = time.perf_counter(), cpu_s()
+            for b in batches:
+                state, m = step(state, b)
+            jax.block_until_ready(m["loss"])
+            times[weight].append(((time.perf_counter() - t0) / len(batches), (cpu_s() - c0) / len(batches)))
+            arm[2] = state
+    med = {w: (float(np.median([t for t, _ in v])), float(np.median([c for _, c in v]))) for w, v in times.items()}
+    print(f"train step, {args.config}, batch {cfg.batch_size}, {rounds} alternating rounds of {per_round} steps:")
+    print(f"  chunk loss 1 (default): {med[1.0][0] * 1e3:.1f} ms wall, {med[1.0][1] * 1e3:.1f} ms CPU per step")
+    print(f"  chunk loss 0 (off):     {med[0.0][0] * 1e3:.1f} ms wall, {med[0.0][1] * 1e3:.1f} ms CPU per step")
+    print(f"  ratio on/off: wall {med[1.0][0] / med[0.0][0]:.3f}, CPU {med[1.0][1] / med[0.0][1]:.3f}")
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=150)
@@ -146,5 +189,9 @@ if __name__ == "__main__":
     ap.add_argument("--config", default="small")
     ap.add_argument("--noise-ab", action="store_true")
     ap.add_argument("--eval-std", type=float, default=0.1)
+    ap.add_argument("--chunk-ab", action="store_true")
     a = ap.parse_args()
-    noise_ab(a) if a.noise_ab else time_run(a)
+    if a.chunk_ab:
+        chunk_ab(a)
+    else:
+        noise_ab(a) if a.noise_ab else time_run(a)
