@@ -104,6 +104,7 @@ def finish_run(out: Path, prep: Any, state: Any, metrics: list[dict[str, Any]]) 
         "tables_share_within_B": share,
         "n_windows": data.n_windows,
         "n_episodes": data.n_episodes,
+        "instructions": sorted({t for t in data.task_texts if t}),
         "steps": int(state.step),
         "final_loss": metrics[-1]["loss"] if metrics else None,
         "action_norm_source": data.action_norm_source,

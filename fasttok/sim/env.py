@@ -98,6 +98,19 @@ _PY_STATE = ("curr_path_length", "_did_see_sim_exception", "pickCompleted", "pla
 _PY_ARRAYS = ("_prev_obs", "_last_stable_obs", "_target_to_obj_init")
 
 
+def tasks_for_instructions(texts: Sequence[str | None]) -> list[str]:
+    """The v3 task names of training instructions: each text that is a task's instruction (as ``fasttok record``
+    writes it) or a task's name (``--task-text name``); texts that name no Meta-World task are left out."""
+    by_text = {text: name for name, text in INSTRUCTIONS.items()}
+    out: list[str] = []
+    for text in texts:
+        key = (text or "").strip().lower()
+        name = by_text.get(key) or (key if key in INSTRUCTIONS else f"{key}-v3" if f"{key}-v3" in INSTRUCTIONS else None)
+        if name is not None and name not in out:
+            out.append(name)
+    return out
+
+
 def resolve_tasks(spec: str | Sequence[str]) -> list[str]:
     """``mt10`` / ``mt50`` or names (``pick-place`` or ``pick-place-v3``, comma-separated) → v3 task names.
 

@@ -16,7 +16,7 @@ from typing import Any, Callable
 
 from fasttok.deployment import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE
 from fasttok.errors import InputError
-from fasttok.sim.env import MAX_STEPS, MT10, resolve_tasks
+from fasttok.sim.env import MAX_STEPS, MT10, resolve_tasks, tasks_for_instructions
 from fasttok.sim.metrics import EpisodeRow
 from fasttok.sim.protocols import DelayModel, ProtocolConfig
 
@@ -133,6 +133,22 @@ def _run_meta(run: Path) -> dict[str, Any]:
     if not (run / "policy.json").is_file():
         raise InputError(f"{run} is not a policy run (no policy.json)", hint="pass a RUN written by `fasttok finetune`")
     return load_json_object(run / "policy.json")
+
+
+def default_tasks(planner: str) -> tuple[str, ...]:
+    """The tasks to evaluate when none are given: a RUN's training tasks (the Meta-World tasks its recorded
+    instructions name, in policy.json), else MT10 (the expert, or a run written before runs kept their
+    instructions). A run trained on instructions that name no Meta-World task is refused in one line."""
+    if planner == "expert":
+        return MT10
+    texts = _run_meta(Path(planner)).get("instructions")
+    if not texts:
+        return MT10
+    names = tasks_for_instructions(texts)
+    if not names:
+        raise InputError(f"{planner} was trained on instructions that name no Meta-World task ({texts[0]!r}, ...)",
+                         hint="pass --tasks with the Meta-World tasks to evaluate it on")
+    return tuple(names)
 
 
 def _check_horizon(c: EvalConfig, m: int, plan_steps: int) -> None:

@@ -65,3 +65,35 @@ def test_a_sampled_episode_depends_on_its_seed_only_and_a_grid_reuses_the_loaded
         for k in ("latency_ms_mean", "latency_ms_max", "latencies_ms"):
             row.pop(k)
     assert after["seed"] == 1001 and after["inferences"] > 1 and after == alone
+
+
+def test_eval_defaults_to_the_tasks_the_run_was_trained_on(run, run_cli, tmp_path):
+    """Without --tasks a RUN is evaluated on the Meta-World tasks its training instructions name (policy.json
+    keeps them), not on MT10; a run without them falls back to MT10, one whose instructions name no task is
+    refused in one line."""
+    import shutil
+
+    from fasttok.sim.env import tasks_for_instructions
+    from fasttok.sim.evaluate import default_tasks
+
+    meta = json.loads((run / "policy.json").read_text())
+    assert meta["instructions"] == ["reach the goal position"]  # what record wrote for reach-v3
+    code, out, err = run_cli("eval", run, "--episodes", "1", "--max-steps", "8", "--protocol", "realfast",
+                             "--delay-steps", "2", "--json")
+    assert code == 0, err
+    assert json.loads(out)["tasks"] == ["reach-v3"]
+    assert tasks_for_instructions(["push the puck to the goal", "hammer", None, "wave hello", "reach-v3"]) == [
+        "push-v3", "hammer-v3", "reach-v3"]
+    old = tmp_path / "old"
+    shutil.copytree(run, old)
+    for key, value in ((None, None), ("instructions", ["wave hello"])):
+        doc = dict(meta)
+        doc.pop("instructions")
+        if key:
+            doc[key] = value
+        (old / "policy.json").write_text(json.dumps(doc))
+        if key is None:
+            assert default_tasks(str(old))[:2] == ("reach-v3", "push-v3")  # MT10, as before runs kept them
+    code, _, err = run_cli("eval", old, "--episodes", "1")
+    assert code == 2 and "name no Meta-World task" in err and "--tasks" in err and len(err.strip().splitlines()) == 1
+    assert default_tasks("expert")[0] == "reach-v3"

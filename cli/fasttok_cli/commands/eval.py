@@ -136,7 +136,9 @@ def eval_cmd(
     ctx: typer.Context,
     run: str = typer.Argument(..., help="A trained RUN directory, or 'expert' for the scripted expert."),
     protocol: str = typer.Option("realfast", "--protocol", help="sync, realfast, naive-async or restricted."),
-    tasks: str = typer.Option("mt10", "--tasks", help="mt10, mt50 or comma-separated v3 task names."),
+    tasks: Optional[str] = typer.Option(
+        None, "--tasks", help="mt10, mt50 or comma-separated v3 task names (default: a RUN's training tasks, "
+                              "named by its instructions; mt10 for the expert)."),
     episodes: int = typer.Option(10, "--episodes", help="Episodes (layout seeds) per task."),
     seed: int = typer.Option(1000, "--seed", help="First layout seed (default 1000, clear of record's 0, 1, ...)."),
     horizon: Optional[str] = typer.Option(None, "--horizon", help="m for the expert (default 8steps); s for sync."),
@@ -179,7 +181,7 @@ def eval_cmd(
 ) -> None:
     from fasttok.constraints.latency import parse_duration
     from fasttok.parallel import Engine, check_engine
-    from fasttok.sim.evaluate import EvalConfig, main
+    from fasttok.sim.evaluate import EvalConfig, default_tasks, main
 
     for flag, path in (("-o", out), ("--video", video)):
         if path is not None and path.exists() and not path.is_dir():
@@ -202,7 +204,7 @@ def eval_cmd(
     cfg = EvalConfig(
         planner=run,
         protocol=protocol,
-        tasks=tuple(tasks.split(",")),
+        tasks=default_tasks(run) if tasks is None else tuple(tasks.split(",")),
         episodes=episodes,
         seed=seed,
         horizon_steps=_steps(horizon, "--horizon"),
