@@ -22,6 +22,10 @@ Run: ``.venv/bin/python benchmarks/finetune.py [--episodes 150] [--steps N] [--c
    default) and ``0`` on the same batches, compiled first, then timed in
    alternating rounds; prints the medians and their ratio (process CPU and
    wall time per step).
+5. With ``--malloc-ab``: ``fasttok finetune`` (``--steps``, default 300) as a
+   subprocess with the allocator setting of ``fasttok.allocator`` and without
+   it (``FASTTOK_MALLOC_TUNE=0``), alternating; prints each arm's process CPU
+   (user + sys), minor page faults, peak RSS and final loss, and the CPU ratio.
 """
 
 from __future__ import annotations
@@ -182,6 +186,42 @@ def chunk_ab(args, rounds: int = 15, per_round: int = 10) -> None:
     print(f"  ratio on/off: wall {med[1.0][0] / med[0.0][0]:.3f}, CPU {med[1.0][1] / med[0.0][1]:.3f}")
 
 
+def malloc_ab(args, rounds: int = 2) -> None:
+    import json
+    import os
+    import subprocess
+    import sys
+
+    tmp = Path(tempfile.mkdtemp(prefix="fasttok-bench-"))
+    data = demo_set(args.episodes, tmp / "demo.npz")
+    exe = Path(sys.executable).with_name("fasttok")
+    steps = args.steps or 300
+    arms: dict[str, list[tuple[float, float, int, int, float]]] = {"tuned": [], "glibc defaults": []}
+    for _ in range(rounds):
+        for arm in arms:
+            env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+            env["FASTTOK_MALLOC_TUNE"] = "1" if arm == "tuned" else "0"
+            out = tmp / "run"
+            proc = subprocess.Popen([str(exe), "finetune", str(data), "--config", args.config, "--steps", str(steps),
+                                     "-o", str(out), "--json", "-q"], env=env, stdout=subprocess.PIPE)
+            t0 = time.perf_counter()
+            stdout = proc.stdout.read() if proc.stdout else b""
+            _, status, ru = os.wait4(proc.pid, 0)
+            proc.returncode = os.waitstatus_to_exitcode(status)
+            if proc.returncode:
+                raise SystemExit(f"fasttok finetune exited {proc.returncode}")
+            loss = json.loads(stdout)["final_loss"]
+            arms[arm].append((time.perf_counter() - t0, ru.ru_utime + ru.ru_stime, ru.ru_minflt, ru.ru_maxrss, loss))
+    print(f"fasttok finetune, {args.config}, {steps} steps, {rounds} alternating rounds (medians):")
+    med = {}
+    for arm, rows in arms.items():
+        wall, cpu, flt, rss = (float(np.median([r[i] for r in rows])) for i in range(4))
+        med[arm] = cpu
+        print(f"  {arm:15s} wall {wall:6.1f} s  CPU {cpu:6.1f} s  minor faults {flt / 1e6:5.2f}M  "
+              f"peak RSS {rss / 2**20:5.2f} GiB  final loss {rows[0][4]:.6f}")
+    print(f"  CPU ratio tuned / defaults: {med['tuned'] / med['glibc defaults']:.3f}")
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=150)
@@ -190,8 +230,11 @@ if __name__ == "__main__":
     ap.add_argument("--noise-ab", action="store_true")
     ap.add_argument("--eval-std", type=float, default=0.1)
     ap.add_argument("--chunk-ab", action="store_true")
+    ap.add_argument("--malloc-ab", action="store_true")
     a = ap.parse_args()
-    if a.chunk_ab:
+    if a.malloc_ab:
+        malloc_ab(a)
+    elif a.chunk_ab:
         chunk_ab(a)
     else:
         noise_ab(a) if a.noise_ab else time_run(a)

@@ -1,0 +1,47 @@
+"""``fasttok.allocator``: the training allocator setting keeps large freed blocks for reuse (fewer page faults)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+PROBE = """
+import resource, sys
+import numpy as np
+if sys.argv[1] == "on":
+    from fasttok.allocator import tune_for_training
+    assert tune_for_training()
+n = (64 << 20) // 8  # 64 MiB of float64: above glibc's largest dynamic mmap threshold (32 MiB)
+a = np.ones(n); del a
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(10):
+    a = np.ones(n); del a  # what XLA's per-step temporary buffer does
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+def _faults(arm: str) -> int:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_") and k != "FASTTOK_MALLOC_TUNE"}
+    env["NUMPY_MADVISE_HUGEPAGE"] = "0"  # 4 KiB pages, as XLA's buffers get: numpy would ask for huge ones
+    out = subprocess.run([sys.executable, "-c", PROBE, arm], env=env, capture_output=True, text=True, check=True)
+    return int(out.stdout.strip())
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt: Linux only (a no-op elsewhere)")
+def test_tuned_allocator_reuses_a_freed_large_block_instead_of_faulting_it_in_again():
+    off, on = _faults("off"), _faults("on")
+    assert off > 10 * 10_000  # ten 64 MiB blocks mapped afresh: 16k pages each
+    assert on < off / 10
+
+
+def test_tuning_steps_aside_for_the_opt_out_and_for_the_users_own_malloc_settings(monkeypatch):
+    from fasttok.allocator import tune_for_training
+
+    monkeypatch.setenv("FASTTOK_MALLOC_TUNE", "0")
+    assert tune_for_training() is False
+    monkeypatch.delenv("FASTTOK_MALLOC_TUNE")
+    monkeypatch.setenv("MALLOC_ARENA_MAX", "2")
+    assert tune_for_training() is False
