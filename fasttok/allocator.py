@@ -6,7 +6,9 @@ faults and a third of the process CPU as system time in a 300-step ``small`` fin
 ``mmap`` for large blocks and a high trim threshold let the freed block be reused as it is: the same
 losses bit for bit, 8–28 % less process CPU, 0.1–0.25 GB more peak RSS (``benchmarks/finetune.py
 --malloc-ab``). :func:`tune_for_training` sets that through ``mallopt`` at run time; it must run before
-the threads that would create more arenas (call it before importing JAX).
+the threads that would create more arenas (call it before importing JAX). The ``fasttok finetune``
+console command calls it first thing; in-process calls (``fasttok_cli.app.main(argv)``) do not, since
+the setting stays with the process: it keeps freed memory for reuse instead of returning it.
 """
 
 from __future__ import annotations

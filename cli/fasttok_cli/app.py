@@ -84,6 +84,10 @@ def main(argv: list[str] | None = None) -> int:
     from fasttok.artifacts import set_command_line
 
     args = _global_flags_first(list(sys.argv[1:] if argv is None else argv))
+    if argv is None and next((a for a in args if not a.startswith("-")), None) == "finetune":
+        from fasttok.allocator import tune_for_training
+
+        tune_for_training()  # a training process of its own, before JAX starts (not for in-process calls)
     set_command_line(["fasttok", *args])
     try:
         command = typer.main.get_command(app)

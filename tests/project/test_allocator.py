@@ -45,3 +45,35 @@ def test_tuning_steps_aside_for_the_opt_out_and_for_the_users_own_malloc_setting
     monkeypatch.delenv("FASTTOK_MALLOC_TUNE")
     monkeypatch.setenv("MALLOC_ARENA_MAX", "2")
     assert tune_for_training() is False
+
+
+CLI_PROBE = """
+import contextlib, io, resource, sys
+import numpy as np
+from fasttok_cli.app import main
+with contextlib.redirect_stdout(io.StringIO()):
+    if sys.argv[1] == "console":
+        sys.argv = ["fasttok", "finetune", "--help"]
+        main()  # as the console script runs it: argv from the process
+    else:
+        main(["finetune", "--help"])  # in-process, as tests and notebooks call it
+n = (64 << 20) // 8
+a = np.ones(n); del a
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(10):
+    a = np.ones(n); del a
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt: Linux only (a no-op elsewhere)")
+def test_the_finetune_console_command_tunes_its_process_and_an_in_process_call_does_not():
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_") and k != "FASTTOK_MALLOC_TUNE"}
+    env["NUMPY_MADVISE_HUGEPAGE"] = "0"
+
+    def faults(arm: str) -> int:
+        out = subprocess.run([sys.executable, "-c", CLI_PROBE, arm], env=env, capture_output=True, text=True, check=True)
+        return int(out.stdout.strip().splitlines()[-1])
+
+    console, in_process = faults("console"), faults("in-process")
+    assert in_process > 10 * 10_000 and console < in_process / 10

@@ -95,9 +95,6 @@ def register(app: typer.Typer) -> None:
         A directory or quoted glob of files trains as one source (each file scanned first: a
         file that cannot be read, or that lacks the states or instructions the others have, is
         named in one line; --skip-bad skips them)."""
-        from fasttok.allocator import tune_for_training
-
-        tune_for_training()  # before JAX starts its threads: XLA's per-step buffer stays in the heap
         from fasttok.artifacts import ensure_replaceable
         from fasttok.errors import InputError
         from fasttok.policy.config import train_config
