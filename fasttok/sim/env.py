@@ -105,10 +105,15 @@ def tasks_for_instructions(texts: Sequence[str | None]) -> list[str]:
     out: list[str] = []
     for text in texts:
         key = (text or "").strip().lower()
-        name = by_text.get(key) or (key if key in INSTRUCTIONS else f"{key}-v3" if f"{key}-v3" in INSTRUCTIONS else None)
-        if name is not None and name not in out:
+        name = by_text.get(key, _v3_name(key))
+        if name in INSTRUCTIONS and name not in out:
             out.append(name)
     return out
+
+
+def _v3_name(key: str) -> str:
+    """``pick-place`` or ``pick-place-v3`` → ``pick-place-v3`` (lower-case input; not checked against the tasks)."""
+    return key if key.endswith("-v3") else f"{key}-v3"
 
 
 def resolve_tasks(spec: str | Sequence[str]) -> list[str]:
@@ -125,7 +130,7 @@ def resolve_tasks(spec: str | Sequence[str]) -> list[str]:
         if key in SUITES:
             out.extend(t for t in SUITES[key] if t not in out)
             continue
-        name = key if key.endswith("-v3") else f"{key}-v3"
+        name = _v3_name(key)
         if name not in INSTRUCTIONS:
             import difflib
 
