@@ -145,7 +145,7 @@ def main() -> None:
     lat, tokens, invalid = [], [], 0
     st = dep.bundle.state_stats
     for _ in range(args.decodes):
-        state = st.denormalize(rng.uniform(-1, 1, dep.state_dim))
+        state = st.denormalize(rng.uniform(-1, 1, st.dim))[: dep.state_dim]  # a feature map keeps the raw state first
         prefix = dep.bundle.action_stats.denormalize(np.clip(rng.normal(0, 0.3, (dep.horizon_steps, dep.action_dim)), -1, 1))
         out = dep.infer(state, "pick the puck", prefix=prefix)
         lat.append(out.latency_ms)

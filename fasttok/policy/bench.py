@@ -138,9 +138,7 @@ def _timed(policy, spec, inputs, *, min_steps: int, max_steps: int | None) -> fl
 def deployment_inputs(policy, with_prefix: bool = True):
     """A deployment prompt: mid-range state, an empty instruction, a mid-range prefix chunk."""
     m, d = policy.horizon_steps, policy.action_dim
-    state = None
-    if policy.state_dim:
-        state = policy.bundle.state_stats.denormalize(np.zeros(policy.state_dim))
+    state = policy.neutral_state()
     prefix = policy.bundle.action_stats.denormalize(np.zeros((m, d))) if with_prefix else None
     policy._last = None
     return policy.prompt(state, "", prefix if policy.template == "realfast" else None)

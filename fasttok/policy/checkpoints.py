@@ -39,6 +39,7 @@ from fasttok.normalize import NormStats
 from fasttok.policy.config import ModelConfig, TrainConfig
 from fasttok.policy.prompt import PromptSpec
 from fasttok.policy.vocab import Vocabulary
+from fasttok.state_features import StateFeatures, state_features
 
 try:
     import jax
@@ -169,7 +170,19 @@ class Bundle:
 
     @property
     def state_dim(self) -> int:
+        """Dimension of the state features the model reads (after :attr:`state_features`)."""
         return int(self.policy["state_dim"])
+
+    @property
+    def state_features(self) -> StateFeatures:
+        """The feature map from the robot's state to the model's (``raw`` for runs written before it was kept)."""
+        return state_features(str(self.policy.get("state_features") or "raw"))
+
+    @property
+    def input_state_dim(self) -> int:
+        """Dimension of the robot's state vector a caller passes (0: a state-free policy)."""
+        f = self.state_features
+        return self.state_dim if f.is_raw or not self.state_dim else int(f.in_dim or 0)
 
     @property
     def fps(self) -> float | None:

@@ -19,6 +19,7 @@ from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 from fasttok.errors import ArtifactError, InputError
+from fasttok.state_features import FEATURE_CHOICES
 
 DTYPES: tuple[str, ...] = ("float32", "bfloat16")
 
@@ -177,6 +178,9 @@ class TrainConfig:
     makes the state and the prefix be read precisely (0: off, no head).
     ``state_noise``: std of Gaussian noise added to every varying dimension of
     the normalized training states, drawn per example (normalized units; 0: off).
+    ``state_features``: the feature map the policy sees of the state
+    (:mod:`fasttok.state_features`: ``auto``, ``raw``, ``metaworld-relative``;
+    with ``init``, ``auto`` keeps the init run's).
     Run: ``out`` (RUN dir), ``init`` (a RUN to fine-tune from), ``resume``,
     ``tables`` (build-dp tables to copy; None: built at the end covering
     ``coverage`` of the training chunks), ``log_every``/``checkpoint_every``
@@ -215,6 +219,7 @@ class TrainConfig:
     noise_std: float = 0.1
     noise_freqs: int = 2
     state_noise: float = 0.0
+    state_features: str = "auto"
     chunk_loss: float = 1.0
     init: str | None = None
     resume: bool = False
@@ -241,6 +246,8 @@ class TrainConfig:
             raise InputError(f"coverage must be in (0, 1], got {self.coverage}")
         if not 0.0 <= self.state_noise <= 1.0:
             raise InputError(f"state noise must be in [0, 1] (normalized units), got {self.state_noise}")
+        if self.state_features not in FEATURE_CHOICES:
+            raise InputError(f"unknown state features '{self.state_features}'", hint=f"use one of {', '.join(FEATURE_CHOICES)}")
         if not 0.0 <= self.chunk_loss <= 100.0:
             raise InputError(f"chunk loss weight must be in [0, 100], got {self.chunk_loss}", hint="0 turns it off")
         if self.log_every < 1 or self.log_every > 5:

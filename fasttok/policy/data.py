@@ -45,7 +45,7 @@ the same generator, after the prefix noise.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Literal, Sequence
 
 import numpy as np
@@ -56,6 +56,7 @@ from fasttok.errors import InputError, SourceError
 from fasttok.normalize import NormStats, compute_norm_stats
 from fasttok.policy.prompt import PromptSpec, Sequences, training_batch
 from fasttok.policy.vocab import Vocabulary
+from fasttok.state_features import RAW, StateFeatures
 
 if TYPE_CHECKING:
     from fasttok.tokenizer import FastTokenizer
@@ -88,8 +89,6 @@ class PrefixNoise:
 
     def resolved(self, has_executed: bool) -> "PrefixNoise":
         """``auto`` made concrete for a source that does (not) carry executed actions."""
-        from dataclasses import replace
-
         if self.mode == "auto":
             return replace(self, mode="executed" if has_executed else "dct")
         if self.mode == "executed" and not has_executed:
@@ -144,6 +143,7 @@ class TrainingData:
     state_noise: float = 0.0
     chunk_regression: bool = False
     executed_ids: list[list[int] | None] | None = None
+    state_features: str = "raw"
     _lengths: np.ndarray | None = field(default=None, init=False, repr=False)
     _buckets: list | None = field(default=None, init=False, repr=False)
 
@@ -338,6 +338,7 @@ def build_training_data(
     executed: Sequence[np.ndarray] | None = None,
     executed_key: str | None = None,
     executed_dims: Sequence[int] | None = None,
+    state_features: StateFeatures | None = None,
 ) -> TrainingData:
     """Read, window, normalize and tokenize ``episodes`` for ``template`` with m (or H) = ``horizon_steps``.
 
@@ -348,7 +349,8 @@ def build_training_data(
     ``executed``: per episode the (T, d) executed actions (:data:`EXECUTED_KEY`), for ``executed`` prefixes;
     steps where they are not finite are left out like any other. ``executed_key``: instead, read them
     from each record's ``extra`` (the source opened with ``ReadOptions.extra_keys``), the columns
-    ``executed_dims`` (the actions' ``--dims``) kept.
+    ``executed_dims`` (the actions' ``--dims``) kept. ``state_features``: the feature map applied to every
+    state before its statistics are taken (:mod:`fasttok.state_features`; None: ``raw``).
     """
     m = int(horizon_steps)
     if m < 1:
@@ -358,6 +360,11 @@ def build_training_data(
     records = list(episodes.iter_records())
     if not records:
         raise SourceError(f"{episodes.source} holds no episodes")
+    features = state_features or RAW
+    state_names = list(episodes.state_dim_names or ())
+    if has_states and not features.is_raw:
+        records = [r if r.states is None else replace(r, states=features.apply(r.states)) for r in records]
+        state_names = features.names(state_names)
     if executed is None and executed_key is not None:  # the source's own feature, read with the records
         cols = None if executed_dims is None else list(executed_dims)
         executed = [np.asarray(r.extra[executed_key] if cols is None else r.extra[executed_key][:, cols],
@@ -378,7 +385,7 @@ def build_training_data(
         raise InputError(f"the action statistics have {action_stats.dim} dimension(s), the source {records[0].actions.shape[1]}",
                          hint="select matching dimensions with --dims")
     if has_states and state_stats is None:
-        state_stats = compute_norm_stats([r.states for r in records if r.states is not None], names=list(episodes.state_dim_names or ()),
+        state_stats = compute_norm_stats([r.states for r in records if r.states is not None], names=state_names,
                                          source=episodes.source)
     if not has_states:
         state_stats = None
@@ -471,4 +478,5 @@ def build_training_data(
         action_stats=action_stats, state_stats=state_stats, horizon_steps=m,
         noise=noise or PrefixNoise(), fps=episodes.fps, n_episodes=len(records),
         action_norm_source=norm_source, report=report, executed_ids=executed_ids,
+        state_features=features.name if has_states else "raw",
     )

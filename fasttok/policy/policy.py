@@ -78,6 +78,7 @@ class Policy:
         self.n_samples, self.temperature = int(n_samples), float(temperature)
         self.tables = bundle.tables if tables is None else tables
         self.cfg = bundle.model_config
+        self._features = bundle.state_features  # robot state → the model's state features (raw: unchanged)
         self.vocab, self.spec, self.tokenizer = bundle.vocab, bundle.spec, bundle.tokenizer
         self.params = jax.device_put(unstack_layers(bundle.params))  # per-layer arrays: no slice copies per step
         self.id_map = self.vocab.id_map
@@ -132,7 +133,15 @@ class Policy:
 
     @property
     def state_dim(self) -> int:
-        return self.bundle.state_dim
+        """Dimension of the state vector ``infer`` takes (robot units; the run's feature map extends it inside)."""
+        return self.bundle.input_state_dim
+
+    def neutral_state(self) -> np.ndarray | None:
+        """A mid-range state vector (robot units, (state_dim,)): the middle of every training state's range."""
+        if not self.state_dim:
+            return None
+        mid = self.bundle.state_stats.denormalize(np.zeros(self.bundle.state_dim))
+        return mid[: self.state_dim]  # every feature map keeps the raw state first
 
     @property
     def fps(self) -> float | None:
@@ -248,7 +257,7 @@ class Policy:
             raise InputError(f"the state has {s.shape[0]} dimension(s), the policy expects {self.state_dim}")
         if not np.isfinite(s).all():
             raise InputError("the state holds NaN or inf")
-        norm, _ = self.bundle.state_stats.normalize(s)
+        norm, _ = self.bundle.state_stats.normalize(self._features.apply(s))
         return norm
 
     def _encode_prefix(self, prefix: np.ndarray) -> list[int]:

@@ -32,6 +32,7 @@ import numpy as np
 from fasttok.artifacts import ensure_replaceable, write_bytes_atomic
 from fasttok.errors import ArtifactError, InputError, MissingExtraError
 from fasttok.policy.config import ModelConfig, TrainConfig, model_config
+from fasttok.state_features import StateFeatures, resolve_state_features
 
 try:
     import jax
@@ -243,6 +244,19 @@ def _executed_actions(config: TrainConfig, episodes: Any, *, strict: bool) -> st
     return None
 
 
+def _state_features(config: TrainConfig, episodes: Any, bundle: Any) -> StateFeatures:
+    """The state feature map of this run: ``--state-features`` resolved for the source; with ``--init``,
+    ``auto`` keeps the init run's map and another explicit one is refused (the model reads those features)."""
+    dim = None if episodes.state_dim_names is None else len(episodes.state_dim_names)
+    if bundle is not None:
+        kept = bundle.state_features
+        if config.state_features not in ("auto", kept.name):
+            raise InputError(f"--state-features {config.state_features}: the --init run was trained on '{kept.name}'",
+                             hint="leave --state-features at auto when fine-tuning")
+        return resolve_state_features(kept.name, episodes.state_dim_names, dim)
+    return resolve_state_features(config.state_features, episodes.state_dim_names, dim)
+
+
 def prepare(config: TrainConfig, episodes: Any = None) -> Prepared:
     """Open the tokenizer and source, build the training data, the model config and the initial parameters.
 
@@ -271,6 +285,7 @@ def prepare(config: TrainConfig, episodes: Any = None) -> Prepared:
         executed = _executed_actions(config, episodes, strict=noise.mode == "executed")
     noise = noise.resolved(executed is not None)
     bundle = load_bundle(config.init, tokenizer_sha256=tok.sha256) if config.init else None
+    features = _state_features(config, episodes, bundle)
     slots = config.n_state_slots if config.state_format == "slots" else 0
     data = build_training_data(
         episodes, tok, config.template, m, state_format=config.state_format, n_state_slots=slots,
@@ -279,9 +294,10 @@ def prepare(config: TrainConfig, episodes: Any = None) -> Prepared:
         action_stats=None if bundle is None else bundle.action_stats,
         state_stats=None if bundle is None else bundle.state_stats, noise=noise,
         max_task_tokens=None if bundle is None else bundle.spec.max_task_tokens, executed_key=executed,
-        executed_dims=config.dims,
+        executed_dims=config.dims, state_features=features,
     )
     data.report["prefix_noise"] = noise.mode
+    data.report["state_features"] = data.state_features
     data.length_buckets = config.length_buckets
     data.state_noise = config.state_noise
     data.chunk_regression = config.chunk_loss > 0
@@ -317,7 +333,8 @@ def prepare(config: TrainConfig, episodes: Any = None) -> Prepared:
 # ---------------------------------------------------------------------- main
 def _check_resume_config(stored: dict[str, Any], config: TrainConfig) -> None:
     now = config.to_dict()
-    diff = sorted(k for k in now if k != "resume" and stored.get(k) != now[k])
+    default = TrainConfig().to_dict()  # an option a run's checkpoints predate counts as its default then
+    diff = sorted(k for k in now if k != "resume" and stored.get(k, default[k]) != now[k])
     if diff:
         k = diff[0]
         raise ArtifactError(

@@ -27,6 +27,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from fasttok.errors import InputError, require_extra
+from fasttok.state_features import METAWORLD_STATE_NAMES
 
 MT10 = (
     "reach-v3", "push-v3", "pick-place-v3", "door-open-v3", "drawer-open-v3",
@@ -88,9 +89,7 @@ ALL_TASKS = tuple(INSTRUCTIONS)
 SUITES = {"mt10": MT10, "mt50": ALL_TASKS, "all": ALL_TASKS}
 MAX_STEPS = 500
 ACTION_NAMES = ("dx", "dy", "dz", "gripper")
-_OBJ = ("x", "y", "z", "qw", "qx", "qy", "qz")
-_FRAME = ["hand_x", "hand_y", "hand_z", "gripper_open"] + [f"obj{i}_{c}" for i in (0, 1) for c in _OBJ]
-STATE_NAMES = tuple(_FRAME + [f"prev_{n}" for n in _FRAME] + ["goal_x", "goal_y", "goal_z"])
+STATE_NAMES = METAWORLD_STATE_NAMES
 OPEN_GRIPPER = -1.0
 """The gripper command Meta-World's reset leaves the fingers at (open)."""
 # scalar bookkeeping some v3 envs update inside step(); restored with the physics state

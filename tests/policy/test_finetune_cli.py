@@ -103,6 +103,10 @@ def test_bad_options_exit_2(demo, tmp_path, capsys):
     assert "template" in _one_line_error(capsys)
     assert main(["finetune", str(demo), "-o", str(tmp_path / "r"), *TINY, "--prefix-noise", "loud"]) == 2
     assert "prefix noise" in _one_line_error(capsys)
+    assert main(["finetune", str(demo), "-o", str(tmp_path / "r"), *TINY, "--state-features", "polar"]) == 2
+    assert "unknown state features 'polar'" in _one_line_error(capsys)
+    assert main(["finetune", str(demo), "-o", str(tmp_path / "r"), *TINY, "--state-features", "metaworld-relative"]) == 2
+    assert "needs 39-dimensional states; the source has 3" in _one_line_error(capsys)
     assert main(["finetune", str(demo), "-o", str(tmp_path / "r"), *TINY, "--resume"]) == 2
     assert "holds no checkpoints" in _one_line_error(capsys)
     foreign = tmp_path / "foreign"
@@ -124,6 +128,24 @@ def test_lerobot_fixture_prepares_states_tasks_and_the_model():
     assert prep.model_config.vocab_size == d.vocab.size and prep.model_config.state_dim == 39
     assert prep.model_config.max_len >= d.spec.max_len(d.vocab)
     assert sum(len(m) for _, m in d.buckets()) == d.n_windows
+    assert d.state_features == "raw"  # LeRobot wrote this dataset without state names: auto keeps the raw state
+
+
+def test_relative_state_features_on_request_extend_the_states_before_their_statistics():
+    from fasttok.policy.config import train_config
+    from fasttok.policy.train import prepare
+    from fasttok.readers import open_source
+    from fasttok.state_features import METAWORLD_RELATIVE
+
+    prep = prepare(train_config("tiny", data=str(LEROBOT_V3), out="unused", state_features="metaworld-relative"))
+    d = prep.data
+    assert d.state_features == "metaworld-relative" and d.states.shape == (d.n_windows, 54)
+    assert prep.model_config.state_dim == 54 and d.spec.state_dim == 54 and d.report["state_features"] == d.state_features
+    raw = np.concatenate([r.states for r in open_source(LEROBOT_V3).iter_records()])
+    offsets = METAWORLD_RELATIVE.apply(raw)[:, 39:]
+    assert np.allclose(d.state_stats.q01[39:], np.quantile(offsets, 0.01, axis=0), atol=1e-6)
+    assert np.allclose(d.state_stats.q99[39:], np.quantile(offsets, 0.99, axis=0), atol=1e-6)
+    assert d.state_stats.names[39] == "obj0_minus_hand_x" and len(d.state_stats.names) == 54
 
 
 def test_noise_options_default_to_the_preset(demo, tmp_path, monkeypatch):

@@ -97,3 +97,29 @@ def test_eval_defaults_to_the_tasks_the_run_was_trained_on(run, run_cli, tmp_pat
     code, _, err = run_cli("eval", old, "--episodes", "1")
     assert code == 2 and "name no Meta-World task" in err and "--tasks" in err and len(err.strip().splitlines()) == 1
     assert default_tasks("expert")[0] == "reach-v3"
+
+
+def test_a_run_on_recorded_demos_sees_relative_state_features_and_takes_the_raw_observation(run):
+    """`fasttok record` names its states, so `auto` trains on Meta-World's relative features; the Policy still
+    takes the simulator's 39-D observation and extends it itself, exactly as training did."""
+    import numpy as np
+
+    from fasttok.errors import InputError
+    from fasttok.policy import Policy
+    from fasttok.sim.env import STATE_NAMES, SimTask
+    from fasttok.state_features import METAWORLD_RELATIVE, METAWORLD_STATE_NAMES
+
+    assert STATE_NAMES == METAWORLD_STATE_NAMES
+    doc = json.loads((run / "policy.json").read_text())
+    assert doc["state_features"] == "metaworld-relative" and doc["state_dim"] == 54
+    names = json.loads((run / "norm_stats.json").read_text())["states"]["names"]
+    assert names[:39] == list(STATE_NAMES) and names[39] == "obj0_minus_hand_x" and len(names) == 54
+    pol = Policy.load(run)
+    assert pol.state_dim == 39 and pol.neutral_state().shape == (39,)
+    obs = SimTask("reach").reset(5)
+    want, _ = pol.bundle.state_stats.normalize(METAWORLD_RELATIVE.apply(obs))
+    assert np.array_equal(pol._state(obs), want) and want.shape == (54,)
+    out = pol.infer(obs, "reach the goal")
+    assert out.actions.shape == (4, 4)
+    with pytest.raises(InputError, match="the state has 54 dimension"):
+        pol.infer(METAWORLD_RELATIVE.apply(obs), "reach the goal")

@@ -74,6 +74,7 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(0, "--seed", help="Seed of initialization, batches and prefix noise."),
         state_format: str = typer.Option("slots", "--state-format", help="slots (learned projection, short prompts) or bins (π0-FAST's 256-bin tokens)."),
         state_hidden: Optional[int] = typer.Option(None, "--state-hidden", help="Width of a GELU layer in front of the state projection (slots only; 0: linear; default: the preset's)."),
+        state_features: str = typer.Option("auto", "--state-features", help="What the policy sees of the state: raw (as recorded), metaworld-relative (Meta-World's 39-D observation plus object/goal offsets from the hand and the hand's last step, in metres), or auto: metaworld-relative for states named as `fasttok record` names them, else raw. Kept in the run; Policy.infer still takes the raw state."),
         state_key: Optional[str] = typer.Option(None, "--state-key", help="State feature/array (default observation.state / states)."),
         no_state: bool = typer.Option(False, "--no-state", help="Allow a source without states (a state-free policy)."),
         no_task: bool = typer.Option(False, "--no-task", help="Allow a source without task instructions."),
@@ -108,7 +109,7 @@ def register(app: typer.Typer) -> None:
             data=str(data), out=str(out), tokenizer=tokenizer, template=template, horizon=horizon, steps=steps,
             init=str(init) if init else None, tables=str(tables) if tables else None, resume=resume, lr=lr,
             seed=seed, state_format=state_format, state_key=state_key, allow_no_state=no_state,
-            allow_no_task=no_task, noise_mode=prefix_noise, bf16=bf16,
+            allow_no_task=no_task, noise_mode=prefix_noise, bf16=bf16, state_features=state_features,
             fps=fps, keys=read.keys, dims=read.dims,
         )
         for name, value in (("batch_size", batch_size), ("noise_std", noise_std), ("noise_prob", noise_prob),
@@ -154,6 +155,7 @@ def register(app: typer.Typer) -> None:
             "horizon_steps": result.facts.get("horizon_steps"),
             "action_dim": result.facts.get("action_dim"),
             "fps": result.facts.get("fps"),
+            "state_features": result.facts.get("state_features"),
         }
         if json_out:
             console.emit_json(summary)
@@ -164,5 +166,5 @@ def register(app: typer.Typer) -> None:
         )
         console.out.print(
             f"{cfg.template}, m = {summary['horizon_steps']} steps, d = {summary['action_dim']}, B = {result.B} "
-            f"({summary['tables']}); bundle in {result.out} (metrics.jsonl, loss.png)"
+            f"({summary['tables']}), state features {summary['state_features']}; bundle in {result.out} (metrics.jsonl, loss.png)"
         )

@@ -1,0 +1,113 @@
+"""Named state feature maps: what a policy sees of the robot's state vector (numpy only, no JAX).
+
+A policy's state input is the state vector of its source, optionally extended
+by a *feature map* chosen at training time (``fasttok finetune
+--state-features``) and recorded in the run, so that deployment
+(:class:`fasttok.policy.Policy`) applies the same map to the raw state it is
+given. Every map keeps the raw state as the first ``in_dim`` features and
+appends derived ones, so ``features[..., :in_dim]`` is always the input.
+
+* ``raw``: the state as recorded (any dimension).
+* ``metaworld-relative``: Meta-World's 39-D observation (hand xyz, gripper,
+  two objects' xyz + quaternion, the same 18 values one control step
+  earlier, goal xyz; the names :data:`METAWORLD_STATE_NAMES`, which
+  ``fasttok record`` writes) plus 15 offsets in metres: object 0 − hand,
+  object 1 − hand, goal − hand, goal − object 0, and the hand's displacement
+  over the last control step (hand − previous hand). A scripted expert
+  steers by such differences; a small policy trained on 50 episodes per task
+  learns them poorly from absolute positions alone, so on layouts it has not
+  seen it reaches for the wrong place (see the README's "Quality so far").
+* ``auto`` (the default): ``metaworld-relative`` when the source names its
+  states exactly as :data:`METAWORLD_STATE_NAMES`, else ``raw``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from fasttok.errors import InputError
+
+_OBJ = ("x", "y", "z", "qw", "qx", "qy", "qz")
+_FRAME = ["hand_x", "hand_y", "hand_z", "gripper_open"] + [f"obj{i}_{c}" for i in (0, 1) for c in _OBJ]
+METAWORLD_STATE_NAMES: tuple[str, ...] = tuple(_FRAME + [f"prev_{n}" for n in _FRAME] + ["goal_x", "goal_y", "goal_z"])
+"""The 39 dimensions of a Meta-World v3 observation, in order (as ``fasttok record`` names them)."""
+
+FEATURE_CHOICES = ("auto", "raw", "metaworld-relative")
+
+# (start of the minuend, start of the subtrahend, name stem) of each 3-D offset appended by metaworld-relative
+_MW_OFFSETS = ((4, 0, "obj0_minus_hand"), (11, 0, "obj1_minus_hand"), (36, 0, "goal_minus_hand"),
+               (36, 4, "goal_minus_obj0"), (0, 18, "hand_step"))
+
+
+@dataclass(frozen=True)
+class StateFeatures:
+    """A feature map: (..., in_dim) states → (..., out_dim) features whose first in_dim are the input.
+
+    ``in_dim`` None: any dimension (``raw``).
+    """
+
+    name: str
+    in_dim: int | None
+    extra_names: tuple[str, ...]
+    _extra: Callable[[np.ndarray], np.ndarray] | None = None
+
+    @property
+    def is_raw(self) -> bool:
+        return self._extra is None
+
+    def out_dim(self, in_dim: int) -> int:
+        return int(in_dim) + len(self.extra_names)
+
+    def apply(self, states: np.ndarray) -> np.ndarray:
+        """(..., in_dim) float → (..., out_dim) float64 (robot units: here metres for the appended offsets)."""
+        s = np.asarray(states, dtype=np.float64)
+        if self._extra is None:
+            return s
+        if s.shape[-1] != self.in_dim:
+            raise InputError(f"state features '{self.name}' take {self.in_dim}-dimensional states, got {s.shape[-1]}",
+                             hint="train with --state-features raw for another state layout")
+        return np.concatenate([s, self._extra(s)], axis=-1)
+
+    def names(self, in_names: Sequence[str]) -> list[str]:
+        """Names of the output dimensions: the input's, then the appended ones."""
+        return list(in_names) + list(self.extra_names)
+
+
+def _mw_extra(s: np.ndarray) -> np.ndarray:
+    return np.concatenate([s[..., a : a + 3] - s[..., b : b + 3] for a, b, _ in _MW_OFFSETS], axis=-1)
+
+
+RAW = StateFeatures("raw", None, ())
+METAWORLD_RELATIVE = StateFeatures(
+    "metaworld-relative", len(METAWORLD_STATE_NAMES),
+    tuple(f"{stem}_{c}" for _, _, stem in _MW_OFFSETS for c in "xyz"), _mw_extra,
+)
+_BY_NAME = {f.name: f for f in (RAW, METAWORLD_RELATIVE)}
+
+
+def state_features(name: str) -> StateFeatures:
+    """The feature map called ``name`` (``raw`` or ``metaworld-relative``; ``auto`` is resolved by :func:`resolve_state_features`)."""
+    try:
+        return _BY_NAME[name]
+    except KeyError:
+        raise InputError(f"unknown state features '{name}'", hint=f"use one of {', '.join(FEATURE_CHOICES)}") from None
+
+
+def resolve_state_features(name: str, state_names: Sequence[str] | None, state_dim: int | None) -> StateFeatures:
+    """``name`` made concrete for a source whose states are named ``state_names`` (None: unnamed) of ``state_dim``.
+
+    ``auto`` → ``metaworld-relative`` for states named exactly as
+    :data:`METAWORLD_STATE_NAMES`, else ``raw``. An explicit map that does
+    not fit the source's dimension is refused in one line.
+    """
+    if name == "auto":
+        names = tuple(state_names) if state_names is not None else None
+        return METAWORLD_RELATIVE if names == METAWORLD_STATE_NAMES else RAW
+    f = state_features(name)
+    if f.in_dim is not None and state_dim is not None and int(state_dim) != f.in_dim:
+        raise InputError(f"--state-features {name} needs {f.in_dim}-dimensional states; the source has {state_dim}",
+                         hint="use --state-features raw (or auto)")
+    return f
