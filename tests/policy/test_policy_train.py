@@ -128,6 +128,16 @@ def test_resume_equals_an_uninterrupted_run(demo, tmp_path):
         main(replace(cfg_b, resume=True, steps=12))
 
 
+def test_resume_reads_an_option_a_checkpoint_predates_as_its_default(demo, tmp_path):
+    from fasttok.policy.train import _check_resume_config
+
+    cfg = tiny(demo, tmp_path / "r", steps=10)
+    older = {k: v for k, v in cfg.to_dict().items() if k != "state_features"}  # written before the option existed
+    _check_resume_config(older, cfg)
+    with pytest.raises(ArtifactError, match="state_features = 'raw', now 'auto'"):
+        _check_resume_config({**older, "state_features": "raw"}, cfg)
+
+
 def test_perturbed_prefix_has_no_loss_on_its_action_tokens(demo, fast_plus):
     from fasttok.policy.data import PrefixNoise, build_training_data
     from fasttok.readers import open_source
