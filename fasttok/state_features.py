@@ -58,9 +58,6 @@ class StateFeatures:
     def is_raw(self) -> bool:
         return self._extra is None
 
-    def out_dim(self, in_dim: int) -> int:
-        return int(in_dim) + len(self.extra_names)
-
     def apply(self, states: np.ndarray) -> np.ndarray:
         """(..., in_dim) float → (..., out_dim) float64 (robot units: here metres for the appended offsets)."""
         s = np.asarray(states, dtype=np.float64)
@@ -88,12 +85,19 @@ METAWORLD_RELATIVE = StateFeatures(
 _BY_NAME = {f.name: f for f in (RAW, METAWORLD_RELATIVE)}
 
 
+def check_choice(name: str) -> str:
+    """``name`` if it is one of :data:`FEATURE_CHOICES`, else a one-line error naming them."""
+    if name not in FEATURE_CHOICES:
+        raise InputError(f"unknown state features '{name}'", hint=f"use one of {', '.join(FEATURE_CHOICES)}")
+    return name
+
+
 def state_features(name: str) -> StateFeatures:
     """The feature map called ``name`` (``raw`` or ``metaworld-relative``; ``auto`` is resolved by :func:`resolve_state_features`)."""
-    try:
-        return _BY_NAME[name]
-    except KeyError:
-        raise InputError(f"unknown state features '{name}'", hint=f"use one of {', '.join(FEATURE_CHOICES)}") from None
+    if check_choice(name) == "auto":
+        raise InputError("state features 'auto' name no map until resolved for a source",
+                         hint="resolve it with resolve_state_features(name, state_names, state_dim)")
+    return _BY_NAME[name]
 
 
 def resolve_state_features(name: str, state_names: Sequence[str] | None, state_dim: int | None) -> StateFeatures:

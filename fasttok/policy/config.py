@@ -19,7 +19,7 @@ from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 from fasttok.errors import ArtifactError, InputError
-from fasttok.state_features import FEATURE_CHOICES
+from fasttok.state_features import check_choice
 
 DTYPES: tuple[str, ...] = ("float32", "bfloat16")
 
@@ -246,8 +246,7 @@ class TrainConfig:
             raise InputError(f"coverage must be in (0, 1], got {self.coverage}")
         if not 0.0 <= self.state_noise <= 1.0:
             raise InputError(f"state noise must be in [0, 1] (normalized units), got {self.state_noise}")
-        if self.state_features not in FEATURE_CHOICES:
-            raise InputError(f"unknown state features '{self.state_features}'", hint=f"use one of {', '.join(FEATURE_CHOICES)}")
+        check_choice(self.state_features)
         if not 0.0 <= self.chunk_loss <= 100.0:
             raise InputError(f"chunk loss weight must be in [0, 100], got {self.chunk_loss}", hint="0 turns it off")
         if self.log_every < 1 or self.log_every > 5:
