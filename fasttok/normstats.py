@@ -88,6 +88,12 @@ class NormStats:
     def dim(self) -> int:
         return int(self.q01.shape[0])
 
+    def slope(self) -> np.ndarray:
+        """(d,) normalized units per robot unit: the derivative of :meth:`normalize` inside its clip range."""
+        if self.mode == "quantile":
+            return 2.0 / (np.asarray(self.q99, dtype=np.float64) - self.q01 + EPS)
+        return 1.0 / (np.asarray(self.std, dtype=np.float64) + EPS)
+
     def normalize(self, x: RobotUnits) -> tuple[Normalized, int]:
         """Robot units (..., d) → normalized (..., d) in [-1, 1], and the count of clipped values.
 

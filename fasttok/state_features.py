@@ -40,19 +40,31 @@ FEATURE_CHOICES = ("auto", "raw", "metaworld-relative")
 # (start of the minuend, start of the subtrahend, name stem) of each 3-D offset appended by metaworld-relative
 _MW_OFFSETS = ((4, 0, "obj0_minus_hand"), (11, 0, "obj1_minus_hand"), (36, 0, "goal_minus_hand"),
                (36, 4, "goal_minus_obj0"), (0, 18, "hand_step"))
+# first columns of the world-frame xyz positions: hand, objects 0 and 1, the same one step earlier, goal;
+# the objects' may be absent (zeros)
+_MW_OBJECTS = (4, 11, 22, 29)
+_MW_POSITIONS = (0, 4, 11, 18, 22, 29, 36)
 
 
 @dataclass(frozen=True)
 class StateFeatures:
     """A feature map: (..., in_dim) states → (..., out_dim) features whose first in_dim are the input.
 
-    ``in_dim`` None: any dimension (``raw``).
+    ``in_dim`` None: any dimension (``raw``). ``positions``: the first
+    column of every xyz position in the world frame (metres) among the
+    input's, the ones that move together when the whole scene is translated
+    on the table (training's scene shift, ``finetune --state-shift``;
+    appended differences of them do not move); ``optional_positions``: those
+    of them a task may leave absent, recorded as three zeros (e.g. a
+    Meta-World task with one object reports the second as zeros).
     """
 
     name: str
     in_dim: int | None
     extra_names: tuple[str, ...]
     _extra: Callable[[np.ndarray], np.ndarray] | None = None
+    positions: tuple[int, ...] = ()
+    optional_positions: tuple[int, ...] = ()
 
     @property
     def is_raw(self) -> bool:
@@ -68,6 +80,17 @@ class StateFeatures:
                              hint="train with --state-features raw for another state layout")
         return np.concatenate([s, self._extra(s)], axis=-1)
 
+    def positions_present(self, states: np.ndarray) -> np.ndarray:
+        """(..., k) bool for (..., in_dim or more) states: per entry of ``positions``, whether it is there
+        (an optional position whose three coordinates are all exactly zero is absent)."""
+        s = np.asarray(states)
+        cols = [c for c in self.positions]
+        present = np.ones(s.shape[:-1] + (len(cols),), dtype=bool)
+        for j, c in enumerate(cols):
+            if c in self.optional_positions:
+                present[..., j] = np.any(s[..., c : c + 3] != 0, axis=-1)
+        return present
+
     def names(self, in_names: Sequence[str]) -> list[str]:
         """Names of the output dimensions: the input's, then the appended ones."""
         return list(in_names) + list(self.extra_names)
@@ -81,6 +104,7 @@ RAW = StateFeatures("raw", None, ())
 METAWORLD_RELATIVE = StateFeatures(
     "metaworld-relative", len(METAWORLD_STATE_NAMES),
     tuple(f"{stem}_{c}" for _, _, stem in _MW_OFFSETS for c in "xyz"), _mw_extra,
+    positions=_MW_POSITIONS, optional_positions=_MW_OBJECTS,
 )
 _BY_NAME = {f.name: f for f in (RAW, METAWORLD_RELATIVE)}
 

@@ -22,6 +22,7 @@ from fasttok.errors import ArtifactError, InputError
 from fasttok.state_features import check_choice
 
 DTYPES: tuple[str, ...] = ("float32", "bfloat16")
+MAX_STATE_SHIFT = 0.2  # metres: a larger translation would carry a Meta-World layout off the table
 
 
 
@@ -178,6 +179,9 @@ class TrainConfig:
     makes the state and the prefix be read precisely (0: off, no head).
     ``state_noise``: std of Gaussian noise added to every varying dimension of
     the normalized training states, drawn per example (normalized units; 0: off).
+    ``state_shift``: the scene shift's largest translation in metres (x and y,
+    drawn uniformly per example; 0: off; it acts only with a feature map that
+    declares world-frame positions, :mod:`fasttok.policy.augment`).
     ``state_features``: the feature map the policy sees of the state
     (:mod:`fasttok.state_features`: ``auto``, ``raw``, ``metaworld-relative``;
     with ``init``, ``auto`` keeps the init run's).
@@ -219,6 +223,7 @@ class TrainConfig:
     noise_std: float = 0.1
     noise_freqs: int = 2
     state_noise: float = 0.0
+    state_shift: float = 0.0
     state_features: str = "auto"
     chunk_loss: float = 1.0
     init: str | None = None
@@ -246,6 +251,9 @@ class TrainConfig:
             raise InputError(f"coverage must be in (0, 1], got {self.coverage}")
         if not 0.0 <= self.state_noise <= 1.0:
             raise InputError(f"state noise must be in [0, 1] (normalized units), got {self.state_noise}")
+        if not 0.0 <= self.state_shift <= MAX_STATE_SHIFT:
+            raise InputError(f"state shift must be in [0, {MAX_STATE_SHIFT}] metres, got {self.state_shift}",
+                             hint="0 turns it off")
         check_choice(self.state_features)
         if not 0.0 <= self.chunk_loss <= 100.0:
             raise InputError(f"chunk loss weight must be in [0, 100], got {self.chunk_loss}", hint="0 turns it off")

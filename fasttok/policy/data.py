@@ -54,9 +54,10 @@ from fasttok.chunks import normalized_windows
 from fasttok.episodes import EXECUTED_KEY, Episodes
 from fasttok.errors import InputError, SourceError
 from fasttok.normalize import NormStats, compute_norm_stats
+from fasttok.policy.augment import noisy_states, shifted_states
 from fasttok.policy.prompt import PromptSpec, Sequences, training_batch
 from fasttok.policy.vocab import Vocabulary
-from fasttok.state_features import RAW, StateFeatures
+from fasttok.state_features import RAW, StateFeatures, state_features as feature_map
 
 if TYPE_CHECKING:
     from fasttok.tokenizer import FastTokenizer
@@ -141,6 +142,8 @@ class TrainingData:
     report: dict = field(default_factory=dict)
     length_buckets: int = 3
     state_noise: float = 0.0
+    state_shift: float = 0.0
+    positions_present: np.ndarray | None = None
     chunk_regression: bool = False
     executed_ids: list[list[int] | None] | None = None
     state_features: str = "raw"
@@ -229,8 +232,8 @@ class TrainingData:
                         chunks[j][0] = ids
         tasks = [self.task_texts[t] for t in self.window_task[idx]]
         states = None if self.states is None else self.states[idx]
-        if rng is not None and states is not None and self.state_noise > 0:
-            states = self._noisy_states(states, rng)
+        if rng is not None and states is not None:
+            states = self._augmented_states(states, idx, rng)
         seqs = training_batch(self.vocab, self.spec, tasks, states, chunks, length=length)
         if perturbed.any():
             in_prefix = _prefix_chunk_positions(seqs, self.vocab)
@@ -262,13 +265,18 @@ class TrainingData:
         length, members = groups[b]
         return self.batch(members[rng.integers(0, len(members), size=batch_size)], rng, length=length)
 
-    def _noisy_states(self, states: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """(n, S) float32 states plus N(0, state_noise²) on the dimensions that vary in the training states
-        (normalized units; constant dimensions, e.g. an absent object's, stay exact)."""
+    def _augmented_states(self, states: np.ndarray, idx: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """The states of windows ``idx`` with the state noise, then the scene shift, where they are on
+        (:mod:`fasttok.policy.augment`; the noise spares constant dimensions, e.g. an absent object's)."""
         assert self.states is not None
-        varying = self.states.max(axis=0) > self.states.min(axis=0)
-        noise = rng.normal(0.0, self.state_noise, size=states.shape) * varying
-        return (states + noise).astype(np.float32)
+        if self.state_noise > 0:
+            varying = self.states.max(axis=0) > self.states.min(axis=0)
+            states = noisy_states(states, varying, self.state_noise, rng)
+        positions = feature_map(self.state_features).positions
+        if self.state_shift > 0 and positions and self.positions_present is not None and self.state_stats is not None:
+            states, _ = shifted_states(states, self.positions_present[idx], np.asarray(positions),
+                                       self.state_stats.slope(), self.state_shift, rng)
+        return states
 
     def _prefix_ids(self, idx: np.ndarray, rng: np.random.Generator) -> list[list[int] | None]:
         """The perturbed prefix ids of windows ``idx`` (None where one does not fit B): executed or dct-noised."""
@@ -392,7 +400,7 @@ def build_training_data(
 
     task_texts: list[str | None] = []
     task_index: dict[str | None, int] = {}
-    wins, sts, wtask, exec_wins = [], [], [], []
+    wins, sts, wtask, exec_wins, present = [], [], [], [], []
     clipped = dropped_rows = 0
     for k, rec in enumerate(records):
         text = (rec.task or None) if use_tasks else None
@@ -423,6 +431,7 @@ def build_training_data(
                 assert rec.states is not None and state_stats is not None
                 s_norm, _ = state_stats.normalize(rec.states[s0:e0])
                 sts.append(s_norm[: len(w)].astype(np.float32))
+                present.append(features.positions_present(rec.states[s0:e0][: len(w)]))
     if not wins:
         raise SourceError(f"{episodes.source}: no episode has {window} finite steps (the training window)",
                           hint="use a shorter --horizon")
@@ -479,4 +488,5 @@ def build_training_data(
         noise=noise or PrefixNoise(), fps=episodes.fps, n_episodes=len(records),
         action_norm_source=norm_source, report=report, executed_ids=executed_ids,
         state_features=features.name if has_states else "raw",
+        positions_present=np.concatenate(present) if has_states and features.positions else None,
     )

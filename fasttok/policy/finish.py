@@ -109,6 +109,7 @@ def finish_run(out: Path, prep: Any, state: Any, metrics: list[dict[str, Any]]) 
         "final_loss": metrics[-1]["loss"] if metrics else None,
         "action_norm_source": data.action_norm_source,
         "state_features": data.state_features,
+        "state_shift_m": data.report.get("state_shift_m", 0.0),
         "data_report": data.report,
         "prefix_noise": {"mode": data.noise.mode, "prob": data.noise.prob, "std": data.noise.std,
                          "n_freqs": data.noise.n_freqs},

@@ -300,6 +300,8 @@ def prepare(config: TrainConfig, episodes: Any = None) -> Prepared:
     data.report["state_features"] = data.state_features
     data.length_buckets = config.length_buckets
     data.state_noise = config.state_noise
+    data.state_shift = config.state_shift
+    data.report["state_shift_m"] = config.state_shift if data.positions_present is not None else 0.0
     data.chunk_regression = config.chunk_loss > 0
     chunk_head = data.chunk_width if data.chunk_regression else 0
     vocab, spec = data.vocab, data.spec
@@ -338,7 +340,7 @@ def _check_resume_config(stored: dict[str, Any], config: TrainConfig) -> None:
     if diff:
         k = diff[0]
         raise ArtifactError(
-            f"--resume: the run was started with {k} = {stored.get(k)!r}, now {now[k]!r}",
+            f"--resume: the run was started with {k} = {stored.get(k, default[k])!r}, now {now[k]!r}",
             hint="resume with the original options, or start a new run in another -o",
         )
 

@@ -46,3 +46,20 @@ def test_auto_picks_relative_features_only_for_states_named_as_meta_world_s():
     with pytest.raises(InputError, match="unknown state features 'polar'"):
         state_features("polar")
 
+
+
+def test_metaworld_positions_are_the_world_frame_xyz_triples_and_an_all_zero_object_is_absent():
+    names = METAWORLD_STATE_NAMES
+    assert [names[c] for c in METAWORLD_RELATIVE.positions] == [
+        "hand_x", "obj0_x", "obj1_x", "prev_hand_x", "prev_obj0_x", "prev_obj1_x", "goal_x"]
+    assert all(names[c + 1].endswith("_y") and names[c + 2].endswith("_z") for c in METAWORLD_RELATIVE.positions)
+    obs = np.ones((2, 3, 39))
+    obs[1, :, 11:14] = 0.0  # a task with one object reports the second as zeros
+    obs[1, :, 29:32] = 0.0
+    obs[0, 0, 4:7] = [0.0, 0.0, 0.5]  # one zero coordinate is still a position
+    present = METAWORLD_RELATIVE.positions_present(obs)
+    assert present.shape == (2, 3, 7)
+    assert present[0].all() and np.array_equal(present[1], np.tile([True, True, False, True, True, False, True], (3, 1)))
+    hand_at_origin = np.zeros((1, 39))  # the hand and goal are never optional
+    assert np.array_equal(METAWORLD_RELATIVE.positions_present(hand_at_origin)[0], [True] + [False] * 2 + [True] + [False] * 2 + [True])
+    assert RAW.positions == () and RAW.positions_present(obs).shape == (2, 3, 0)

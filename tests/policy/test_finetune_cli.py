@@ -107,6 +107,8 @@ def test_bad_options_exit_2(demo, tmp_path, capsys):
     assert "unknown state features 'polar'" in _one_line_error(capsys)
     assert main(["finetune", str(demo), "-o", str(tmp_path / "r"), *TINY, "--state-features", "metaworld-relative"]) == 2
     assert "needs 39-dimensional states; the source has 3" in _one_line_error(capsys)
+    assert main(["finetune", str(demo), "-o", str(tmp_path / "r"), *TINY, "--state-shift", "0.5"]) == 2
+    assert "state shift must be in [0, 0.2] metres, got 0.5" in _one_line_error(capsys)
     assert main(["finetune", str(demo), "-o", str(tmp_path / "r"), *TINY, "--resume"]) == 2
     assert "holds no checkpoints" in _one_line_error(capsys)
     foreign = tmp_path / "foreign"

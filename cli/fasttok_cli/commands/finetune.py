@@ -17,6 +17,11 @@ SKIP_BAD_HELP = (
     "they stop the run before any output.")
 
 
+def _shift_note(shift_m) -> str:
+    """' (scene shift ±S m)' when the run was trained with one, else ''."""
+    return f" (scene shift ±{shift_m:g} m)" if shift_m else ""
+
+
 def _progress_renderer():
     """(callback, close): a rich bar with loss, tokens/s and ETA on an interactive stderr, else a line per ~10 %."""
     from rich.progress import (
@@ -82,6 +87,7 @@ def register(app: typer.Typer) -> None:
         noise_std: Optional[float] = typer.Option(None, "--noise-std", help="Prefix noise per step, normalized units (default: the preset's)."),
         noise_prob: Optional[float] = typer.Option(None, "--noise-prob", help="Share of examples whose prefix is perturbed (default: the preset's)."),
         state_noise: Optional[float] = typer.Option(None, "--state-noise", help="Gaussian noise σ on the normalized training states (default: the preset's)."),
+        state_shift: Optional[float] = typer.Option(None, "--state-shift", metavar="METRES", help="Scene shift: translate every world-frame position of a training state (hand, objects, goal) by one random δ in x and y, |δ| ≤ METRES per axis, drawn per example; relative offsets and the action labels are unchanged (0: off; default: the preset's). Acts only with a map that declares positions (metaworld-relative); raw states are never shifted."),
         chunk_loss: Optional[float] = typer.Option(None, "--chunk-loss", help="Weight of the auxiliary chunk regression: each chunk's normalized actions regressed from the hidden state at its header, added to the token loss so the state and prefix are read precisely (training only; 0: off; default: the preset's, 1)."),
         bf16: bool = typer.Option(False, "--bf16", help="bfloat16 compute (parameters stay float32)."),
         opts: SourceOptions = SOURCE,
@@ -113,7 +119,8 @@ def register(app: typer.Typer) -> None:
             fps=fps, keys=read.keys, dims=read.dims,
         )
         for name, value in (("batch_size", batch_size), ("noise_std", noise_std), ("noise_prob", noise_prob),
-                            ("state_noise", state_noise), ("state_hidden", state_hidden), ("chunk_loss", chunk_loss)):
+                            ("state_noise", state_noise), ("state_shift", state_shift), ("state_hidden", state_hidden),
+                            ("chunk_loss", chunk_loss)):
             if value is not None:  # else the preset's
                 overrides[name] = value
         cfg = train_config(config, **overrides)
@@ -156,6 +163,7 @@ def register(app: typer.Typer) -> None:
             "action_dim": result.facts.get("action_dim"),
             "fps": result.facts.get("fps"),
             "state_features": result.facts.get("state_features"),
+            "state_shift_m": result.facts.get("state_shift_m"),
         }
         if json_out:
             console.emit_json(summary)
@@ -166,5 +174,5 @@ def register(app: typer.Typer) -> None:
         )
         console.out.print(
             f"{cfg.template}, m = {summary['horizon_steps']} steps, d = {summary['action_dim']}, B = {result.B} "
-            f"({summary['tables']}), state features {summary['state_features']}; bundle in {result.out} (metrics.jsonl, loss.png)"
+            f"({summary['tables']}), state features {summary['state_features']}{_shift_note(summary['state_shift_m'])}; bundle in {result.out} (metrics.jsonl, loss.png)"
         )
