@@ -286,17 +286,24 @@ class TrainConfig:
         return cls(**d)
 
 
+# The presets' scene shift (metres, x and y): ±3 cm, paired on 8 Meta-World triples (180 episodes each), gained
+# 4-30 episodes on 4, tied on 1, lost 8-10 on 3 (within the training seed's spread), +40 in all (README, "Quality
+# so far"). The dataclass default stays 0, so a run whose checkpoints predate the option resumes only with
+# --state-shift 0, as it was trained.
+SCENE_SHIFT = 0.03
+
 # Presets: the model, and steps/batch/lr that fit the hardware it is meant for. ``small``'s default steps finish
 # ~150 Meta-World episodes (table build included) within 10 minutes on a 2-core CPU (measured; see the README).
 TRAIN_CONFIGS: dict[str, TrainConfig] = {
     "tiny": TrainConfig(model="tiny", default_steps=60, batch_size=16, base_lr=1e-2, finetune_lr=3e-3,
-                        checkpoint_every=20, name="tiny"),
+                        checkpoint_every=20, state_shift=SCENE_SHIFT, name="tiny"),
     # small: batch 32 × 2000 steps (same tokens as 64 × 1000, twice the updates: lower loss in the same CPU time)
-    "small": TrainConfig(model="small", default_steps=2000, batch_size=32, base_lr=3e-3, finetune_lr=1e-3, name="small"),
+    "small": TrainConfig(model="small", default_steps=2000, batch_size=32, base_lr=3e-3, finetune_lr=1e-3,
+                         state_shift=SCENE_SHIFT, name="small"),
     "base": TrainConfig(model="base", default_steps=20000, batch_size=256, base_lr=5e-4, finetune_lr=1e-4,
-                        checkpoint_every=1000, name="base"),
+                        checkpoint_every=1000, state_shift=SCENE_SHIFT, name="base"),
     "large": TrainConfig(model="large", default_steps=50000, batch_size=512, base_lr=3e-4, finetune_lr=5e-5,
-                         checkpoint_every=2000, name="large"),
+                         checkpoint_every=2000, state_shift=SCENE_SHIFT, name="large"),
 }
 
 

@@ -58,6 +58,8 @@ def test_finetune_writes_a_complete_bundle(cli_run, capsys):
     assert policy["template"] == "realfast" and policy["horizon_steps"] == 4 and policy["window_steps"] == 8
     assert policy["action_dim"] == 2 and policy["state_dim"] == 3 and policy["fps"] == 20.0
     assert policy["tables"]["B"] >= 1 and "99%" in policy["tables"]["source"]
+    # the preset's scene shift is configured, but raw states declare no positions: nothing was shifted
+    assert policy["train"]["state_shift"] == 0.03 and policy["state_shift_m"] == 0.0
     metrics = [json.loads(s) for s in (cli_run / "metrics.jsonl").read_text().splitlines()]
     assert [m["step"] for m in metrics] == [5, 10, 12]
     norm = json.loads((cli_run / "norm_stats.json").read_text())

@@ -112,6 +112,7 @@ def test_a_run_on_recorded_demos_sees_relative_state_features_and_takes_the_raw_
     assert STATE_NAMES == METAWORLD_STATE_NAMES
     doc = json.loads((run / "policy.json").read_text())
     assert doc["state_features"] == "metaworld-relative" and doc["state_dim"] == 54
+    assert doc["state_shift_m"] == 0.03 == doc["train"]["state_shift"]  # the preset's scene shift acted
     names = json.loads((run / "norm_stats.json").read_text())["states"]["names"]
     assert names[:39] == list(STATE_NAMES) and names[39] == "obj0_minus_hand_x" and len(names) == 54
     pol = Policy.load(run)
