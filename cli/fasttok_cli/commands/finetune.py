@@ -17,7 +17,7 @@ SKIP_BAD_HELP = (
     "they stop the run before any output.")
 
 
-def _shift_note(shift_m) -> str:
+def _shift_note(shift_m: float | None) -> str:
     """' (scene shift ±S m)' when the run was trained with one, else ''."""
     return f" (scene shift ±{shift_m:g} m)" if shift_m else ""
 
@@ -174,5 +174,5 @@ def register(app: typer.Typer) -> None:
         )
         console.out.print(
             f"{cfg.template}, m = {summary['horizon_steps']} steps, d = {summary['action_dim']}, B = {result.B} "
-            f"({summary['tables']}), state features {summary['state_features']}{_shift_note(summary['state_shift_m'])}; bundle in {result.out} (metrics.jsonl, loss.png)"
+            f"({summary['tables']}), state features {summary['state_features']}{_shift_note(result.facts.get('state_shift_m'))}; bundle in {result.out} (metrics.jsonl, loss.png)"
         )
