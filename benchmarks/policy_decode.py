@@ -139,8 +139,9 @@ def main() -> None:
     dep = make(args.deploy_n, temperature=args.deploy_temperature)
     how = decoding_name(args.deploy_n, args.deploy_temperature)
     res = measure(dep, ns=(args.deploy_n,), repeats=args.repeats, beam=False, unconstrained=False)
-    deltaB = res.profile.latency_ms[dep.B]
-    raw = max(res.measured_max_ms.values())
+    # δ_B as build-dp reads the profile: the running maximum over L ≤ B (a constrained decode may stop early)
+    deltaB = max(res.profile.latency_ms[L] for L in range(1, dep.B + 1))
+    raw = max(res.measured_max_ms[L] for L in range(1, dep.B + 1))
     rng = np.random.default_rng(1)
     lat, tokens, invalid = [], [], 0
     st = dep.bundle.state_stats
@@ -153,8 +154,8 @@ def main() -> None:
         invalid += not out.valid
     lat = np.asarray(lat)
     ok = lat.max() <= deltaB
-    print(f"4. latency bound (N={args.deploy_n}, exact, {how}): profile δ_B = {deltaB:.3f} ms (max over {args.repeats} "
-          f"forced decodes per L = {raw:.3f} ms + margin max({res.margin_frac:.0%}, {res.margin_ms:g} ms)); "
+    print(f"4. latency bound (N={args.deploy_n}, exact, {how}): profile δ_B = {deltaB:.3f} ms (running max over L ≤ B, "
+          f"as build-dp reads it, of the max over {args.repeats} forced decodes per L = {raw:.3f} ms + margin max({res.margin_frac:.0%}, {res.margin_ms:g} ms)); "
           f"{args.decodes} real decodes ({np.mean(tokens):.1f} tokens on average, {invalid} invalid): "
           f"median {np.median(lat):.3f}, p99 {np.percentile(lat, 99):.3f}, max {lat.max():.3f} ms -> "
           f"{'within' if ok else 'EXCEEDS'} δ_B ({lat.max() / deltaB:.3f} of it)")
