@@ -84,9 +84,8 @@ class StateFeatures:
         """(..., k) bool for (..., in_dim or more) states: per entry of ``positions``, whether it is there
         (an optional position whose three coordinates are all exactly zero is absent)."""
         s = np.asarray(states)
-        cols = [c for c in self.positions]
-        present = np.ones(s.shape[:-1] + (len(cols),), dtype=bool)
-        for j, c in enumerate(cols):
+        present = np.ones(s.shape[:-1] + (len(self.positions),), dtype=bool)
+        for j, c in enumerate(self.positions):
             if c in self.optional_positions:
                 present[..., j] = np.any(s[..., c : c + 3] != 0, axis=-1)
         return present

@@ -149,6 +149,7 @@ class TrainingData:
     state_features: str = "raw"
     _lengths: np.ndarray | None = field(default=None, init=False, repr=False)
     _buckets: list | None = field(default=None, init=False, repr=False)
+    _varying: np.ndarray | None = field(default=None, init=False, repr=False)
 
     @property
     def n_windows(self) -> int:
@@ -270,12 +271,14 @@ class TrainingData:
         (:mod:`fasttok.policy.augment`; the noise spares constant dimensions, e.g. an absent object's)."""
         assert self.states is not None
         if self.state_noise > 0:
-            varying = self.states.max(axis=0) > self.states.min(axis=0)
-            states = noisy_states(states, varying, self.state_noise, rng)
-        positions = feature_map(self.state_features).positions
-        if self.state_shift > 0 and positions and self.positions_present is not None and self.state_stats is not None:
-            states, _ = shifted_states(states, self.positions_present[idx], np.asarray(positions),
-                                       self.state_stats.slope(), self.state_shift, rng)
+            if self._varying is None:  # once: the dimensions that vary over the training states
+                self._varying = self.states.max(axis=0) > self.states.min(axis=0)
+            states = noisy_states(states, self._varying, self.state_noise, rng)
+        if self.state_shift > 0 and self.positions_present is not None:  # set only for a map with positions
+            assert self.state_stats is not None
+            positions = np.asarray(feature_map(self.state_features).positions)
+            states, _ = shifted_states(states, self.positions_present[idx], positions, self.state_stats.slope(),
+                                       self.state_shift, rng)
         return states
 
     def _prefix_ids(self, idx: np.ndarray, rng: np.random.Generator) -> list[list[int] | None]:
