@@ -13,9 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rich.progress import Progress
-
 from conftest import LEROBOT_V3
+from rich.progress import Progress
 
 ROOT = Path(__file__).resolve().parents[2]
 FAST_PLUS = ROOT / "fasttok" / "resources" / "fast-plus"

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import LEROBOT_V3
+
 from fasttok.testing.mcap_writer import write_mcap_json
 from fasttok.testing.rosbag_writer import LogMessage
 from fasttok_cli.app import COMMAND_MODULES

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import LEROBOT_V3
+
 from fasttok.outputs import check_output
 from fasttok.plots import PLOT_FILE, PLOT_MARKER
 from fasttok.tokenizer import TOKENIZER_DIR

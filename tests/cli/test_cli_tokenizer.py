@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import LEROBOT_V3
+
 from fasttok.tokenizer import FastTokenizer
 
 SAMPLES = Path(__file__).parents[2] / "datasets" / "samples"
@@ -16,8 +16,8 @@ SAMPLES = Path(__file__).parents[2] / "datasets" / "samples"
 
 def one_line_error(err: str) -> bool:
     """Exactly one error line (the last line of stderr), no traceback."""
-    lines = [l for l in err.strip().splitlines() if l.strip()]
-    errors = [l for l in lines if l.startswith("fasttok: error:")]
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    errors = [ln for ln in lines if ln.startswith("fasttok: error:")]
     return len(errors) == 1 and lines[-1] == errors[0] and "Traceback" not in err
 
 

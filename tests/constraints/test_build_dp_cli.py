@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 import pytest
-
 from constraints_helpers import trained_tokenizer
+
 from fasttok.constraints import ConstraintTables
 from fasttok.constraints.latency import LatencyProfile
 from fasttok.testing.data import scaled_sine_episodes

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from constraints_helpers import trained_tokenizer
 from hypothesis import given, settings, strategies as st
 
-from constraints_helpers import trained_tokenizer
 from fasttok.constraints import (
     InfeasibleBError,
     build_dp_table,

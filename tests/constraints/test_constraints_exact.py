@@ -6,9 +6,9 @@ import json
 
 import numpy as np
 import pytest
+from constraints_helpers import sample_sequences, trained_tokenizer
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from constraints_helpers import sample_sequences, trained_tokenizer
 from fasttok.constraints import ConstraintTables, Utf8RangeAutomaton, build_tables
 from fasttok.errors import ArtifactError, InputError
 from fasttok.testing.data import sine_chunks

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
-
 import jax  # the policy extra: installed by `make test` (fasttok[dev]); a missing one must fail, not skip
 import jax.numpy as jnp  # noqa: E402
-
+import numpy as np
+import pytest
 from constraints_helpers import trained_tokenizer  # noqa: E402
+
 from fasttok.constraints import build_tables  # noqa: E402
 from fasttok.policy import constraints_jax as cj  # noqa: E402
 from fasttok.tokenizer import FastTokenizer  # noqa: E402

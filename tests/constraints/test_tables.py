@@ -28,8 +28,8 @@ def test_a_piped_table_keeps_every_number_and_the_per_dim_rows():
     assert f"{result['label']}" in text and "quantile q01/q99 computed exactly from the source" in text
     lines = text.splitlines()
     for i, name in enumerate(result["dim_names"]):
-        normalized = next(l for l in lines if f"MSE {i} {name} " in l and "robot units" not in l)
-        robot = next(l for l in lines if f"MSE {i} {name} (robot units)" in l)
+        normalized = next(ln for ln in lines if f"MSE {i} {name} " in ln and "robot units" not in ln)
+        robot = next(ln for ln in lines if f"MSE {i} {name} (robot units)" in ln)
         assert fmt_float(result["mse_per_dim"][i]) in normalized
         assert fmt_float(result["mse_robot_units"][i]) in robot
 
@@ -42,8 +42,8 @@ def test_a_piped_info_table_keeps_the_whole_sha256(fast_plus):
 def test_on_a_narrow_terminal_cells_fold_instead_of_ending_in_an_ellipsis():
     from rich.console import Console
 
-    from fasttok.readers import open_source
     from fasttok.normalize import compute_norm_stats
+    from fasttok.readers import open_source
     from fasttok.stats import token_stats
     from fasttok.tokenizer import FastTokenizer
     from fasttok_cli.common import stats_table

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import LEROBOT_V3
 
 from fasttok.errors import InputError
 from fasttok.lengths import LengthHistogram
 from fasttok.normalize import compute_norm_stats
 from fasttok.normchoice import check_norm_spec, norm_stats_from_spec, resolve_norm_stats
 from fasttok.readers import open_source
-
-from conftest import LEROBOT_V3
 
 
 @pytest.fixture()

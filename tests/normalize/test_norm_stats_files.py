@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import LEROBOT_V3
+
 from fasttok.errors import ArtifactError
 from fasttok.normfiles import detect_format, read_norm_stats_file
 from fasttok.readers import open_source
@@ -21,9 +21,9 @@ FIXTURE_STATS = LEROBOT_V3 / "meta" / "stats.json"
 
 
 def one_line_error(err: str) -> bool:
-    lines = [l for l in err.strip().splitlines() if l.strip()]
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
     return len(lines) >= 1 and lines[-1].startswith("fasttok: error:") and "Traceback" not in err \
-        and sum(l.startswith("fasttok: error:") for l in lines) == 1
+        and sum(ln.startswith("fasttok: error:") for ln in lines) == 1
 
 
 def results(stdout: str) -> list[dict]:

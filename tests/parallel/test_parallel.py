@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from conftest import LEROBOT_V3
 
-from fasttok.testing.data import sine_episodes
 from fasttok.parallel import shard_positions
+from fasttok.testing.data import sine_episodes
 
 
 def _npz(path, seed: int, nan: bool = False):

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from conftest import LEROBOT_V3
 
-from fasttok.testing.data import sine_episodes
 from fasttok.errors import HorizonError
 from fasttok.horizon import parse_horizon
 from fasttok.parallel import Engine, run_tasks
+from fasttok.testing.data import sine_episodes
 
 
 @pytest.fixture()

@@ -10,10 +10,10 @@ import pytest
 
 pytest.importorskip("jax")
 
+from test_policy_train import tiny, write_demo_npz  # noqa: E402
+
 from fasttok.errors import InputError  # noqa: E402
 from fasttok.policy.config import train_config  # noqa: E402
-
-from test_policy_train import tiny, write_demo_npz  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -12,8 +12,9 @@ import pytest
 pytest.importorskip("jax")
 
 from conftest import LEROBOT_V3  # noqa: E402
-from fasttok_cli.app import main  # noqa: E402
 from test_policy_train import write_demo_npz  # noqa: E402
+
+from fasttok_cli.app import main  # noqa: E402
 
 TINY = ["--config", "tiny", "--horizon", "4steps", "--batch-size", "8"]
 

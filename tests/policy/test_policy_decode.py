@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
-
 import jax  # the policy extra: a missing one must fail, not skip
 import jax.extend  # noqa: F401
 import jax.numpy as jnp
+import numpy as np
+import pytest
+from policy_helpers import BASE, EOS, NEXT, HandIdMap, HandPaliGemmaMap, fast_plus_tables, prompt, tiny_model
 
 from fasttok.errors import InputError
 from fasttok.policy import constraints_jax as cj
@@ -15,7 +15,6 @@ from fasttok.policy.decode import DecodeSpec, compiled_decoder, decode
 from fasttok.policy.masks import device_tables, model_mask, support_ids, support_mask
 from fasttok.policy.model import forward, output_head
 from fasttok.tokenizer import FastTokenizer
-from policy_helpers import BASE, EOS, NEXT, HandIdMap, HandPaliGemmaMap, fast_plus_tables, prompt, tiny_model
 
 
 def _run(mode="exact", n=4, tau=1.0, n_chunks=1, seed=0, B=10, P=6, logit_scale=1.0):

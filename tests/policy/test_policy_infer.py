@@ -4,17 +4,16 @@ from __future__ import annotations
 
 import json
 
+import jax  # noqa: F401  the policy extra: a missing one must fail, not skip
 import numpy as np
 import pytest
-
-import jax  # noqa: F401  the policy extra: a missing one must fail, not skip
+from test_policy_train import tiny, write_demo_npz
 
 from fasttok.constraints import build_tables
 from fasttok.constraints.latency import LatencyProfile
+from fasttok.deployment import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE, deploy_facts
 from fasttok.errors import InputError
 from fasttok.policy import Policy
-from fasttok.deployment import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE, deploy_facts
-from test_policy_train import tiny, write_demo_npz
 
 
 @pytest.fixture(scope="module")

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
-
 import jax  # the policy extra: a missing one must fail, not skip
 import jax.numpy as jnp
+import numpy as np
+import pytest
 
 from fasttok.policy.sampling import blocked_inverse_cdf, plain_inverse_cdf, sample_log_weights
 

@@ -48,7 +48,7 @@ def test_readme_python_snippets_run_as_written(run_cli, tmp_path, monkeypatch):
     rng = np.random.default_rng(0)
     for block in blocks:
         env: dict = {}
-        env["policy_logits"] = lambda *_: rng.standard_normal((env["n"], env["tok"].vocab_size))
+        env["policy_logits"] = lambda *_, env=env: rng.standard_normal((env["n"], env["tok"].vocab_size))
         exec(compile(block, "README.md", "exec"), env)  # noqa: S102 - our own README
     # the snippet really normalized, encoded, decoded and ran the constrained loop
     tok = env["tok"]

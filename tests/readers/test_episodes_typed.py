@@ -7,12 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_readers_by_name import _shuffled_log
 
 from fasttok.episodes import Episodes, from_arrays
 from fasttok.readers import open_source
 from fasttok.sourceinfo import RateEstimate, ReadCounts, SourceStats, TopicChoice
 from fasttok.testing.mcap_writer import write_mcap_ros2
-from test_readers_by_name import _shuffled_log
 
 FIXTURE = Path(__file__).parents[1] / "fixtures" / "metaworld-lerobot-v3"
 
@@ -70,8 +70,9 @@ def test_one_nonfinite_warning_for_logs_and_arrays(tmp_path: Path):
     """Every reader words kept NaN/inf the same way, from fasttok.readers.finite (logs per message, arrays per episode)."""
     import math
 
-    from fasttok.testing.rosbag_writer import LogMessage
     from test_readers_mcap import make_log
+
+    from fasttok.testing.rosbag_writer import LogMessage
 
     msgs = make_log(n_eps=1, distractors=False)
     msgs[5] = LogMessage(msgs[5].topic, msgs[5].msgtype, msgs[5].log_ns, {**msgs[5].data, "gripper": math.nan})

@@ -10,12 +10,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_readers_mcap import T0, _header
 
 from fasttok.errors import SourceError
 from fasttok.readers import open_source
 from fasttok.testing.mcap_writer import write_mcap_json, write_mcap_protobuf, write_mcap_ros2
 from fasttok.testing.rosbag_writer import LogMessage, write_rosbag1
-from test_readers_mcap import T0, _header
 
 STEP = 10_000_000  # 100 Hz
 JOINTS = ["shoulder", "elbow", "wrist"]

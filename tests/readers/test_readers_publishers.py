@@ -13,13 +13,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_readers_mcap import T0, _header
 
 from fasttok.errors import SourceError
 from fasttok.readers import open_source
 from fasttok.readers.streams import interleave_evidence, resent_duplicates
 from fasttok.testing.mcap_writer import write_mcap_ros2
 from fasttok.testing.rosbag_writer import LogMessage, sorted_by_time, write_rosbag1, write_rosbag2
-from test_readers_mcap import T0, _header
 
 MS = 1_000_000
 N_TELEOP, N_SAFETY = 200, 40  # 4 s at 50 Hz, 4 s at 10 Hz

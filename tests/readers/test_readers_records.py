@@ -7,11 +7,11 @@ import shutil
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from conftest import LEROBOT_V3
 
 from fasttok.episodes import from_arrays
 from fasttok.errors import SourceError
 from fasttok.readers import open_source
-from conftest import LEROBOT_V3
 
 
 def test_lerobot_records_hold_states_and_tasks():

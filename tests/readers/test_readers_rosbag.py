@@ -6,11 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_readers_mcap import T0, _header, expected_actions, make_log
 
 from fasttok.errors import SourceError
 from fasttok.readers import open_source
 from fasttok.testing.rosbag_writer import LogMessage, write_rosbag1, write_rosbag2
-from test_readers_mcap import T0, _header, expected_actions, make_log
 
 WRITERS = {
     "rosbag1": lambda d, m: write_rosbag1(d / "log.bag", m),

@@ -7,7 +7,7 @@ import pytest
 
 from fasttok.errors import InputError
 from fasttok.sim.metrics import aggregate, episode_row, wilson_interval
-from fasttok.sim.perturb import PerturbSpec, Perturber
+from fasttok.sim.perturb import Perturber, PerturbSpec
 from fasttok.sim.protocols import EpisodeTrace
 
 

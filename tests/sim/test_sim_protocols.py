@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sim_helpers import NOOP, FakePlanner, FakeSim
 
 from fasttok.errors import InputError
 from fasttok.sim.protocols import DelayModel, ProtocolConfig, run_episode
-from sim_helpers import NOOP, FakePlanner, FakeSim
 
 W = NOOP  # a no-op step (initial wait or pause)
 

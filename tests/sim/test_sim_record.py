@@ -7,12 +7,12 @@ import json
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-
 from conftest import LEROBOT_V3
+
+from fasttok.episodes import EXECUTED_KEY
 from fasttok.errors import InputError
 from fasttok.readers import ReadOptions, open_source
 from fasttok.sim.env import INSTRUCTIONS, SimTask
-from fasttok.episodes import EXECUTED_KEY
 from fasttok.sim.record import DartNoise, RecordConfig, record
 
 

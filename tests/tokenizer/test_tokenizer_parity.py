@@ -13,11 +13,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.fft import dct, idct
+from transformers import PreTrainedTokenizerFast
 
 from fasttok.testing.data import walk_chunks
 from fasttok.tokenizer import FastTokenizer
-
-from transformers import PreTrainedTokenizerFast
 
 ENGINES = pytest.mark.parametrize("engine", ["hf", "tiktoken"])
 
