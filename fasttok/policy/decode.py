@@ -298,7 +298,7 @@ def decode(params, cfg: ModelConfig, spec: DecodeSpec, *, tables, support, termi
             raise InputError(f"the tables cover {tables.vocab_size} FAST ids, the id map {np.shape(support)[0]}")
         if tables.exact != (spec.mode == "exact"):
             raise InputError(f"the device tables are not in '{spec.mode}' mode")
-    terminators = jnp.asarray(terminators, jnp.int32).reshape(-1)
+    terminators = np.asarray(terminators, np.int32).reshape(-1)
     if terminators.shape[0] != spec.n_chunks:
         raise InputError(f"{spec.n_chunks} chunk(s) need as many terminators, got {terminators.shape[0]}")
     if tokens.shape[1] + spec.max_new > cfg.max_len:
@@ -308,7 +308,15 @@ def decode(params, cfg: ModelConfig, spec: DecodeSpec, *, tables, support, termi
     key = jax.random.key(0) if key is None else key
     max_steps = spec.max_new if max_steps is None else min(int(max_steps), spec.max_new)
     fn = compiled_decoder(cfg, spec)
-    return fn(params, tables, jnp.asarray(support, jnp.int32), terminators, jnp.asarray(tokens, jnp.int32),
-              jnp.asarray(ar_mask, jnp.int32), jnp.asarray(valid, bool),
-              None if state is None else jnp.asarray(state, jnp.float32), key,
-              jnp.int32(min_steps), jnp.int32(max_steps))
+    return fn(params, tables, _arg(support, np.int32), terminators, _arg(tokens, np.int32), _arg(ar_mask, np.int32),
+              _arg(valid, np.bool_), None if state is None else _arg(state, np.float32), key,
+              np.int32(min_steps), np.int32(max_steps))
+
+
+def _arg(x, dtype):
+    """``x`` as an argument of the jitted decoder: a jax array of ``dtype`` as it is, anything else as a numpy array
+    of ``dtype``, which the jitted call moves to the device itself (``jnp.asarray`` per input would add a
+    dispatched op each, about 0.1 ms apiece on a CPU, to every call)."""
+    if isinstance(x, jax.Array) and x.dtype == dtype:
+        return x
+    return np.asarray(x, dtype)
