@@ -118,7 +118,7 @@ HEAD_BLOCK = 512  # output-head columns per matmul in the decode loop at N > 1
 
 
 def head_blocks(head, width: int = HEAD_BLOCK) -> tuple:
-    """(D, V') → a tuple of (D, width) column blocks and a last narrower one, in order (one copy, once per call).
+    """(D, V') → a tuple of (D, width) column blocks and a last narrower one, in order (one copy: ``Policy`` keeps it).
 
     The decode step multiplies the hidden state by each block and
     concatenates the logits (:func:`fasttok.policy.model._logits`). On the
@@ -134,7 +134,20 @@ def head_blocks(head, width: int = HEAD_BLOCK) -> tuple:
     return tuple(head[:, a : min(a + width, V)] for a in range(0, V, width))
 
 
-def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state, key, min_steps, max_steps, *,
+def step_head(params, support, terminators, *, cfg: ModelConfig, n: int):
+    """The output head a decode step multiplies by: the columns of the ids a step can emit (the action ids, then the
+    terminators), (D, n_fast + K); in column blocks (:func:`head_blocks`) when ``n`` > 1 trajectories."""
+    head = output_head(params, cfg, jnp.concatenate([jnp.asarray(support, jnp.int32), jnp.asarray(terminators, jnp.int32)]))
+    return head_blocks(head, HEAD_BLOCK) if n > 1 else head  # at N = 1 one matrix-vector product is cheaper
+
+
+@lru_cache(maxsize=16)
+def compiled_step_head(cfg: ModelConfig, n_many: bool):
+    """:func:`step_head` jitted (for N > 1 if ``n_many``), for a caller that keeps the head between decodes."""
+    return jax.jit(partial(step_head, cfg=cfg, n=2 if n_many else 1))
+
+
+def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state, key, min_steps, max_steps, head=None, *,
             cfg: ModelConfig, spec: DecodeSpec) -> DecodeOutput:
     b, N, K, B = tokens.shape[0], spec.n, spec.n_chunks, spec.B
     n_fast = support.shape[0]
@@ -143,9 +156,8 @@ def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state,
     params = unstack_layers(params)  # per-layer weights sliced once per call, not on every step (no-op if done)
     last, prompt_cache = prefill(params, cfg, tokens, ar_mask, valid, state)
     prefix = shared_prefix(prompt_cache)  # head-major, once per call: the loop reads it, never copies it per trajectory
-    head = output_head(params, cfg, jnp.concatenate([support, terminators]))  # only the ids a step can emit
-    if N > 1:  # several rows: the head in column blocks (at N = 1 one matrix-vector product is cheaper)
-        head = head_blocks(head, HEAD_BLOCK)
+    if head is None:  # only the ids a step can emit (a caller that decodes often passes it, computed once)
+        head = step_head(params, support, terminators, cfg=cfg, n=N)
     chunk = jnp.zeros((b, N), jnp.int32)
     sup0 = support_logits(jnp.broadcast_to(last[:, None, :], (b, N, last.shape[-1])), support, terminators[chunk])
     cache = init_decode_cache(cfg, batch=b, n=N, max_new=spec.max_new)
@@ -279,7 +291,7 @@ def compiled_prefill(cfg: ModelConfig):
 
 def decode(params, cfg: ModelConfig, spec: DecodeSpec, *, tables, support, terminators, tokens: JaxTokens,
            ar_mask: JaxMask, valid: JaxMask, state: JaxState | None = None, key=None, min_steps: int = 0,
-           max_steps: int | None = None) -> DecodeOutput:
+           max_steps: int | None = None, head: Any = None) -> DecodeOutput:
     """Decode ``spec.n_chunks`` chunks per trajectory from a batch of prompts (b, P); see the module docstring.
 
     ``tables``: a ``DeviceTables`` (``masks.device_tables``) or None for
@@ -287,7 +299,9 @@ def decode(params, cfg: ModelConfig, spec: DecodeSpec, *, tables, support, termi
     ``terminators`` (n_chunks,) model ids ending each chunk. ``min_steps``
     runs at least that many loop iterations even when every trajectory is
     done (latency profiling); ``max_steps`` caps them (default: the most
-    tokens a decode can take).
+    tokens a decode can take). ``head``: :func:`step_head` of the same
+    parameters, support, terminators and N (what the call would gather
+    itself, kept by a caller that decodes often; None: gathered here).
     """
     if (tables is None) != (spec.mode == "none"):
         raise InputError(f"decode mode '{spec.mode}' " + ("needs tables" if tables is None else "takes no tables"))
@@ -310,7 +324,7 @@ def decode(params, cfg: ModelConfig, spec: DecodeSpec, *, tables, support, termi
     fn = compiled_decoder(cfg, spec)
     return fn(params, tables, _arg(support, np.int32), terminators, _arg(tokens, np.int32), _arg(ar_mask, np.int32),
               _arg(valid, np.bool_), None if state is None else _arg(state, np.float32), key,
-              np.int32(min_steps), np.int32(max_steps))
+              np.int32(min_steps), np.int32(max_steps), head)
 
 
 def _arg(x, dtype):

@@ -192,7 +192,8 @@ def output_head(params: Params, cfg: ModelConfig, ids=None):
     """(D, V') output projection for the model ids ``ids`` (V' = len(ids)), or for the whole vocabulary.
 
     Decoders that only ever sample a few ids (the action block and the
-    terminators) gather these columns once per call and pass them to
+    terminators) gather these columns once (``Policy`` once per process,
+    :func:`fasttok.policy.decode.step_head`) and pass them to
     :func:`decode_step` as ``head``, instead of computing every logit and
     gathering on every step.
     """

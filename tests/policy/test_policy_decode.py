@@ -335,3 +335,19 @@ def test_head_blocks_give_the_same_logits():
     x = jax.random.normal(jax.random.key(1), (2, 4, cfg.d_model))
     np.testing.assert_allclose(np.asarray(_logits(params, cfg, x, blocks)), np.asarray(_logits(params, cfg, x, head)),
                                rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("n", [1, 4])
+def test_a_head_computed_once_decodes_exactly_as_the_one_gathered_in_the_call(n):
+    """Policy keeps the decode step's output head between calls (:func:`step_head`); handing it in changes nothing."""
+    from fasttok.policy.decode import compiled_step_head
+
+    out, (tables, cfg, params, tokens, ar, valid, terms) = _run(n=n, tau=1.0, seed=3)
+    idm = HandIdMap(BASE, tables.vocab_size, EOS, cfg.vocab_size)
+    head = compiled_step_head(cfg, n > 1)(params, support_ids(idm), np.asarray(terms, np.int32))
+    assert isinstance(head, tuple) == (n > 1)
+    spec = DecodeSpec(n=n, B=tables.B, mode="exact", temperature=1.0)
+    again = decode(params, cfg, spec, tables=device_tables(tables, "exact"), support=support_ids(idm), terminators=terms,
+                   tokens=tokens, ar_mask=ar, valid=valid, key=jax.random.key(3), head=head)
+    for a, b in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(jax.tree_util.tree_map(np.asarray, again))):
+        np.testing.assert_array_equal(a, b)
