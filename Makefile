@@ -33,7 +33,7 @@ demo: venv
 
 # Lint and type check first (configured in pyproject.toml), then the suite.
 test: dev
-	$(BIN)/python -m ruff check fasttok cli/fasttok_cli tests
+	$(BIN)/python -m ruff check fasttok cli/fasttok_cli tests benchmarks notebooks
 	$(BIN)/python -m mypy
 	$(BIN)/python -m pytest -q
 

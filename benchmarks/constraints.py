@@ -159,10 +159,10 @@ def main() -> None:
         st = tables.initial_state(n)
         ids0 = logits.argmax(axis=1)
 
-        def plain():
+        def plain(logits=logits):
             return logits.argmax(axis=1)
 
-        def masked(mode_tables=tables):
+        def masked(mode_tables=tables, st=st, logits=logits):
             mask = mode_tables.allowed(st)
             ids = np.where(mask, logits, -np.inf).argmax(axis=1)
             return mode_tables.advance(st, ids, check=False)  # ids come from the mask: skip the re-check
@@ -170,7 +170,7 @@ def main() -> None:
         t_plain = time_it(plain)
         t_exact = time_it(masked)
         cap_tables = tables.with_mode("capacity")
-        t_cap = time_it(lambda: masked(cap_tables))
+        t_cap = time_it(lambda cap_tables=cap_tables: masked(cap_tables))
         print(f"numpy n={n:4d}: unconstrained {t_plain * 1e6:8.1f} us | exact mask+advance {t_exact * 1e6:8.1f} us | "
               f"capacity {t_cap * 1e6:8.1f} us")
         del ids0
@@ -195,9 +195,9 @@ def main() -> None:
         for n in (1, 16, 256):
             lg = jnp.asarray(rng.standard_normal((n, tables.vocab_size)), dtype=jnp.float32)
             s0 = cj.initial_state(n)
-            tp = time_it(lambda: plain_j(lg).block_until_ready(), repeat=200)
-            te = time_it(lambda: masked_j(dev, s0, lg).step.block_until_ready(), repeat=200)
-            tc = time_it(lambda: masked_j(dev_cap, s0, lg).step.block_until_ready(), repeat=200)
+            tp = time_it(lambda lg=lg: plain_j(lg).block_until_ready(), repeat=200)
+            te = time_it(lambda s0=s0, lg=lg: masked_j(dev, s0, lg).step.block_until_ready(), repeat=200)
+            tc = time_it(lambda s0=s0, lg=lg: masked_j(dev_cap, s0, lg).step.block_until_ready(), repeat=200)
             print(f"jax {jax.default_backend()} n={n:4d}: unconstrained {tp * 1e6:8.1f} us | exact {te * 1e6:8.1f} us | "
                   f"capacity {tc * 1e6:8.1f} us")
     except ImportError:

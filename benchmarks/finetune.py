@@ -115,10 +115,10 @@ def noise_ab(args) -> None:
     import jax
     import jax.numpy as jnp
 
+    from fasttok.policy.checkpoints import load_bundle
     from fasttok.policy.config import train_config
     from fasttok.policy.data import PrefixNoise
     from fasttok.policy.train import loss_fn, main, prepare
-    from fasttok.policy.checkpoints import load_bundle
 
     tmp = Path(tempfile.mkdtemp(prefix="fasttok-bench-"))
     data = demo_set(args.episodes, tmp / "demo.npz")

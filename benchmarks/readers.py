@@ -132,9 +132,9 @@ def main(argv: list[str] | None = None) -> int:
         for name, (path, bare) in files.items():
             tf = tb = float("inf")
             for _ in range(args.repeat):  # alternate, so load and cache effects hit both alike
-                t, nf = best_of(lambda: fasttok_read(path), 1)
+                t, nf = best_of(lambda path=path: fasttok_read(path), 1)
                 tf = min(tf, t)
-                t, nb = best_of(lambda: bare(path), 1)
+                t, nb = best_of(lambda bare=bare, path=path: bare(path), 1)
                 tb = min(tb, t)
             assert nf == nb == args.messages, (name, nf, nb)
             what = {"mcap ros2msg": "iter_decoded_messages + mcap_ros2 DecoderFactory",
