@@ -150,6 +150,7 @@ class TrainingData:
     _lengths: np.ndarray | None = field(default=None, init=False, repr=False)
     _buckets: list | None = field(default=None, init=False, repr=False)
     _varying: np.ndarray | None = field(default=None, init=False, repr=False)
+    _shift_cols: tuple[np.ndarray, np.ndarray] | None = field(default=None, init=False, repr=False)
 
     @property
     def n_windows(self) -> int:
@@ -275,10 +276,11 @@ class TrainingData:
                 self._varying = self.states.max(axis=0) > self.states.min(axis=0)
             states = noisy_states(states, self._varying, self.state_noise, rng)
         if self.state_shift > 0 and self.positions_present is not None:  # set only for a map with positions
-            assert self.state_stats is not None
-            positions = np.asarray(feature_map(self.state_features).positions)
-            states, _ = shifted_states(states, self.positions_present[idx], positions, self.state_stats.slope(),
-                                       self.state_shift, rng)
+            if self._shift_cols is None:  # once: the positions' x columns and normalized units per metre
+                assert self.state_stats is not None
+                self._shift_cols = (np.asarray(feature_map(self.state_features).positions), self.state_stats.slope())
+            positions, slope = self._shift_cols
+            states, _ = shifted_states(states, self.positions_present[idx], positions, slope, self.state_shift, rng)
         return states
 
     def _prefix_ids(self, idx: np.ndarray, rng: np.random.Generator) -> list[list[int] | None]:
