@@ -19,6 +19,8 @@ heavy at import time; each submodule imports JAX itself and raises
   checkpoints and the run bundle (``load_bundle``).
 * :mod:`fasttok.policy.policy`: ``Policy`` (also ``from fasttok.policy import
   Policy``, imported on first use), the one deployment entry.
+* :mod:`fasttok.policy.realtime` (numpy and threads only): ``RealtimeRunner``,
+  the method's server/client on the wall clock around a ``Policy``.
 """
 
 from __future__ import annotations
