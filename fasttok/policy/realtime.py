@@ -19,38 +19,41 @@ the decode lands. While the decode takes at most m control periods
     policy = Policy.load("runs/pick")
     policy.warmup()                                      # compile before the robot moves
     runner = RealtimeRunner(policy, "pick up the puck", hold=lambda last: robot.hold_action(last))
-    runner.start(robot.state(), wait=True)               # the first chunk is queued before the first step
-    try:
+    with runner.start(robot.state(), wait=True):         # the first chunk is queued before the first step
         while robot.ok():                                # every 1 / fps seconds
             robot.apply(runner.step(robot.state()))
-            rate.sleep()
-    finally:
-        runner.close()
+            rate.sleep()                                 # a sleep, not a spin: the server needs the GIL
     print(runner.stats())                                # underruns, measured delays in control steps, ...
 
 Ticks are control periods, counted by calls to :meth:`step`; the runner has
 no clock of its own, so it keeps whatever rate the caller's loop keeps. The
-measured delay of a decode is the number of :meth:`step` calls between its
-start and its landing. The policy is any object with ``horizon_steps`` and
-``infer(obs, task, prefix) -> out`` with ``out.actions`` (m, d), ``out.valid``
-and, without a prefix, ``out.next_actions`` (:class:`fasttok.policy.Policy`
-is one). ``infer`` runs on the server thread only; a JAX decode releases
+measured delay d of a decode is counted in :meth:`step` calls (below). The
+policy is any object with ``horizon_steps`` and ``infer(obs, task, prefix)
+-> out`` with ``out.actions`` (m, d), ``out.valid`` and, without a prefix,
+``out.next_actions`` (:class:`fasttok.policy.Policy` is one). ``infer`` runs on the server thread only; a JAX decode releases
 the GIL while it computes, but its Python parts (prompt, detokenization,
 about 1 ms) share the interpreter with the control loop.
 
-Landing, with k the ticks that passed while a decode ran:
+Ticks: step t hands in o_t (the state before a_t is executed) and pops
+a_t. A decode started from o_t gets the prefix A[t:t+m] (a_t, already being
+executed, and the m − 1 actions queued behind it; the queue is truncated to
+those) and plans A[t+m:t+2m]. If k more steps pass before it lands, its delay
+is d = k + 1 control steps (the ticks from o_t to the first one it can
+fill; the rule of build-dp's latency profile), and it lands:
 
-* the first decode (no prefix) gives A[0:2m]; the robot held still while it
-  ran, so the whole plan is queued;
-* a prefix decode whose chunk lands in time (k ≤ m) is appended to the
-  queue, which still holds the prefix's last m − k actions;
-* a late one (k > m; the queue ran dry for k − m ticks) is queued without
-  its first k − m actions, whose ticks have passed (``late_chunks``; the
-  first one also warns, a RuntimeWarning naming the remedies);
-* a failed decode (``valid`` False) appends nothing (``decode_failures``);
-  when fewer than m actions are left, the next decode starts without a
-  prefix and its plan replaces the queue, the k elapsed actions dropped
-  (``restarts``).
+* in time (d ≤ m): appended behind what is left of the prefix;
+* late (d > m; the queue ran dry for d − m ticks): queued without its first
+  d − m actions, whose ticks have passed (``late_chunks``; the first one
+  also warns, a RuntimeWarning naming the remedies);
+* failed (``valid`` False): nothing is appended (``decode_failures``); when
+  fewer than m − 1 actions are queued at a decode's start it goes without a
+  prefix and its plan, A[t:t+2m], replaces the queue without its first d
+  actions (``restarts``).
+
+The first decode, from :meth:`RealtimeRunner.start`'s observation, has no
+prefix; the robot holds still while it runs (``initial_wait_ticks``), so its
+whole plan A[0:2m] is queued and its delay is the k holds. These are the
+rules of ``fasttok eval --protocol realfast`` on its simulated clock.
 """
 
 from __future__ import annotations
@@ -121,17 +124,23 @@ class RealtimeRunner:
         self._obs: Any = None
         self._obs_seq = 0  # observations handed in so far
         self._landed = False
-        self._last: np.ndarray | None = None
+        self._last: np.ndarray | None = None  # the last action popped from the queue (hold's argument)
+        self._obs_action: np.ndarray | None = None  # the action executed at the newest observation's tick
         self._error: BaseException | None = None
+        self._reported = False  # the error has been raised to the caller once
         self._closed = False
         self._thread: threading.Thread | None = None
         self._stats = RunnerStats()
 
     # the client: the caller's control loop
     def start(self, obs: Any, *, wait: bool = False, timeout: float | None = None) -> "RealtimeRunner":
-        """Start the server on observation ``obs``; with ``wait`` block until the first decode has landed
-        (``timeout`` seconds at most: an InputError when it has not by then; a failed first decode queues
-        nothing, and the next :meth:`step`'s observation starts another)."""
+        """Start the server on observation ``obs`` (the first decode, no prefix, starts at once).
+
+        With ``wait``, block until that decode has landed, at most
+        ``timeout`` seconds (None: no limit). When it does not land in time,
+        fails to decode or raises, the runner is closed and an InputError (or
+        the server's error) is raised: make a new runner to try again.
+        """
         if self._thread is not None:
             raise InputError("this runner was already started", hint="make a new RealtimeRunner for a new episode")
         with self._cond:
@@ -139,38 +148,55 @@ class RealtimeRunner:
         self._thread = threading.Thread(target=self._serve, name="fasttok-realtime-server", daemon=True)
         self._thread.start()
         if wait:
-            landed = self.wait_for_chunks(1, timeout)
+            done = self.wait_for_chunks(1, timeout)
             with self._cond:
-                self._raise_error()
-            if not landed:
+                failed = done and not self._landed
+                error = self._error
+            if error is not None or not done or failed:
+                self.close(timeout=0, raise_error=False)
+                if error is not None:
+                    self._reported = True
+                    raise error
+                if failed:
+                    raise InputError("the first decode did not give a valid chunk (decode failure)",
+                                     hint="check the run's tables (fasttok build-dp) and the observation's units")
                 raise InputError(f"the first decode did not land within {timeout} s",
                                  hint="warm the policy up first (policy.warmup()) or allow a longer timeout")
         return self
 
     def step(self, obs: Any) -> np.ndarray:
-        """One control period: hand in the newest observation, pop the action to execute now ((d,) robot units)."""
+        """One control period: hand in the newest observation ``obs`` (the state before the action returned is
+        executed) and pop the action to execute now ((d,) robot units), or ``hold(last)`` when none is queued.
+
+        Runs under the runner's lock with ``hold``: keep ``hold`` quick. Raises the error the server stopped
+        on (on every call from then on), and an InputError after :meth:`close`.
+        """
         with self._cond:
             self._raise_error()
             if self._thread is None:
                 raise InputError("the runner is not running", hint="call runner.start(obs) before the control loop")
-            self._obs, self._obs_seq = obs, self._obs_seq + 1
-            self._stats.ticks += 1
+            if self._closed:
+                raise InputError("the runner is closed", hint="make a new RealtimeRunner for a new episode")
             if self._queue:
                 action = self._queue.popleft()
                 self._last = action
+                held = False
             else:
                 action = np.asarray(self.hold(self._last), dtype=np.float64)
                 if self.action_dim is not None and action.shape != (self.action_dim,):
                     raise InputError(f"hold returned an action of shape {action.shape}; expected ({self.action_dim},)")
-                if self._landed:
-                    self._stats.underruns += 1
-                else:
-                    self._stats.initial_wait_ticks += 1
+                held = True
+            self._stats.ticks += 1
+            if held and self._landed:
+                self._stats.underruns += 1
+            elif held:
+                self._stats.initial_wait_ticks += 1
+            self._obs, self._obs_seq, self._obs_action = obs, self._obs_seq + 1, action
             self._cond.notify_all()
             return action
 
     def queued(self) -> np.ndarray:
-        """(k, d) copy of the actions queued now, head first."""
+        """(k, d) copy of the actions queued now, head first (the action of the next :meth:`step` first)."""
         with self._cond:
             return np.array(list(self._queue)) if self._queue else np.zeros((0, self.action_dim or 0))
 
@@ -179,32 +205,51 @@ class RealtimeRunner:
         with self._cond:
             return RunnerStats(**asdict(self._stats))
 
+    @property
+    def error(self) -> BaseException | None:
+        """The exception the server stopped on, or None while it runs (or after it stopped cleanly)."""
+        with self._cond:
+            return self._error
+
     def wait_for_chunks(self, n: int, timeout: float | None = None) -> bool:
-        """Block until ``n`` decodes have landed since start: True; False when ``timeout`` seconds pass first,
-        the runner is closed or the server stopped on an error (the next :meth:`step` raises it)."""
+        """Block until ``n`` decodes have landed since start (valid or not): True; False when ``timeout`` seconds
+        pass first, the runner is closed or the server stopped on an error (:meth:`step` raises it)."""
         with self._cond:
             self._cond.wait_for(lambda: self._stats.inferences >= n or self._error is not None or self._closed,
                                 timeout)
             return self._stats.inferences >= n
 
-    def close(self, timeout: float | None = 10.0) -> None:
-        """Stop the server: it exits after the decode in flight, if any (waiting ``timeout`` seconds for it).
-        An error the server met is raised by :meth:`step`, never here."""
+    def close(self, timeout: float | None = 10.0, *, raise_error: bool = True) -> bool:
+        """Stop the server: it exits after the decode in flight, if any, waited for ``timeout`` seconds.
+
+        Returns True when the server has stopped (False: a decode outlived the timeout; it lands nowhere,
+        as :meth:`step` refuses a closed runner). With ``raise_error``, an error the server stopped on that
+        no :meth:`step` has raised yet is raised here, so none is lost.
+        """
         with self._cond:
             self._closed = True
             self._cond.notify_all()
-        if self._thread is not None:
+        if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout)
+        stopped = self._thread is None or not self._thread.is_alive()
+        with self._cond:
+            if raise_error and self._error is not None and not self._reported:
+                self._reported = True
+                raise self._error
+        return stopped
 
     def __enter__(self) -> "RealtimeRunner":
         return self
 
-    def __exit__(self, *exc: Any) -> None:
-        self.close()
+    def __exit__(self, exc_type: Any, *exc: Any) -> None:
+        self.close(raise_error=exc_type is None)  # an exception on its way out is not replaced by the server's
 
     def _raise_error(self) -> None:
-        """Raise the server's error, on every call once it has stopped on one (it plans no more)."""
+        """Raise the server's error: the first time with its traceback, then afresh on every call."""
         if self._error is not None:
+            if self._reported:
+                raise self._error.with_traceback(None)
+            self._reported = True
             raise self._error
 
     # the server: one thread
@@ -222,8 +267,15 @@ class RealtimeRunner:
                 out = self.policy.infer(obs, self.task, prefix)
                 wall_ms = (time.perf_counter() - t0) * 1000.0
                 with self._cond:
-                    self._land(kind, out, self._stats.ticks - tick0, float(getattr(out, "latency_ms", wall_ms)))
+                    if self._closed:
+                        return
+                    first_late = self._land(kind, out, self._stats.ticks - tick0,
+                                            float(getattr(out, "latency_ms", wall_ms)))
                     self._cond.notify_all()
+                if first_late is not None:  # outside the lock: a warning handler must not stall the control loop
+                    warnings.warn(f"a decode took d = {first_late} control steps, more than m = {self.m}: the queue "
+                                  "ran dry and the robot held; lower the control rate, choose a smaller B (fasttok "
+                                  "build-dp --latency-profile) or train a longer horizon", RuntimeWarning, stacklevel=1)
         except BaseException as exc:  # handed to the control loop: its next step() raises it
             with self._cond:
                 self._error = exc
@@ -233,45 +285,48 @@ class RealtimeRunner:
         return lambda: self._closed or self._obs_seq > seen
 
     def _begin(self) -> tuple[str, np.ndarray | None]:
-        """(kind, prefix) of the next decode; truncates the queue to the prefix (the older plan beyond m is dropped)."""
+        """(kind, prefix) of the next decode, from the newest observation o_t, handed in by the step that
+        executed a_t: the prefix is A[t:t+m] = a_t and the first m − 1 queued actions, and the queue is
+        truncated to those m − 1 (the older plan beyond them is dropped)."""
         if not self._landed:
             return "first", None
-        if len(self._queue) < self.m:
+        if self._obs_action is None or len(self._queue) < self.m - 1:
             return "restart", None
-        while len(self._queue) > self.m:
+        while len(self._queue) > self.m - 1:
             self._queue.pop()
-        return "prefix", np.array(list(self._queue))
+        return "prefix", np.array([self._obs_action, *self._queue])
 
-    def _land(self, kind: str, out: Any, k: int, latency_ms: float) -> None:
+    def _land(self, kind: str, out: Any, k: int, latency_ms: float) -> int | None:
+        """Queue a landed decode that spanned ``k`` steps; returns its delay d when it is the first late chunk."""
         s = self._stats
-        s.inferences += 1
-        s.delays.append(int(k))
-        s.latencies_ms.append(latency_ms)
-        if not bool(out.valid):
-            s.decode_failures += 1
-            return
-        acts = self._chunk(out.actions)
-        if kind != "prefix":
+        valid = bool(out.valid)
+        if valid:  # a chunk of the wrong shape stops the server before anything is counted or queued
+            acts = self._chunk(out.actions)
             nxt = getattr(out, "next_actions", None)
-            if nxt is not None:
+            if kind != "prefix" and nxt is not None:
                 acts = np.concatenate([acts, self._chunk(nxt)])
+        d = k if kind == "first" else k + 1  # the ticks from the observation's to the first one the plan can fill
+        s.inferences += 1
+        s.delays.append(int(d))
+        s.latencies_ms.append(latency_ms)
+        if not valid:
+            s.decode_failures += 1
+            return None
+        first_late = None
         if kind == "prefix":
-            late = max(0, k - self.m)  # ticks of the new chunk that have already passed
+            late = max(0, d - self.m)  # ticks of the new chunk that have already passed
             if late:
                 s.late_chunks += 1
-                if s.late_chunks == 1:
-                    warnings.warn(f"a decode took {k} control steps, more than m = {self.m}: the queue ran dry and the "
-                                  "robot held; lower the control rate, choose a smaller B (fasttok build-dp "
-                                  "--latency-profile) or train a longer horizon", RuntimeWarning, stacklevel=2)
-            if late:
+                first_late = d if s.late_chunks == 1 else None
                 self._queue.clear()
             self._queue.extend(acts[late:])
-        elif kind == "first":
+        elif kind == "first":  # the robot held still while it ran: the whole plan is queued
             self._queue = deque(acts)
-        else:  # restart: the plan replaces the queue, the elapsed ticks' actions dropped
-            self._queue = deque(acts[k:])
+        else:  # restart: the plan (from o_t, for ticks t, t+1, ...) replaces the queue, the elapsed ticks dropped
+            self._queue = deque(acts[d:])
             s.restarts += 1
         self._landed = True
+        return first_late
 
     def _chunk(self, actions: Any) -> np.ndarray:
         a = np.asarray(actions, dtype=np.float64)

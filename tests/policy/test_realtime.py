@@ -19,39 +19,52 @@ M, D = 4, 2
 WAIT = 10.0  # seconds: a generous bound for a thread hand-off, never a timing assertion
 
 
+START = 100.0  # the label of start()'s observation; step t hands in an observation labelled t
+
+
 class Out:
     def __init__(self, actions, valid=True, next_actions=None):
         self.actions, self.valid, self.next_actions, self.latency_ms = actions, valid, next_actions, 1.0
 
 
 class GatedPolicy:
-    """Call c returns actions [c, i] (i = step within its plan); blocks until released; records its prefix."""
+    """Call c returns actions [c, i] (i = step within its plan); blocks until released; records (obs label, prefix)."""
 
     template = "realfast"
     horizon_steps = M
     action_dim = D
 
-    def __init__(self, fail: set[int] = frozenset(), raise_on: int | None = None):
-        self.calls: list[np.ndarray | None] = []
+    def __init__(self, fail: set[int] = frozenset(), raise_on: int | None = None, width: int = D):
+        self.calls: list[tuple[float, np.ndarray | None]] = []
         self.entered = threading.Semaphore(0)
         self.release = threading.Semaphore(0)
-        self.fail, self.raise_on = fail, raise_on
+        self.fail, self.raise_on, self.width = fail, raise_on, width
 
     def infer(self, obs, task, prefix=None):
         c = len(self.calls)
-        self.calls.append(None if prefix is None else np.array(prefix))
+        self.calls.append((float(obs[0]), None if prefix is None else np.array(prefix)))
         self.entered.release()
         assert self.release.acquire(timeout=WAIT)
         if c == self.raise_on:
             raise InputError("state vector has 5 dimensions; the policy takes 3")
-        chunk = np.array([[c, i] for i in range(M)], float)
+        chunk = np.array([[c, i] + [0] * (self.width - 2) for i in range(M)], float)
         if prefix is None:
-            return Out(chunk, c not in self.fail, np.array([[c, M + i] for i in range(M)], float))
+            return Out(chunk, c not in self.fail, np.array([[c, M + i] + [0] * (self.width - 2) for i in range(M)], float))
         return Out(chunk, c not in self.fail)
 
 
-def hold(last):
-    return np.array([-1.0, -1.0])
+HOLD = (-1.0, -1.0)
+
+
+class Hold:
+    """The hold action (-1, -1); records the ``last`` it was given."""
+
+    def __init__(self):
+        self.lasts: list[tuple[float, ...] | None] = []
+
+    def __call__(self, last):
+        self.lasts.append(None if last is None else tuple(last))
+        return np.array(HOLD)
 
 
 def entered(p: GatedPolicy) -> None:
@@ -66,75 +79,92 @@ def land(runner: RealtimeRunner, p: GatedPolicy, n: int) -> None:
 def finish(runner: RealtimeRunner, p: GatedPolicy) -> None:
     """Let every decode still to come run, then stop the server."""
     p.release.release(1000)
-    runner.close()
+    assert runner.close()
 
 
-def steps(runner: RealtimeRunner, k: int) -> list[tuple[float, float]]:
-    return [tuple(runner.step(np.zeros(3))) for _ in range(k)]
+def steps(runner: RealtimeRunner, k: int) -> list[tuple[float, ...]]:
+    """k control periods; step t hands in an observation labelled t."""
+    out = []
+    for _ in range(k):
+        out.append(tuple(runner.step(np.full(3, float(runner.stats().ticks)))))
+    return out
+
+
+def call(p: GatedPolicy, c: int, obs: float, prefix) -> None:
+    """Decode c started from the observation labelled ``obs`` with ``prefix`` (None: none)."""
+    got_obs, got_prefix = p.calls[c]
+    assert got_obs == obs
+    if prefix is None:
+        assert got_prefix is None
+    else:
+        np.testing.assert_array_equal(got_prefix, prefix)
 
 
 def test_a_chunk_landing_in_time_follows_the_prefix_and_its_delay_is_counted_in_ticks():
     p = GatedPolicy()
-    r = RealtimeRunner(p, "reach", hold=hold).start(np.zeros(3))
+    r = RealtimeRunner(p, "reach", hold=Hold()).start(np.full(3, START))
     entered(p)
-    assert steps(r, 2) == [(-1, -1)] * 2  # initial wait: the robot holds
+    assert steps(r, 2) == [HOLD] * 2  # ticks 0, 1: initial wait, the robot holds
     land(r, p, 1)
-    assert p.calls[0] is None
-    entered(p)  # observations arrived while it ran: the server re-plans at once, on the queue's first m
-    np.testing.assert_array_equal(p.calls[1], [[0, i] for i in range(M)])
-    assert r.queued().tolist() == [[0, i] for i in range(M)]  # A[0:2m] truncated to that prefix
-    assert steps(r, 2) == [(0, 0), (0, 1)]
-    land(r, p, 2)  # 2 ticks ≤ m: appended behind the prefix's last m − 2 actions
+    call(p, 0, START, None)
+    entered(p)  # observations arrived while it ran: the server re-plans at once
+    call(p, 1, 1, [HOLD, [0, 0], [0, 1], [0, 2]])  # A[1:5]: tick 1's hold, then the first plan
+    assert r.queued().tolist() == [[0, 0], [0, 1], [0, 2]]  # truncated to the prefix's queued part
+    assert steps(r, 2) == [(0, 0), (0, 1)]  # ticks 2, 3
+    land(r, p, 2)  # k = 2 steps, d = 3 ≤ m: appended behind the prefix's rest
     entered(p)
-    expected = [[0, 2], [0, 3], [1, 0], [1, 1]]
-    np.testing.assert_array_equal(p.calls[2], expected)
-    assert r.queued().tolist() == expected
+    call(p, 2, 3, [[0, 1], [0, 2], [1, 0], [1, 1]])  # A[3:7]: decode 1 planned ticks 5 … 8
+    assert r.queued().tolist() == [[0, 2], [1, 0], [1, 1]]
     s = r.stats()
     assert (s.ticks, s.initial_wait_ticks, s.underruns, s.inferences, s.late_chunks, s.restarts) == (4, 2, 0, 2, 0, 0)
-    assert s.delays == [2, 2] and s.latencies_ms == [1.0, 1.0]
+    assert s.delays == [2, 3] and s.latencies_ms == [1.0, 1.0]
     finish(r, p)
 
 
 def test_a_late_chunk_is_queued_without_the_actions_whose_ticks_have_passed():
     p = GatedPolicy()
-    r = RealtimeRunner(p, "reach", hold=hold).start(np.zeros(3))
+    hold = Hold()
+    r = RealtimeRunner(p, "reach", hold=hold).start(np.full(3, START))
     entered(p)
-    land(r, p, 1)
-    steps(r, 1)
+    land(r, p, 1)  # no step yet: d = 0, the plan A[0:8] queued whole
+    assert r.stats().delays == [0]
+    assert steps(r, 1) == [(0, 0)]  # tick 0
     entered(p)
-    np.testing.assert_array_equal(p.calls[1], [[0, i] for i in range(1, M + 1)])
-    executed = steps(r, M + 2)  # the prefix runs out, then two ticks of hold
-    assert executed == [(0, 1), (0, 2), (0, 3), (0, 4), (-1, -1), (-1, -1)]
-    with pytest.warns(RuntimeWarning, match="a decode took 6 control steps, more than m = 4"):
-        land(r, p, 2)
+    call(p, 1, 0, [[0, 0], [0, 1], [0, 2], [0, 3]])
+    executed = steps(r, 6)  # ticks 1 … 6: the prefix runs out, then three ticks of hold
+    assert executed == [(0, 1), (0, 2), (0, 3), HOLD, HOLD, HOLD]
+    assert hold.lasts == [(0, 3)] * 3  # hold gets the last action popped
+    with pytest.warns(RuntimeWarning, match="d = 7 control steps, more than m = 4"):
+        land(r, p, 2)  # planned ticks 4 … 7, landed before tick 7
     s = r.stats()
-    assert (s.underruns, s.late_chunks, s.delays[-1]) == (2, 1, M + 2)
-    entered(p)  # fewer than m are queued: the next decode restarts without a prefix
-    assert p.calls[2] is None
-    assert r.queued().tolist() == [[1, 2], [1, 3]]  # A[m:2m] without its two passed ticks
-    assert steps(r, 3) == [(1, 2), (1, 3), (-1, -1)]
-    land(r, p, 3)
-    assert r.stats().restarts == 1 and r.stats().underruns == 3
-    entered(p)  # the restart's plan without its 3 elapsed ticks, truncated to the next prefix
-    np.testing.assert_array_equal(p.calls[3], [[2, i] for i in range(3, 3 + M)])
+    assert (s.underruns, s.late_chunks, s.delays[-1]) == (3, 1, 7)
+    entered(p)  # one action queued, fewer than m − 1: the next decode restarts without a prefix
+    call(p, 2, 6, None)
+    assert r.queued().tolist() == [[1, 3]]  # tick 7's
+    assert steps(r, 3) == [(1, 3), HOLD, HOLD]  # ticks 7, 8, 9
+    land(r, p, 3)  # the restart's plan is for ticks 6 …; d = 4: its first 4 dropped
+    assert r.stats().restarts == 1 and r.stats().underruns == 5
+    entered(p)
+    call(p, 3, 9, [HOLD, [2, 4], [2, 5], [2, 6]])  # A[9:13]: tick 9's hold, then the restart's plan from tick 10
     finish(r, p)
 
 
 def test_a_failed_decode_appends_nothing_and_the_run_goes_on():
     p = GatedPolicy(fail={1})
-    r = RealtimeRunner(p, "reach", hold=hold).start(np.zeros(3))
+    r = RealtimeRunner(p, "reach", hold=Hold()).start(np.full(3, START))
     entered(p)
     land(r, p, 1)
     steps(r, 1)
     entered(p)
-    land(r, p, 2)  # failed: nothing appended, the queue is still the prefix
+    call(p, 1, 0, [[0, 0], [0, 1], [0, 2], [0, 3]])
+    land(r, p, 2)  # failed: nothing appended, the queue is still the prefix's rest
     assert r.stats().decode_failures == 1
-    assert r.queued().tolist() == [[0, i] for i in range(1, M + 1)]
-    assert steps(r, 1) == [(0, 1)]  # m − 1 left: the next decode restarts
+    assert r.queued().tolist() == [[0, 1], [0, 2], [0, 3]]
+    assert steps(r, 1) == [(0, 1)]  # tick 1: two left behind it, fewer than m − 1
     entered(p)
-    assert p.calls[2] is None
-    land(r, p, 3)
-    assert r.queued().tolist() == [[2, i] for i in range(2 * M)]
+    call(p, 2, 1, None)
+    land(r, p, 3)  # d = 1: the plan for ticks 1 … 8 without tick 1's action
+    assert r.queued().tolist() == [[2, i] for i in range(1, 2 * M)]
     assert r.stats().restarts == 1
     finish(r, p)
 
@@ -142,26 +172,66 @@ def test_a_failed_decode_appends_nothing_and_the_run_goes_on():
 def test_start_wait_blocks_until_the_first_chunk_is_queued():
     p = GatedPolicy()
     p.release.release()  # the first decode may run at once
-    r = RealtimeRunner(p, "reach", hold=hold).start(np.zeros(3), wait=True, timeout=WAIT)
+    r = RealtimeRunner(p, "reach", hold=Hold()).start(np.full(3, START), wait=True, timeout=WAIT)
     assert len(r.queued()) == 2 * M and r.stats().initial_wait_ticks == 0
     assert steps(r, 1) == [(0, 0)]
     finish(r, p)
 
 
+def test_start_wait_closes_the_runner_when_the_first_decode_fails_or_is_late():
+    p = GatedPolicy(fail={0})
+    p.release.release()
+    r = RealtimeRunner(p, "reach", hold=Hold())
+    with pytest.raises(InputError, match="the first decode did not give a valid chunk"):
+        r.start(np.full(3, START), wait=True, timeout=WAIT)
+    with pytest.raises(InputError, match="the runner is closed"):
+        r.step(np.zeros(3))
+    p = GatedPolicy()  # never released in time
+    r = RealtimeRunner(p, "reach", hold=Hold())
+    with pytest.raises(InputError, match="did not land within 0.2 s"):
+        r.start(np.full(3, START), wait=True, timeout=0.2)
+    finish(r, p)  # the decode in flight lands nowhere; the server stops
+    assert r.stats().ticks == 0 and r.error is None
+
+
+def test_close_with_a_decode_in_flight_says_the_server_has_not_stopped():
+    p = GatedPolicy()
+    r = RealtimeRunner(p, "reach", hold=Hold()).start(np.full(3, START))
+    entered(p)
+    assert r.close(timeout=0.05) is False  # the decode is still running
+    with pytest.raises(InputError, match="the runner is closed"):
+        r.step(np.zeros(3))
+    p.release.release()
+    assert r.close(timeout=WAIT) is True
+    assert len(r.queued()) == 0  # the late decode landed nowhere
+
+
 def test_an_error_in_the_server_reaches_the_control_loop():
     p = GatedPolicy(raise_on=0)
-    r = RealtimeRunner(p, "reach", hold=hold).start(np.zeros(3))
+    r = RealtimeRunner(p, "reach", hold=Hold()).start(np.full(3, START))
     entered(p)
     p.release.release()
     assert not r.wait_for_chunks(1, WAIT)  # the server stopped on the error
+    assert isinstance(r.error, InputError)
     for _ in range(2):  # on every step: the server plans no more
         with pytest.raises(InputError, match="state vector has 5 dimensions"):
             r.step(np.zeros(3))
-    r.close()  # does not raise it again
+    assert r.close()  # raised already: not again
     p2 = GatedPolicy(raise_on=0)
     p2.release.release()
     with pytest.raises(InputError, match="state vector has 5 dimensions"):
-        RealtimeRunner(p2, "reach", hold=hold).start(np.zeros(3), wait=True, timeout=WAIT)
+        RealtimeRunner(p2, "reach", hold=Hold()).start(np.full(3, START), wait=True, timeout=WAIT)
+
+
+def test_an_error_no_step_has_raised_is_raised_by_close_and_a_wrong_chunk_is_one():
+    p = GatedPolicy(width=3)  # chunks of 3 dims for a 2-dim policy
+    r = RealtimeRunner(p, "reach", hold=Hold()).start(np.full(3, START))
+    entered(p)
+    p.release.release()
+    assert not r.wait_for_chunks(1, WAIT)
+    with pytest.raises(InputError, match=r"the policy returned actions of shape \(4, 3\); expected \(steps, 2\)"):
+        r.close()
+    assert r.close()  # once
 
 
 def test_bad_uses_are_refused_in_one_line():
@@ -169,7 +239,7 @@ def test_bad_uses_are_refused_in_one_line():
         template = "fast"
 
     with pytest.raises(InputError, match="template realfast"):
-        RealtimeRunner(Fast(), "reach", hold=hold)
+        RealtimeRunner(Fast(), "reach", hold=Hold())
     with pytest.raises(InputError, match="hold must be a function"):
         RealtimeRunner(GatedPolicy(), "reach", hold=np.zeros(2))  # type: ignore[arg-type]
     p = GatedPolicy()
@@ -179,6 +249,7 @@ def test_bad_uses_are_refused_in_one_line():
     r.start(np.zeros(3))
     with pytest.raises(InputError, match=r"hold returned an action of shape \(3,\); expected \(2,\)"):
         r.step(np.zeros(3))
+    assert r.stats().ticks == 0  # the refused step counted nothing
     with pytest.raises(InputError, match="already started"):
         r.start(np.zeros(3))
     finish(r, p)
