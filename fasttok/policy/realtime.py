@@ -5,10 +5,12 @@
 real robot loop. The *client* is the caller's control loop: once per control
 period it hands in the newest observation and executes the one action
 :meth:`RealtimeRunner.step` pops from the action queue. The *server* is a
-background thread that keeps re-planning: from the newest observation and
-the queue's first m actions (the prefix) it asks the policy for the m
-actions that follow them, A[m:2m], and appends them behind the prefix when
-the decode lands. While the decode takes at most m control periods
+background thread that keeps re-planning: at the first step after its
+previous decode landed, from that step's observation and the queue's first m
+actions (the prefix), it asks the policy for the m actions that follow them,
+A[m:2m], and appends them behind the prefix when the decode lands. (Starting
+at a step rather than at once on landing keeps the observation fresh: the
+full m periods of the deadline count from it, as in ``fasttok eval``.) While the decode takes at most m control periods
 (d ≤ m) the queue never runs dry and the robot never pauses.
 
 ::
@@ -254,7 +256,7 @@ class RealtimeRunner:
 
     # the server: one thread
     def _serve(self) -> None:
-        seen = 0  # observation sequence number the last decode started from
+        seen = 0  # observations handed in when the last decode started or landed, whichever came later
         try:
             while True:
                 with self._cond:
@@ -271,6 +273,7 @@ class RealtimeRunner:
                         return
                     first_late = self._land(kind, out, self._stats.ticks - tick0,
                                             float(getattr(out, "latency_ms", wall_ms)))
+                    seen = self._obs_seq  # the next decode starts at the next step, from a fresh observation
                     self._cond.notify_all()
                 if first_late is not None:  # outside the lock: a warning handler must not stall the control loop
                     warnings.warn(f"a decode took d = {first_late} control steps, more than m = {self.m}: the queue "

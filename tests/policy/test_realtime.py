@@ -107,16 +107,19 @@ def test_a_chunk_landing_in_time_follows_the_prefix_and_its_delay_is_counted_in_
     assert steps(r, 2) == [HOLD] * 2  # ticks 0, 1: initial wait, the robot holds
     land(r, p, 1)
     call(p, 0, START, None)
-    entered(p)  # observations arrived while it ran: the server re-plans at once
-    call(p, 1, 1, [HOLD, [0, 0], [0, 1], [0, 2]])  # A[1:5]: tick 1's hold, then the first plan
-    assert r.queued().tolist() == [[0, 0], [0, 1], [0, 2]]  # truncated to the prefix's queued part
-    assert steps(r, 2) == [(0, 0), (0, 1)]  # ticks 2, 3
-    land(r, p, 2)  # k = 2 steps, d = 3 ≤ m: appended behind the prefix's rest
+    assert r.queued().tolist() == [[0, i] for i in range(2 * M)]  # A[0:2m] whole; no decode until the next step
+    assert steps(r, 1) == [(0, 0)]  # tick 2
     entered(p)
-    call(p, 2, 3, [[0, 1], [0, 2], [1, 0], [1, 1]])  # A[3:7]: decode 1 planned ticks 5 … 8
-    assert r.queued().tolist() == [[0, 2], [1, 0], [1, 1]]
+    call(p, 1, 2, [[0, 0], [0, 1], [0, 2], [0, 3]])  # o_2 with A[2:6]
+    assert r.queued().tolist() == [[0, 1], [0, 2], [0, 3]]  # truncated to the prefix's queued part
+    assert steps(r, 2) == [(0, 1), (0, 2)]  # ticks 3, 4
+    land(r, p, 2)  # k = 2 steps, d = 3 ≤ m: appended behind the prefix's rest
+    assert r.queued().tolist() == [[0, 3], [1, 0], [1, 1], [1, 2], [1, 3]]
+    assert steps(r, 1) == [(0, 3)]  # tick 5
+    entered(p)
+    call(p, 2, 5, [[0, 3], [1, 0], [1, 1], [1, 2]])  # A[5:9]: decode 1 planned ticks 6 … 9
     s = r.stats()
-    assert (s.ticks, s.initial_wait_ticks, s.underruns, s.inferences, s.late_chunks, s.restarts) == (4, 2, 0, 2, 0, 0)
+    assert (s.ticks, s.initial_wait_ticks, s.underruns, s.inferences, s.late_chunks, s.restarts) == (6, 2, 0, 2, 0, 0)
     assert s.delays == [2, 3] and s.latencies_ms == [1.0, 1.0]
     finish(r, p)
 
@@ -138,14 +141,17 @@ def test_a_late_chunk_is_queued_without_the_actions_whose_ticks_have_passed():
         land(r, p, 2)  # planned ticks 4 … 7, landed before tick 7
     s = r.stats()
     assert (s.underruns, s.late_chunks, s.delays[-1]) == (3, 1, 7)
-    entered(p)  # one action queued, fewer than m − 1: the next decode restarts without a prefix
-    call(p, 2, 6, None)
     assert r.queued().tolist() == [[1, 3]]  # tick 7's
-    assert steps(r, 3) == [(1, 3), HOLD, HOLD]  # ticks 7, 8, 9
-    land(r, p, 3)  # the restart's plan is for ticks 6 …; d = 4: its first 4 dropped
-    assert r.stats().restarts == 1 and r.stats().underruns == 5
+    assert steps(r, 1) == [(1, 3)]  # tick 7: nothing left behind it, fewer than m − 1
     entered(p)
-    call(p, 3, 9, [HOLD, [2, 4], [2, 5], [2, 6]])  # A[9:13]: tick 9's hold, then the restart's plan from tick 10
+    call(p, 2, 7, None)  # a restart: no prefix
+    assert steps(r, 2) == [HOLD, HOLD]  # ticks 8, 9
+    land(r, p, 3)  # the restart's plan is for ticks 7 …; d = 3: its first 3 dropped
+    assert r.stats().restarts == 1 and r.stats().underruns == 5
+    assert r.queued().tolist() == [[2, i] for i in range(3, 2 * M)]
+    assert steps(r, 1) == [(2, 3)]  # tick 10
+    entered(p)
+    call(p, 3, 10, [[2, 3], [2, 4], [2, 5], [2, 6]])
     finish(r, p)
 
 
