@@ -8,9 +8,11 @@ period it hands in the newest observation and executes the one action
 background thread that keeps re-planning: at the first step after its
 previous decode landed, from that step's observation and the queue's first m
 actions (the prefix), it asks the policy for the m actions that follow them,
-A[m:2m], and appends them behind the prefix when the decode lands. (Starting
-at a step rather than at once on landing keeps the observation fresh: the
-full m periods of the deadline count from it, as in ``fasttok eval``.) While the decode takes at most m control periods
+A[m:2m], and appends them behind the prefix when the decode lands. (The paper's
+server restarts at once with the observation its client cached last, up to a
+period old; starting at the next step instead keeps the observation fresh, so
+the deadline's full m periods count from it, as in ``fasttok eval``'s
+discrete ticks, at the cost of up to one idle period per decode.) While the decode takes at most m control periods
 (d ≤ m) the queue never runs dry and the robot never pauses.
 
 ::
