@@ -17,8 +17,8 @@ loop), from the runner's own measured latencies. Prints per rate:
   d ≤ m);
 * the measured delays d in control steps (median, max) against m: ``max d / m``
   ≤ 1 means every chunk landed in time; a rate whose m periods are shorter
-  than a decode shows the late-chunk path instead (chunks queued without
-  their passed actions, counted);
+  than a decode shows the late-chunk path instead (the robot holds until the
+  chunk lands, which then runs whole; counted);
 * the loop's own timing: ``step()`` call time (median, max, in µs; it shares
   a lock and the interpreter with the server) and periods overrun.
 """
@@ -110,7 +110,7 @@ def main() -> None:
               f"{r['inferences']} decodes (latency median {np.median(r['lat_ms']):.2f}, max {r['lat_ms'].max():.2f} ms):")
         print(f"   held ticks: realfast {r['held']}, think-then-move {r['held_sync']}, ratio {ratio:.3f}")
         print(f"   measured delay d: median {np.median(d):g}, max {d.max()} steps; max d / m {d.max() / m:.3f} "
-              f"({'every chunk in time' if d.max() <= m else str(r['late']) + ' late chunk(s), queued without their passed actions'}); "
+              f"({'every chunk in time' if d.max() <= m else str(r['late']) + ' late chunk(s), run whole after the robot held'}); "
               f"{r['failures']} failed decodes, {r['restarts']} restarts")
         print(f"   loop: step() median {np.median(r['call_us']):.0f} µs, max {r['call_us'].max():.0f} µs; "
               f"{r['overruns']} of {r['ticks']} periods overrun")

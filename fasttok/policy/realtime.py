@@ -46,22 +46,28 @@ is d = k + 1 control steps (the ticks from o_t to the first one it can
 fill; the rule of build-dp's latency profile), and it lands:
 
 * in time (d ≤ m): appended behind what is left of the prefix;
-* late (d > m; the queue ran dry for d − m ticks): queued without its first
-  d − m actions, whose ticks have passed (``late_chunks``; the first one
-  also warns, a RuntimeWarning naming the remedies);
-* failed (``valid`` False): nothing is appended (``decode_failures``); when
-  fewer than m − 1 actions are queued at a decode's start it goes without a
-  prefix and its plan, A[t:t+2m], replaces the queue without its first d
-  actions (``restarts``).
+* late (d > m): the queue ran dry for d − m ticks and the robot held
+  (``underruns``); the chunk is appended whole, to run from where the robot
+  stopped (``late_chunks``; the first decode with d > m also warns, a
+  RuntimeWarning naming the remedies);
+* failed (``valid`` False): nothing is appended (``decode_failures``). The
+  queue was truncated to the prefix when the decode started, so only the
+  prefix's rest is left.
 
-The first decode, from :meth:`RealtimeRunner.start`'s observation, has no
-prefix; the robot holds still while it runs (``initial_wait_ticks``), so its
-whole plan A[0:2m] is queued and its delay is the k holds. These are the
-rules of ``fasttok eval --protocol realfast`` on its simulated clock.
+A decode starts without a prefix when step t held (the queue was empty) or
+fewer than m − 1 actions are queued behind a_t: its plan, A[t:t+2m],
+replaces the queue without its first d actions, whose ticks the robot spent
+on the old queue (``restarts``). The first decode, from
+:meth:`RealtimeRunner.start`'s observation, has no prefix either; the robot
+holds still while it runs (``initial_wait_ticks``), so its whole plan A[0:2m]
+is queued, and its delay is the k holds (d = k: no action was executed at
+``start``'s observation). These are the rules of ``fasttok eval --protocol
+realfast`` on its simulated clock.
 """
 
 from __future__ import annotations
 
+import copy
 import threading
 import time
 import warnings
@@ -130,6 +136,9 @@ class RealtimeRunner:
         self._landed = False
         self._last: np.ndarray | None = None  # the last action popped from the queue (hold's argument)
         self._obs_action: np.ndarray | None = None  # the action executed at the newest observation's tick
+        self._obs_held = False  # that action was a hold (the queue was empty)
+        self._stepping: int | None = None  # the thread inside step() (hold() runs there, under the lock)
+        self._warned = False
         self._error: BaseException | None = None
         self._reported = False  # the error has been raised to the caller once
         self._closed = False
@@ -152,7 +161,11 @@ class RealtimeRunner:
         self._thread = threading.Thread(target=self._serve, name="fasttok-realtime-server", daemon=True)
         self._thread.start()
         if wait:
-            done = self.wait_for_chunks(1, timeout)
+            try:
+                done = self.wait_for_chunks(1, timeout)
+            except BaseException:  # Ctrl-C while waiting: leave no server behind
+                self.close(timeout=0, raise_error=False)
+                raise
             with self._cond:
                 failed = done and not self._landed
                 error = self._error
@@ -172,8 +185,9 @@ class RealtimeRunner:
         """One control period: hand in the newest observation ``obs`` (the state before the action returned is
         executed) and pop the action to execute now ((d,) robot units), or ``hold(last)`` when none is queued.
 
-        Runs under the runner's lock with ``hold``: keep ``hold`` quick. Raises the error the server stopped
-        on (on every call from then on), and an InputError after :meth:`close`.
+        The returned array is a copy: changing it (clipping, say) does not change the a_t that the next
+        decode's prefix holds. Runs under the runner's lock with ``hold``: keep ``hold`` quick. Raises the
+        error the server stopped on (on every call from then on), and an InputError after :meth:`close`.
         """
         with self._cond:
             self._raise_error()
@@ -186,7 +200,11 @@ class RealtimeRunner:
                 self._last = action
                 held = False
             else:
-                action = np.asarray(self.hold(self._last), dtype=np.float64)
+                self._stepping = threading.get_ident()
+                try:
+                    action = np.array(self.hold(self._last), dtype=np.float64)
+                finally:
+                    self._stepping = None
                 if self.action_dim is not None and action.shape != (self.action_dim,):
                     raise InputError(f"hold returned an action of shape {action.shape}; expected ({self.action_dim},)")
                 held = True
@@ -195,9 +213,9 @@ class RealtimeRunner:
                 self._stats.underruns += 1
             elif held:
                 self._stats.initial_wait_ticks += 1
-            self._obs, self._obs_seq, self._obs_action = obs, self._obs_seq + 1, action
+            self._obs, self._obs_seq, self._obs_action, self._obs_held = obs, self._obs_seq + 1, action, held
             self._cond.notify_all()
-            return action
+            return action.copy()
 
     def queued(self) -> np.ndarray:
         """(k, d) copy of the actions queued now, head first (the action of the next :meth:`step` first)."""
@@ -226,14 +244,16 @@ class RealtimeRunner:
     def close(self, timeout: float | None = 10.0, *, raise_error: bool = True) -> bool:
         """Stop the server: it exits after the decode in flight, if any, waited for ``timeout`` seconds.
 
-        Returns True when the server has stopped (False: a decode outlived the timeout; it lands nowhere,
-        as :meth:`step` refuses a closed runner). With ``raise_error``, an error the server stopped on that
-        no :meth:`step` has raised yet is raised here, so none is lost.
+        Returns True when the server has stopped (False: a decode outlived the timeout, or close was called
+        from inside ``hold``; the decode lands nowhere, as :meth:`step` refuses a closed runner, and an error
+        it raises after that is kept in :attr:`error` only). With ``raise_error``, an error the server
+        stopped on that no :meth:`step` has raised yet is raised here, so none is lost.
         """
         with self._cond:
             self._closed = True
             self._cond.notify_all()
-        if self._thread is not None and self._thread is not threading.current_thread():
+        if (self._thread is not None and self._thread is not threading.current_thread()
+                and self._stepping != threading.get_ident()):  # not from inside hold(), which holds the lock
             self._thread.join(timeout)
         stopped = self._thread is None or not self._thread.is_alive()
         with self._cond:
@@ -249,10 +269,11 @@ class RealtimeRunner:
         self.close(raise_error=exc_type is None)  # an exception on its way out is not replaced by the server's
 
     def _raise_error(self) -> None:
-        """Raise the server's error: the first time with its traceback, then afresh on every call."""
+        """Raise the server's error: the first time itself, with its traceback; then a copy on every call
+        (the original, in :attr:`error`, keeps its traceback)."""
         if self._error is not None:
             if self._reported:
-                raise self._error.with_traceback(None)
+                raise copy.copy(self._error).with_traceback(None) from None
             self._reported = True
             raise self._error
 
@@ -267,13 +288,15 @@ class RealtimeRunner:
                         return
                     obs, seen, tick0 = self._obs, self._obs_seq, self._stats.ticks
                     kind, prefix = self._begin()
+                    from_step = self._obs_action is not None  # a_t was executed at o_t's tick
                 t0 = time.perf_counter()
                 out = self.policy.infer(obs, self.task, prefix)
                 wall_ms = (time.perf_counter() - t0) * 1000.0
                 with self._cond:
                     if self._closed:
                         return
-                    first_late = self._land(kind, out, self._stats.ticks - tick0,
+                    k = self._stats.ticks - tick0
+                    first_late = self._land(kind, out, k + 1 if from_step else k,
                                             float(getattr(out, "latency_ms", wall_ms)))
                     seen = self._obs_seq  # the next decode starts at the next step, from a fresh observation
                     self._cond.notify_all()
@@ -295,22 +318,20 @@ class RealtimeRunner:
         truncated to those m − 1 (the older plan beyond them is dropped)."""
         if not self._landed:
             return "first", None
-        if self._obs_action is None or len(self._queue) < self.m - 1:
+        if self._obs_action is None or self._obs_held or len(self._queue) < self.m - 1:
             return "restart", None
         while len(self._queue) > self.m - 1:
             self._queue.pop()
         return "prefix", np.array([self._obs_action, *self._queue])
 
-    def _land(self, kind: str, out: Any, k: int, latency_ms: float) -> int | None:
-        """Queue a landed decode that spanned ``k`` steps; returns its delay d when it is the first late chunk."""
+    def _land(self, kind: str, out: Any, d: int, latency_ms: float) -> int | None:
+        """Queue a landed decode of delay ``d`` (control steps); returns d when it is the first one late (d > m)."""
         s = self._stats
         valid = bool(out.valid)
         if valid:  # a chunk of the wrong shape stops the server before anything is counted or queued
-            acts = self._chunk(out.actions)
-            nxt = getattr(out, "next_actions", None)
-            if kind != "prefix" and nxt is not None:
-                acts = np.concatenate([acts, self._chunk(nxt)])
-        d = k if kind == "first" else k + 1  # the ticks from the observation's to the first one the plan can fill
+            acts = self._chunk(out.actions, self.m)
+            if kind != "prefix":
+                acts = np.concatenate([acts, self._chunk(getattr(out, "next_actions", None), self.m)])
         s.inferences += 1
         s.delays.append(int(d))
         s.latencies_ms.append(latency_ms)
@@ -318,14 +339,12 @@ class RealtimeRunner:
             s.decode_failures += 1
             return None
         first_late = None
-        if kind == "prefix":
-            late = max(0, d - self.m)  # ticks of the new chunk that have already passed
-            if late:
-                s.late_chunks += 1
-                first_late = d if s.late_chunks == 1 else None
-                self._queue.clear()
-            self._queue.extend(acts[late:])
-        elif kind == "first":  # the robot held still while it ran: the whole plan is queued
+        if d > self.m and kind != "first" and not self._warned:
+            self._warned, first_late = True, d
+        if kind == "prefix":  # a late one runs whole from where the robot stopped, as in eval
+            s.late_chunks += d > self.m
+            self._queue.extend(acts)
+        elif kind == "first" and not self._landed:  # the robot held still while it ran: the whole plan is queued
             self._queue = deque(acts)
         else:  # restart: the plan (from o_t, for ticks t, t+1, ...) replaces the queue, the elapsed ticks dropped
             self._queue = deque(acts[d:])
@@ -333,8 +352,13 @@ class RealtimeRunner:
         self._landed = True
         return first_late
 
-    def _chunk(self, actions: Any) -> np.ndarray:
+    def _chunk(self, actions: Any, steps: int) -> np.ndarray:
+        """(steps, d) float64 of one chunk the policy returned, or an InputError naming the shape expected."""
+        if actions is None:
+            raise InputError("the policy's first decode returned no next_actions: a realfast decode without a prefix "
+                             "gives A[0:m] and A[m:2m]")
         a = np.asarray(actions, dtype=np.float64)
-        if a.ndim != 2 or (self.action_dim is not None and a.shape[1] != self.action_dim):
-            raise InputError(f"the policy returned actions of shape {a.shape}; expected (steps, {self.action_dim})")
+        if a.ndim != 2 or a.shape[0] != steps or (self.action_dim is not None and a.shape[1] != self.action_dim):
+            raise InputError(f"the policy returned actions of shape {a.shape}; expected ({steps}, "
+                             f"{self.action_dim if self.action_dim is not None else 'd'})")
         return a

@@ -8,6 +8,7 @@ are checked without timing; the last test runs the real tiny ``Policy``.
 from __future__ import annotations
 
 import threading
+import traceback
 
 import numpy as np
 import pytest
@@ -34,11 +35,13 @@ class GatedPolicy:
     horizon_steps = M
     action_dim = D
 
-    def __init__(self, fail: set[int] = frozenset(), raise_on: int | None = None, width: int = D):
+    def __init__(self, fail: set[int] = frozenset(), raise_on: int | None = None, width: int = D, m: int = M,
+                 rows: int | None = None):
         self.calls: list[tuple[float, np.ndarray | None]] = []
         self.entered = threading.Semaphore(0)
         self.release = threading.Semaphore(0)
-        self.fail, self.raise_on, self.width = fail, raise_on, width
+        self.fail, self.raise_on, self.width, self.horizon_steps = fail, raise_on, width, m
+        self.rows = m if rows is None else rows
 
     def infer(self, obs, task, prefix=None):
         c = len(self.calls)
@@ -47,9 +50,10 @@ class GatedPolicy:
         assert self.release.acquire(timeout=WAIT)
         if c == self.raise_on:
             raise InputError("state vector has 5 dimensions; the policy takes 3")
-        chunk = np.array([[c, i] + [0] * (self.width - 2) for i in range(M)], float)
+        m = self.horizon_steps
+        chunk = np.array([[c, i] + [0] * (self.width - 2) for i in range(self.rows)], float)
         if prefix is None:
-            return Out(chunk, c not in self.fail, np.array([[c, M + i] + [0] * (self.width - 2) for i in range(M)], float))
+            return Out(chunk, c not in self.fail, np.array([[c, m + i] + [0] * (self.width - 2) for i in range(m)], float))
         return Out(chunk, c not in self.fail)
 
 
@@ -124,7 +128,7 @@ def test_a_chunk_landing_in_time_follows_the_prefix_and_its_delay_is_counted_in_
     finish(r, p)
 
 
-def test_a_late_chunk_is_queued_without_the_actions_whose_ticks_have_passed():
+def test_a_late_chunk_runs_whole_from_where_the_robot_stopped():
     p = GatedPolicy()
     hold = Hold()
     r = RealtimeRunner(p, "reach", hold=hold).start(np.full(3, START))
@@ -138,20 +142,13 @@ def test_a_late_chunk_is_queued_without_the_actions_whose_ticks_have_passed():
     assert executed == [(0, 1), (0, 2), (0, 3), HOLD, HOLD, HOLD]
     assert hold.lasts == [(0, 3)] * 3  # hold gets the last action popped
     with pytest.warns(RuntimeWarning, match="d = 7 control steps, more than m = 4"):
-        land(r, p, 2)  # planned ticks 4 … 7, landed before tick 7
+        land(r, p, 2)  # planned for ticks 4 … 7, landed before tick 7: eval's rule, queued whole
     s = r.stats()
-    assert (s.underruns, s.late_chunks, s.delays[-1]) == (3, 1, 7)
-    assert r.queued().tolist() == [[1, 3]]  # tick 7's
-    assert steps(r, 1) == [(1, 3)]  # tick 7: nothing left behind it, fewer than m − 1
+    assert (s.underruns, s.late_chunks, s.restarts, s.delays[-1]) == (3, 1, 0, 7)
+    assert r.queued().tolist() == [[1, i] for i in range(M)]
+    assert steps(r, 1) == [(1, 0)]  # tick 7
     entered(p)
-    call(p, 2, 7, None)  # a restart: no prefix
-    assert steps(r, 2) == [HOLD, HOLD]  # ticks 8, 9
-    land(r, p, 3)  # the restart's plan is for ticks 7 …; d = 3: its first 3 dropped
-    assert r.stats().restarts == 1 and r.stats().underruns == 5
-    assert r.queued().tolist() == [[2, i] for i in range(3, 2 * M)]
-    assert steps(r, 1) == [(2, 3)]  # tick 10
-    entered(p)
-    call(p, 3, 10, [[2, 3], [2, 4], [2, 5], [2, 6]])
+    call(p, 2, 7, [[1, 0], [1, 1], [1, 2], [1, 3]])
     finish(r, p)
 
 
@@ -223,6 +220,8 @@ def test_an_error_in_the_server_reaches_the_control_loop():
         with pytest.raises(InputError, match="state vector has 5 dimensions"):
             r.step(np.zeros(3))
     assert r.close()  # raised already: not again
+    frames = [f.name for f in traceback.extract_tb(r.error.__traceback__)]
+    assert "infer" in frames  # the original keeps the server's traceback
     p2 = GatedPolicy(raise_on=0)
     p2.release.release()
     with pytest.raises(InputError, match="state vector has 5 dimensions"):
@@ -235,9 +234,84 @@ def test_an_error_no_step_has_raised_is_raised_by_close_and_a_wrong_chunk_is_one
     entered(p)
     p.release.release()
     assert not r.wait_for_chunks(1, WAIT)
-    with pytest.raises(InputError, match=r"the policy returned actions of shape \(4, 3\); expected \(steps, 2\)"):
+    with pytest.raises(InputError, match=r"the policy returned actions of shape \(4, 3\); expected \(4, 2\)"):
         r.close()
     assert r.close()  # once
+    p = GatedPolicy(rows=3)  # 3 steps for m = 4
+    r = RealtimeRunner(p, "reach", hold=Hold()).start(np.full(3, START))
+    entered(p)
+    p.release.release()
+    assert not r.wait_for_chunks(1, WAIT)
+    with pytest.raises(InputError, match=r"shape \(3, 2\); expected \(4, 2\)"):
+        r.step(np.zeros(3))
+    r.close()
+
+
+def test_with_m_1_a_step_that_held_restarts_instead_of_sending_the_hold_as_prefix():
+    p = GatedPolicy(m=1, fail={2})
+    r = RealtimeRunner(p, "reach", hold=Hold()).start(np.full(3, START))
+    entered(p)
+    land(r, p, 1)  # A[0:2]
+    assert steps(r, 1) == [(0, 0)]  # tick 0
+    entered(p)
+    call(p, 1, 0, [[0, 0]])  # the prefix is a_0 alone; nothing queued behind it
+    assert steps(r, 2) == [HOLD, HOLD]  # ticks 1, 2
+    with pytest.warns(RuntimeWarning, match="d = 3 control steps, more than m = 1"):
+        land(r, p, 2)
+    assert steps(r, 1) == [(1, 0)]  # tick 3: the late chunk, whole
+    entered(p)
+    call(p, 2, 3, [[1, 0]])
+    land(r, p, 3)  # fails: nothing queued
+    assert steps(r, 1) == [HOLD]  # tick 4 held: no a_4 to condition on
+    entered(p)
+    call(p, 3, 4, None)
+    land(r, p, 4)  # d = 1: the restart's plan for ticks 4, 5 without tick 4's
+    assert r.queued().tolist() == [[3, 1]]
+    s = r.stats()
+    assert (s.restarts, s.decode_failures, s.late_chunks, s.underruns) == (1, 1, 1, 3)
+    finish(r, p)
+
+
+def test_a_first_decode_retried_from_a_step_counts_that_step_in_its_delay():
+    p = GatedPolicy(fail={0})
+    r = RealtimeRunner(p, "reach", hold=Hold()).start(np.full(3, START))
+    entered(p)
+    land(r, p, 1)  # failed: the next step's observation starts another first decode
+    assert steps(r, 1) == [HOLD]  # tick 0
+    entered(p)
+    call(p, 1, 0, None)
+    assert steps(r, 1) == [HOLD]  # tick 1
+    land(r, p, 2)
+    s = r.stats()
+    assert s.delays == [0, 2] and s.initial_wait_ticks == 2 and s.restarts == 0
+    assert r.queued().tolist() == [[1, i] for i in range(2 * M)]  # the robot held still: the whole plan
+    finish(r, p)
+
+
+def test_the_action_returned_is_a_copy_and_close_inside_hold_does_not_deadlock():
+    p = GatedPolicy()
+    p.release.release()
+    r = RealtimeRunner(p, "reach", hold=Hold()).start(np.full(3, START), wait=True, timeout=WAIT)
+    entered(p)  # the first decode's
+    a = r.step(np.full(3, 0.0))
+    a[:] = 99.0  # the caller clips or scales it in place
+    entered(p)
+    call(p, 1, 0, [[0, 0], [0, 1], [0, 2], [0, 3]])
+    finish(r, p)
+
+    p = GatedPolicy()
+    results: list[bool] = []
+    r = RealtimeRunner(p, "reach", hold=lambda last: (results.append(r.close(timeout=None)), np.array(HOLD))[1])
+    r.start(np.full(3, START))
+    entered(p)  # the first decode is in flight, so the queue is empty and step() calls hold
+    t = threading.Thread(target=r.step, args=(np.zeros(3),))
+    t.start()
+    t.join(WAIT)
+    assert not t.is_alive() and results == [False]  # returned at once, without joining the server
+    p.release.release(1000)
+    assert r.close(timeout=WAIT)
+
+
 
 
 def test_bad_uses_are_refused_in_one_line():
