@@ -29,7 +29,6 @@ Prints (with ``uptime``'s load average first: on a shared machine timings are on
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -39,6 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
+from timing import load_line  # noqa: E402
 
 from fasttok.constraints import build_tables  # noqa: E402
 from fasttok.deployment import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE, decoding_name  # noqa: E402
@@ -112,7 +112,7 @@ def main() -> None:
 
     pol = make(1)
     cfg = pol.cfg
-    print(f"load average (1, 5, 15 min): {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(load_line())
     print(f"device: {device_name()}; model {cfg.name}: d_model {cfg.d_model}, {cfg.n_layers} layers, "
           f"{cfg.n_params():,} parameters, vocabulary {cfg.vocab_size}; B = {pol.B}, m = {pol.horizon_steps}, "
           f"d = {pol.action_dim}; end-to-end ms after compilation")
@@ -159,7 +159,7 @@ def main() -> None:
           f"{args.decodes} real decodes ({np.mean(tokens):.1f} tokens on average, {invalid} invalid): "
           f"median {np.median(lat):.3f}, p99 {np.percentile(lat, 99):.3f}, max {lat.max():.3f} ms -> "
           f"{'within' if ok else 'EXCEEDS'} δ_B ({lat.max() / deltaB:.3f} of it)")
-    print(f"load average (1, 5, 15 min): {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(load_line())
 
 
 if __name__ == "__main__":

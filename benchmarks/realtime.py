@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 import time
 import warnings
@@ -40,6 +39,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from policy_decode import synthetic_policy  # noqa: E402
+from timing import Pacer, load_line  # noqa: E402
 
 from fasttok.policy.policy import Policy  # noqa: E402
 from fasttok.policy.realtime import RealtimeRunner  # noqa: E402
@@ -55,23 +55,17 @@ def run_loop(policy: Policy, fps: float, seconds: float, seed: int = 0) -> dict:
 
     period = 1.0 / fps
     n = max(1, int(round(seconds * fps)))
-    call_us, overruns = [], 0
+    call_us = []
     runner = RealtimeRunner(policy, "pick the puck", hold=lambda last: np.zeros(policy.action_dim))
     runner.start(state(), wait=True, timeout=60)
-    deadline = time.perf_counter()
+    pacer = Pacer(period)
     try:
         for _ in range(n):
-            deadline += period
             obs = state()
             t0 = time.perf_counter()
             runner.step(obs)
             call_us.append((time.perf_counter() - t0) * 1e6)
-            now = time.perf_counter()
-            if now > deadline:
-                overruns += 1
-                deadline = now  # a late period is not made up by shortening the next
-            else:
-                time.sleep(deadline - now)  # a sleep, never a spin: a spinning loop holds the GIL the server needs
+            pacer.wait()
     finally:
         runner.close()
     s = runner.stats()
@@ -86,7 +80,7 @@ def run_loop(policy: Policy, fps: float, seconds: float, seed: int = 0) -> dict:
         i += 1
     return dict(ticks=s.ticks, held=s.initial_wait_ticks + s.underruns, held_sync=held_sync, inferences=s.inferences,
                 late=s.late_chunks, failures=s.decode_failures, restarts=s.restarts, delays=np.asarray(s.delays),
-                lat_ms=np.asarray(s.latencies_ms), call_us=np.asarray(call_us), overruns=overruns, m=m)
+                lat_ms=np.asarray(s.latencies_ms), call_us=np.asarray(call_us), overruns=pacer.overruns, m=m)
 
 
 def main() -> None:
@@ -99,7 +93,7 @@ def main() -> None:
     policy = Policy.load(args.run) if args.run else synthetic_policy("small", args.B, n=4, temperature=0.0)
     policy.warmup()
     warnings.simplefilter("ignore", RuntimeWarning)  # late chunks are counted below
-    print(f"load average (1, 5, 15 min): {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(load_line())
     print(f"policy: {'random-weight small' if not args.run else args.run}, m = {policy.horizon_steps}, "
           f"d = {policy.action_dim}, B = {policy.B}, decoding {policy.decoding['decoding']}")
     for fps in (float(f) for f in args.fps.split(",")):
@@ -114,7 +108,7 @@ def main() -> None:
               f"{r['failures']} failed decodes, {r['restarts']} restarts")
         print(f"   loop: step() median {np.median(r['call_us']):.0f} µs, max {r['call_us'].max():.0f} µs; "
               f"{r['overruns']} of {r['ticks']} periods overrun")
-    print(f"load average (1, 5, 15 min): {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(load_line())
 
 
 if __name__ == "__main__":

@@ -20,15 +20,16 @@ measured delays against m, and the periods the loop overran.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from timing import Pacer, load_line  # noqa: E402
 
 from fasttok.policy.policy import Policy  # noqa: E402
 from fasttok.policy.realtime import RealtimeRunner  # noqa: E402
@@ -42,22 +43,16 @@ def wall_clock_episode(policy: Policy, sim: SimTask, seed: int) -> dict:
     sim.reset(seed)
     runner = RealtimeRunner(policy, sim.instruction, hold=noop_action)
     runner.start(sim.obs, wait=True, timeout=60)
-    success, overruns, deadline = False, 0, time.perf_counter()
+    success, pacer = False, Pacer(sim.dt)
     try:
         for _ in range(sim.max_steps):
-            deadline += sim.dt
             _, success = sim.step(runner.step(sim.obs))
             if success:
                 break
-            now = time.perf_counter()
-            if now > deadline:
-                overruns += 1
-                deadline = now
-            else:
-                time.sleep(deadline - now)
+            pacer.wait()
     finally:
         runner.close()
-    return dict(success=success, steps=sim.t, stats=runner.stats(), overruns=overruns)
+    return dict(success=success, steps=sim.t, stats=runner.stats(), overruns=pacer.overruns)
 
 
 def main() -> None:
@@ -71,7 +66,7 @@ def main() -> None:
     policy.warmup()
     planner = PolicyPlanner(policy)
     m = policy.horizon_steps
-    print(f"load average (1, 5, 15 min): {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(load_line())
     print(f"run {args.run}: m = {m}, B = {policy.B}, decoding {policy.decoding['decoding']}")
     totals = np.zeros(2, int)
     for task in resolve_tasks(args.tasks):
@@ -100,7 +95,7 @@ def main() -> None:
               f"{over} periods overrun")
     ratio = totals[0] / totals[1] if totals[1] else float("nan")
     print(f"all: wall clock {totals[0]}, simulated clock {totals[1]}, ratio {ratio:.3f}")
-    print(f"load average (1, 5, 15 min): {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(load_line())
 
 
 if __name__ == "__main__":

@@ -134,17 +134,23 @@ def head_blocks(head, width: int = HEAD_BLOCK) -> tuple:
     return tuple(head[:, a : min(a + width, V)] for a in range(0, V, width))
 
 
-def step_head(params, support, terminators, *, cfg: ModelConfig, n: int):
+def head_in_blocks(n: int) -> bool:
+    """Whether a decode of ``n`` trajectories multiplies by the head in column blocks (at N = 1 one matrix-vector
+    product is cheaper); the one rule :func:`step_head`'s callers key their kept heads by."""
+    return n > 1
+
+
+def step_head(params, support, terminators, *, cfg: ModelConfig, blocks: bool):
     """The output head a decode step multiplies by: the columns of the ids a step can emit (the action ids, then the
-    terminators), (D, n_fast + K); in column blocks (:func:`head_blocks`) when ``n`` > 1 trajectories."""
+    terminators), (D, n_fast + K); in column blocks (:func:`head_blocks`) if ``blocks`` (:func:`head_in_blocks`)."""
     head = output_head(params, cfg, jnp.concatenate([jnp.asarray(support, jnp.int32), jnp.asarray(terminators, jnp.int32)]))
-    return head_blocks(head, HEAD_BLOCK) if n > 1 else head  # at N = 1 one matrix-vector product is cheaper
+    return head_blocks(head, HEAD_BLOCK) if blocks else head
 
 
 @lru_cache(maxsize=16)
-def compiled_step_head(cfg: ModelConfig, n_many: bool):
-    """:func:`step_head` jitted (for N > 1 if ``n_many``), for a caller that keeps the head between decodes."""
-    return jax.jit(partial(step_head, cfg=cfg, n=2 if n_many else 1))
+def compiled_step_head(cfg: ModelConfig, blocks: bool):
+    """:func:`step_head` jitted, for a caller that keeps the head between decodes."""
+    return jax.jit(partial(step_head, cfg=cfg, blocks=blocks))
 
 
 def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state, key, min_steps, max_steps, head=None, *,
@@ -157,7 +163,7 @@ def _decode(params, tables, support, terminators, tokens, ar_mask, valid, state,
     last, prompt_cache = prefill(params, cfg, tokens, ar_mask, valid, state)
     prefix = shared_prefix(prompt_cache)  # head-major, once per call: the loop reads it, never copies it per trajectory
     if head is None:  # only the ids a step can emit (a caller that decodes often passes it, computed once)
-        head = step_head(params, support, terminators, cfg=cfg, n=N)
+        head = step_head(params, support, terminators, cfg=cfg, blocks=head_in_blocks(N))
     chunk = jnp.zeros((b, N), jnp.int32)
     sup0 = support_logits(jnp.broadcast_to(last[:, None, :], (b, N, last.shape[-1])), support, terminators[chunk])
     cache = init_decode_cache(cfg, batch=b, n=N, max_new=spec.max_new)
@@ -300,7 +306,7 @@ def decode(params, cfg: ModelConfig, spec: DecodeSpec, *, tables, support, termi
     runs at least that many loop iterations even when every trajectory is
     done (latency profiling); ``max_steps`` caps them (default: the most
     tokens a decode can take). ``head``: :func:`step_head` of the same
-    parameters, support, terminators and N (what the call would gather
+    parameters, support, terminators and ``head_in_blocks(spec.n)`` (what the call would gather
     itself, kept by a caller that decodes often; None: gathered here).
     """
     if (tables is None) != (spec.mode == "none"):

@@ -38,7 +38,7 @@ except ImportError as exc:  # pragma: no cover - depends on the environment
     raise MissingExtraError("policy", "jax") from exc
 
 from fasttok.deployment import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE, deploy_facts
-from fasttok.policy.decode import DecodeSpec, compiled_step_head, decode
+from fasttok.policy.decode import DecodeSpec, compiled_step_head, decode, head_in_blocks
 from fasttok.policy.masks import check_mode, device_tables, support_ids
 from fasttok.policy.model import unstack_layers
 from fasttok.policy.prompt import deployment_prefix
@@ -84,7 +84,7 @@ class Policy:
         self.id_map = self.vocab.id_map
         self._support = jnp.asarray(support_ids(self.id_map, self.tables.vocab_size))
         self._devs = {self.constraint_mode: device_tables(self.tables, self.constraint_mode)}  # device tables per mode
-        self._heads: dict[tuple[tuple[int, ...], bool], Any] = {}  # decode steps' output heads per (terminators, N > 1)
+        self._heads: dict[tuple[tuple[int, ...], bool], Any] = {}  # decode steps' output heads per (terminators, in blocks)
         self.B = int(self.tables.B)
         self._key = jax.random.key(seed)
         self._last: tuple[np.ndarray, tuple[int, ...]] | None = None  # (actions, FAST ids) of the last chunk handed out
@@ -202,9 +202,9 @@ class Policy:
         terms = [self.vocab.eos_id] if spec.n_chunks == 1 else [self.vocab.next_action_id, self.vocab.eos_id]
         if spec.mode not in self._devs:
             self._devs[spec.mode] = device_tables(self.tables, spec.mode)
-        hkey = (tuple(terms), spec.n > 1)
+        hkey = (tuple(terms), head_in_blocks(spec.n))
         if hkey not in self._heads:  # the output head's columns a step can emit: gathered once, not on every call
-            self._heads[hkey] = compiled_step_head(self.cfg, spec.n > 1)(self.params, self._support, np.asarray(terms, np.int32))
+            self._heads[hkey] = compiled_step_head(self.cfg, hkey[1])(self.params, self._support, np.asarray(terms, np.int32))
         out = decode(self.params, self.cfg, spec, tables=self._devs[spec.mode], support=self._support, terminators=terms, tokens=tokens,
                      ar_mask=ar, valid=valid, state=state, key=key, min_steps=min_steps, max_steps=max_steps,
                      head=self._heads[hkey])

@@ -344,7 +344,7 @@ class RealtimeRunner:
         if kind == "prefix":  # a late one runs whole from where the robot stopped, as in eval
             s.late_chunks += d > self.m
             self._queue.extend(acts)
-        elif kind == "first" and not self._landed:  # the robot held still while it ran: the whole plan is queued
+        elif kind == "first":  # the robot held still while it ran: the whole plan is queued
             self._queue = deque(acts)
         else:  # restart: the plan (from o_t, for ticks t, t+1, ...) replaces the queue, the elapsed ticks dropped
             self._queue = deque(acts[d:])

@@ -340,11 +340,11 @@ def test_head_blocks_give_the_same_logits():
 @pytest.mark.parametrize("n", [1, 4])
 def test_a_head_computed_once_decodes_exactly_as_the_one_gathered_in_the_call(n):
     """Policy keeps the decode step's output head between calls (:func:`step_head`); handing it in changes nothing."""
-    from fasttok.policy.decode import compiled_step_head
+    from fasttok.policy.decode import compiled_step_head, head_in_blocks
 
     out, (tables, cfg, params, tokens, ar, valid, terms) = _run(n=n, tau=1.0, seed=3)
     idm = HandIdMap(BASE, tables.vocab_size, EOS, cfg.vocab_size)
-    head = compiled_step_head(cfg, n > 1)(params, support_ids(idm), np.asarray(terms, np.int32))
+    head = compiled_step_head(cfg, head_in_blocks(n))(params, support_ids(idm), np.asarray(terms, np.int32))
     assert isinstance(head, tuple) == (n > 1)
     spec = DecodeSpec(n=n, B=tables.B, mode="exact", temperature=1.0)
     again = decode(params, cfg, spec, tables=device_tables(tables, "exact"), support=support_ids(idm), terminators=terms,
