@@ -53,6 +53,10 @@ class SourceError(FasttokError):
     """A data source (dataset, log, bag, array file) that cannot be read as episodes."""
 
 
+class ServeError(FasttokError):
+    """A policy server that cannot be reached, closed the connection, or sent (or was sent) a malformed frame."""
+
+
 class MissingExtraError(FasttokError):
     """An optional extra (``policy``, ``sim``) is needed but not installed."""
 

@@ -31,6 +31,7 @@ COMMAND_MODULES = [
     "build_dp",
     "finetune",
     "policy_bench",
+    "serve",
     "record",
     "eval",
 ]

@@ -21,6 +21,9 @@ heavy at import time; each submodule imports JAX itself and raises
   Policy``, imported on first use), the one deployment entry.
 * :mod:`fasttok.policy.realtime` (numpy and threads only): ``RealtimeRunner``,
   the method's server/client on the wall clock around a ``Policy``.
+* :mod:`fasttok.policy.serving` (``fasttok serve``) and :mod:`fasttok.policy.remote`
+  (numpy and sockets only): a ``Policy`` served over TCP, and ``RemotePolicy``,
+  the client a robot computer runs (over :mod:`fasttok.policy.wire`'s frames).
 """
 
 from __future__ import annotations
@@ -31,6 +34,10 @@ __all__ = ["Policy", "PolicyOutput"]
 
 
 def __getattr__(name: str) -> Any:
+    if name == "PolicyOutput":  # numpy only: a robot's RemotePolicy returns it without JAX
+        from fasttok.policy.output import PolicyOutput
+
+        return PolicyOutput
     if name in __all__:
         from fasttok.policy import policy as _policy
 

@@ -23,7 +23,6 @@ prompt the bundle allows), so after :meth:`Policy.warmup` no call compiles.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -41,28 +40,8 @@ from fasttok.deployment import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE, deploy_facts
 from fasttok.policy.decode import DecodeSpec, compiled_step_head, decode, head_in_blocks
 from fasttok.policy.masks import check_mode, device_tables, support_ids
 from fasttok.policy.model import unstack_layers
+from fasttok.policy.output import PolicyOutput, state_vector
 from fasttok.policy.prompt import deployment_prefix
-
-
-@dataclass
-class PolicyOutput:
-    """One inference. ``actions`` (m, d) float64 robot units (the chunk to queue next); ``valid``: it
-    detokenized to a full chunk (False: ``actions`` hold the last prefix action, or the normalized zero
-    when there is no prefix, and must not be trusted); ``n_tokens``: tokens the chosen trajectory emitted
-    (terminators included); ``loglik``: its summed log-likelihood on the constrained support;
-    ``latency_ms``: wall time of the call (ms); ``next_actions``: at an episode's start with ``realfast``,
-    the second chunk A[m:2m] (else None). ``fast_ids``: the FAST ids of each decoded chunk;
-    ``n_valid``: trajectories that decoded; ``logliks``: every trajectory's log-likelihood."""
-
-    actions: np.ndarray
-    valid: bool
-    n_tokens: int
-    loglik: float
-    latency_ms: float
-    next_actions: np.ndarray | None = None
-    fast_ids: tuple[tuple[int, ...], ...] = ()
-    n_valid: int = 0
-    logliks: np.ndarray | None = None
 
 
 class Policy:
@@ -248,20 +227,7 @@ class Policy:
     def _state(self, obs: Any) -> np.ndarray | None:
         if self.state_dim == 0:
             return None
-        if isinstance(obs, dict):
-            for k in ("state", "observation.state"):
-                if k in obs:
-                    obs = obs[k]
-                    break
-            else:
-                raise InputError("obs is a dict without a 'state' entry", hint="pass the state vector or {'state': vec}")
-        if obs is None:
-            raise InputError(f"this policy needs the {self.state_dim}-dimensional state vector")
-        s = np.asarray(obs, dtype=np.float64).reshape(-1)
-        if s.shape[0] != self.state_dim:
-            raise InputError(f"the state has {s.shape[0]} dimension(s), the policy expects {self.state_dim}")
-        if not np.isfinite(s).all():
-            raise InputError("the state holds NaN or inf")
+        s = state_vector(obs, self.state_dim)
         norm, _ = self.bundle.state_stats.normalize(self._features.apply(s))
         return norm
 
