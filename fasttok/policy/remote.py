@@ -15,13 +15,19 @@ d, ``state_dim``, ``fps``, ``B``, ``decoding``, ``tokenizer_sha256``) and its
 trip measured here (what the deadline sees), ``server_ms`` the server's own
 part. The state is checked here before it is sent; an error the server
 reports for bad input is raised here as :class:`~fasttok.errors.InputError`
-with the server's message. A connection that broke is opened again at the
-next call (one try); a server that cannot be reached raises
+with the server's message. A connection found broken when a request is about
+to go out is opened again (once), and every new connection first checks that
+the server still serves the same policy (wire format, tokenizer, template,
+m, d, state dimension): a server restarted with another run is refused, never
+used. A request already sent is never sent again (a decode is not run twice);
+a reply is matched to its request by id. A server that cannot be reached,
+stops, or takes longer than ``timeout`` raises
 :class:`~fasttok.errors.ServeError` in one line.
 """
 
 from __future__ import annotations
 
+import select
 import socket
 import threading
 import time
@@ -29,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from fasttok.errors import FasttokError, InputError, ServeError
+from fasttok.errors import InputError, ServeError
 from fasttok.policy import wire
 from fasttok.policy.output import PolicyOutput, state_vector
 from fasttok.policy.wire import DEFAULT_PORT
@@ -69,11 +75,11 @@ class RemotePolicy:
         self.timeout, self.connect_timeout = float(timeout), float(connect_timeout)
         self._lock = threading.Lock()
         self._sock: socket.socket | None = None
-        self.info = self._request({"op": "hello"})[0]["info"]
-        if self.info.get("wire_format") != wire.WIRE_FORMAT:
-            self.close()
-            raise ServeError(f"the server at {self.where} speaks wire format {self.info.get('wire_format')}, "
-                             f"this fasttok {wire.WIRE_FORMAT}", hint="run the same fasttok version on both sides")
+        self._closed = False
+        self._next_id = 0
+        self.info: dict[str, Any] = {}
+        with self._lock:
+            self._connect()  # reads the server's info
         have = self.info.get("tokenizer_sha256")
         if tokenizer_sha256 is not None and have != tokenizer_sha256:
             self.close()
@@ -132,11 +138,17 @@ class RemotePolicy:
                 raise InputError(f"the prefix has shape {p.shape}, the policy expects "
                                  f"({self.horizon_steps}, {self.action_dim}): the m actions still queued")
             arrays["prefix"] = p
+        if task is not None and not isinstance(task, str):
+            raise InputError(f"the task must be a string or None, got {type(task).__name__}")
         reply, back = self._request({"op": "infer", "task": task}, arrays)
-        return PolicyOutput(actions=back["actions"], valid=bool(reply["valid"]), n_tokens=int(reply["n_tokens"]),
-                            loglik=float(reply["loglik"]), latency_ms=(time.perf_counter() - t0) * 1e3,
-                            next_actions=back.get("next_actions"),
-                            fast_ids=tuple(tuple(c) for c in reply.get("fast_ids", ())),
+        m_d = (self.horizon_steps, self.action_dim)
+        actions, nxt = back.get("actions"), back.get("next_actions")
+        if actions is None or actions.shape != m_d or (nxt is not None and nxt.shape != m_d):
+            raise ServeError(f"the server at {self.where} sent a chunk of shape "
+                             f"{None if actions is None else actions.shape}, not {m_d}")
+        return PolicyOutput(actions=actions, valid=bool(reply["valid"]), n_tokens=int(reply["n_tokens"]),
+                            loglik=float(back["loglik"]), latency_ms=(time.perf_counter() - t0) * 1e3,
+                            next_actions=nxt, fast_ids=tuple(tuple(c) for c in reply.get("fast_ids", ())),
                             n_valid=int(reply.get("n_valid", 0)), logliks=back.get("logliks"),
                             server_ms=float(reply["server_ms"]))
 
@@ -145,10 +157,16 @@ class RemotePolicy:
         self._request({"op": "hello"})
 
     def close(self) -> None:
+        """Close the connection; a request in flight on another thread ends at once with ServeError."""
+        self._closed = True
+        sock = self._sock
+        if sock is not None:
+            try:
+                sock.shutdown(socket.SHUT_RDWR)  # wakes a recv in flight without waiting for the lock
+            except OSError:
+                pass
         with self._lock:
-            if self._sock is not None:
-                self._sock.close()
-                self._sock = None
+            self._drop()
 
     def __enter__(self) -> "RemotePolicy":
         return self
@@ -159,37 +177,53 @@ class RemotePolicy:
     # ------------------------------------------------------------------ transport
     def _request(self, header: dict[str, Any], arrays: dict[str, np.ndarray] | None = None
                  ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-        frame = wire.pack(header, arrays)
-        got: tuple[dict[str, Any], dict[str, np.ndarray]] | None = None
         with self._lock:
-            for attempt in (0, 1):
-                fresh = self._sock is None
-                sock = self._connect() if fresh else self._sock
-                assert sock is not None
-                try:
-                    sock.sendall(frame)
-                    got = wire.recv(sock)
-                    if got is None:
-                        raise ServeError(f"the server at {self.where} closed the connection")
-                    break
-                except (ServeError, OSError) as exc:
-                    sock.close()
-                    self._sock = None
-                    if isinstance(exc, wire.FrameTimeout):  # a stalled decode: trying again would double the wait
-                        raise ServeError(f"the policy server at {self.where} did not answer: {exc.message}",
-                                         hint=exc.hint) from None
-                    if fresh or attempt == 1:  # a fresh connection failed too: the server is gone or broken
-                        msg = exc.message if isinstance(exc, FasttokError) else (exc.strerror or str(exc))
-                        raise ServeError(f"the policy server at {self.where} did not answer: {msg}",
-                                         hint="is `fasttok serve` still running there?") from None
-        assert got is not None
+            if self._closed:
+                raise ServeError(f"this RemotePolicy ({self.where}) was closed", hint="make a new one")
+            if self._sock is not None and _dead(self._sock):
+                self._drop()  # the server went away while idle: nothing was sent yet
+            if self._sock is None:
+                self._connect()
+            try:
+                return self._exchange(header, arrays)
+            except BaseException:  # a failed or interrupted exchange leaves the stream out of step
+                self._drop()
+                raise
+
+    def _exchange(self, header: dict[str, Any], arrays: dict[str, np.ndarray] | None
+                  ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """Send one request on the open connection and read its reply (raises ServeError for a server error)."""
+        sock = self._sock
+        assert sock is not None
+        self._next_id += 1
+        rid = self._next_id
+        frame = wire.pack({**header, "id": rid}, arrays)
+        try:
+            sock.sendall(frame)
+            got = wire.recv(sock)
+        except wire.WireMismatch as exc:
+            raise ServeError(f"the server at {self.where} speaks another wire format: {exc.message}",
+                             hint=exc.hint) from None
+        except ServeError as exc:
+            raise ServeError(f"the policy server at {self.where} did not answer: {exc.message}",
+                             hint=exc.hint or "is `fasttok serve` still running there?") from None
+        except OSError as exc:
+            raise ServeError(f"the policy server at {self.where} did not answer: {exc.strerror or exc}",
+                             hint="is `fasttok serve` still running there?") from None
+        if got is None:
+            raise ServeError(f"the policy server at {self.where} closed the connection",
+                             hint="is `fasttok serve` still running there? (it also closes connections over its limit)")
         reply, back = got
+        if reply.get("id") != rid:
+            raise ServeError(f"the server at {self.where} answered request {reply.get('id')!r}, not {rid}")
         if not reply.get("ok"):
             cls = InputError if reply.get("kind") == "input" else ServeError
             raise cls(f"the policy server says: {reply.get('error')}", hint=reply.get("hint"))
         return reply, back
 
-    def _connect(self) -> socket.socket:
+    def _connect(self) -> None:
+        """Open a connection and check, by its hello, that the server serves this policy (the first one's
+        facts become :attr:`info`)."""
         try:
             sock = socket.create_connection((self.host, self.port), timeout=self.connect_timeout)
         except OSError as exc:
@@ -198,4 +232,42 @@ class RemotePolicy:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.settimeout(self.timeout)
         self._sock = sock
-        return sock
+        try:
+            info = self._exchange({"op": "hello"}, None)[0]["info"]
+        except BaseException:
+            self._drop()
+            raise
+        if not isinstance(info, dict) or info.get("wire_format") != wire.WIRE_FORMAT:
+            self._drop()
+            raise ServeError(f"the server at {self.where} speaks wire format "
+                             f"{info.get('wire_format') if isinstance(info, dict) else '?'}, this fasttok "
+                             f"{wire.WIRE_FORMAT}", hint="run the same fasttok version on both sides")
+        if self.info:
+            changed = [k for k in _SAME if info.get(k) != self.info.get(k)]
+            if changed:
+                self._drop()
+                raise ServeError(f"the server at {self.where} now serves another policy ({', '.join(changed)} "
+                                 "differ from the one this RemotePolicy connected to)",
+                                 hint="make a new RemotePolicy for the new run")
+        else:
+            self.info = info
+
+    def _drop(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+
+_SAME = ("tokenizer_sha256", "template", "horizon_steps", "action_dim", "state_dim")
+"""What a reconnection must find unchanged: the facts a caller's queue and prefixes depend on."""
+
+
+def _dead(sock: socket.socket) -> bool:
+    """True when the peer closed ``sock`` (or it failed) while no request was in flight."""
+    try:
+        readable, _, _ = select.select([sock], [], [], 0)
+        if not readable:
+            return False
+        return sock.recv(1, socket.MSG_PEEK) == b""
+    except OSError:
+        return True

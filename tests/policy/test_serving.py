@@ -54,44 +54,136 @@ def server(policies):
         yield s
 
 
-def test_frames_round_trip_numbers_and_refuse_what_does_not_travel():
+def _raw_frame(header_text: bytes, version: int = wire.WIRE_FORMAT) -> bytes:
+    return b"FTOK" + version.to_bytes(2, "big") + len(header_text).to_bytes(4, "big") + header_text
+
+
+def _recv_raw(data: bytes, limits=wire.FRAME_LIMITS):
     a, b = socket.socketpair()
     with a, b:
-        arrays = {"x": np.arange(6.0).reshape(2, 3), "i": np.array([1, -2], np.int32), "m": np.array([True, False]),
-                  "e": np.zeros((0, 4))}
-        wire.send(a, {"op": "infer", "task": "pick ✓", "v": float("nan")}, arrays)
-        header, got = wire.recv(b)
-        assert header["op"] == "infer" and header["task"] == "pick ✓" and np.isnan(header["v"])
-        assert set(got) == set(arrays)
-        for k, v in arrays.items():
-            assert got[k].dtype == v.dtype and got[k].shape == v.shape and np.array_equal(got[k], v)
-        with pytest.raises(ServeError, match="does not travel"):
-            wire.pack({}, {"o": np.array([object()])})
-        a.sendall(b"GET / HTTP/1.1\r\n\r\n")  # not a frame
-        with pytest.raises(ServeError, match="FTOK magic"):
-            wire.recv(b)
-    a, b = socket.socketpair()
-    with b:
-        a.sendall(wire.pack({"op": "hello"})[:-3])  # cut inside the header
-        a.close()
-        with pytest.raises(ServeError, match="inside a frame"):
-            wire.recv(b)
-    a, b = socket.socketpair()
-    with b:
-        a.sendall(b"FTOK" + (wire.WIRE_FORMAT).to_bytes(2, "big") + (wire.MAX_HEADER_BYTES + 1).to_bytes(4, "big"))
-        with pytest.raises(ServeError, match="over the limit"):
-            wire.recv(b)
-        a.sendall(wire.pack({"op": "hello"}))
-        a.close()  # what is left: the header, then nothing more (closed between frames)
-        b.recv(10)
-    a, b = socket.socketpair()
-    with b:
-        a.close()
-        assert wire.recv(b) is None
+        a.sendall(data)
+        a.shutdown(socket.SHUT_WR)
+        return wire.recv(b, limits)
+
+
+def test_frames_round_trip_numbers_and_refuse_what_does_not_travel():
+    arrays = {"x": np.arange(6.0).reshape(2, 3), "i": np.array([1, -2], np.int32), "m": np.array([True, False]),
+              "e": np.zeros((0, 4)), "big": np.array([1.5, -np.inf, np.nan], ">f8"), "s": np.float64(-np.inf)}
+    header, got = _recv_raw(wire.pack({"op": "infer", "task": "pick ✓", "id": 3}, arrays))
+    assert header == {"op": "infer", "task": "pick ✓", "id": 3} and set(got) == set(arrays)
+    for k, v in arrays.items():
+        assert got[k].dtype == v.dtype and got[k].shape == np.shape(v) and np.array_equal(got[k], v, equal_nan=True)
+    with pytest.raises(ServeError, match="does not travel"):
+        wire.pack({}, {"o": np.array([object()])})
+    with pytest.raises(ServeError, match="strict JSON"):
+        wire.pack({"v": float("nan")})  # non-finite numbers travel in arrays, so any JSON reader parses a header
+    assert _recv_raw(b"") is None  # closed between frames
+    cases = {
+        b"GET / HTTP/1.1\r\n\r\n": "FTOK magic",
+        wire.pack({"op": "hello"})[:-3]: "inside a frame",
+        _raw_frame(b"{}", version=wire.WIRE_FORMAT + 1): "wire format 2",
+        b"FTOK" + wire.WIRE_FORMAT.to_bytes(2, "big") + (wire.FRAME_LIMITS.header_bytes + 1).to_bytes(4, "big"):
+            "over the limit",
+        _raw_frame(b"[1, 2]"): "not a JSON object",
+        _raw_frame(b"{\"a\": " + b"[" * 200_000): "not JSON",
+        _raw_frame(b'{"arrays": null}'): "must list at most",
+        _raw_frame(b'{"arrays": [["x", "<f8", [4611686018427387904, 3]]]}'): "not \\[name, dtype, shape\\]",
+        _raw_frame(b'{"arrays": [["x", "<f8", [1e30]]]}'): "not \\[name, dtype, shape\\]",
+        _raw_frame(b'{"arrays": [["x", "|O", [1]]]}'): "does not travel",
+        _raw_frame(b'{"arrays": [["x", "nonsense", [1]]]}'): "does not travel",
+        _raw_frame(b'{"arrays": [["x", "<f8", [5000000]], ["y", "<f8", [5000000]]]}'): "would hold 80000000 bytes",
+    }
+    for data, match in cases.items():
+        with pytest.raises(ServeError, match=match):
+            _recv_raw(data)
+    with pytest.raises(ServeError, match="may hold arrays \\['prefix', 'state'\\], not 'junk'"):
+        _recv_raw(wire.pack({"op": "infer"}, {"junk": np.zeros(3)}), wire.REQUEST_LIMITS)
+    with pytest.raises(ServeError, match="at most 2 arrays"):
+        _recv_raw(wire.pack({}, {"state": np.zeros(1), "prefix": np.zeros(1), "x": np.zeros(1)}), wire.REQUEST_LIMITS)
     assert parse_address("gpu:9000") == ("gpu", 9000) and parse_address(":9000") == ("127.0.0.1", 9000)
     assert parse_address("[::1]:81") == ("::1", 81) and parse_address("box") == ("box", wire.DEFAULT_PORT)
     with pytest.raises(InputError, match="no port number"):
         parse_address("box:http")
+
+
+class Echo:
+    """A stand-in policy (numpy only): the chunk is filled with the state's first value, after ``delay`` s."""
+
+    template, horizon_steps, action_dim, state_dim, B = "realfast", 4, 2, 3, 10
+
+    def __init__(self, delay: float = 0.0, action_dim: int = 2) -> None:
+        self.delay, self.action_dim, self.calls = delay, action_dim, 0
+
+    def infer(self, obs, task, prefix=None):
+        self.calls += 1
+        time.sleep(self.delay)
+        return PolicyOutput(actions=np.full((4, self.action_dim), float(obs[0])), valid=True, n_tokens=3,
+                            loglik=float("-inf"), latency_ms=0.0,
+                            next_actions=None if prefix is not None else np.zeros((4, self.action_dim)))
+
+
+def test_an_interrupted_call_never_leaves_a_reply_for_the_next(monkeypatch):
+    with PolicyServer(Echo(delay=0.05), "127.0.0.1", 0) as s, RemotePolicy(s.address) as remote:
+        real = wire.recv
+
+        def interrupted(sock, *a, **k):
+            monkeypatch.setattr(wire, "recv", real)
+            raise KeyboardInterrupt  # Ctrl-C while the reply is on its way
+
+        monkeypatch.setattr(wire, "recv", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            remote.infer([1.0, 0, 0], "x")
+        for v in (2.0, 3.0):  # each call gets its own reply, not the one before
+            out = remote.infer([v, 0, 0], "x")
+            assert np.all(out.actions == v) and out.loglik == -np.inf and out.next_actions.shape == (4, 2)
+
+
+def test_a_server_restarted_with_another_policy_is_refused_not_used():
+    with PolicyServer(Echo(), "127.0.0.1", 0) as s:
+        remote = RemotePolicy(s.address)
+        assert remote.infer([1.0, 0, 0], "x").valid
+        port = s.address[1]
+    with PolicyServer(Echo(action_dim=7), "127.0.0.1", port):
+        with pytest.raises(ServeError, match="now serves another policy \\(action_dim differ"):
+            remote.infer([1.0, 0, 0], "x")
+    with PolicyServer(Echo(), "127.0.0.1", port):  # the same policy again: the next call reconnects and goes on
+        assert np.all(remote.infer([5.0, 0, 0], "x").actions == 5.0)
+    remote.close()
+    with pytest.raises(ServeError, match="was closed"):
+        remote.infer([1.0, 0, 0], "x")
+
+
+def test_serve_forever_stops_on_close_after_the_decode_in_flight(monkeypatch):
+    from fasttok.policy import serving
+
+    policy = Echo(delay=0.5)
+    s = PolicyServer(policy, "127.0.0.1", 0)
+    t = threading.Thread(target=s.serve_forever)
+    t.start()
+    remote = RemotePolicy(s.address, timeout=5)
+    monkeypatch.setattr(serving, "MAX_CONNECTIONS", 1)
+    with pytest.raises(ServeError, match="closed the connection"):
+        RemotePolicy(s.address)  # over the limit: closed at once
+    outcome = []
+
+    def call():
+        try:
+            remote.infer([1.0, 0, 0], "x")
+            outcome.append("answered")
+        except ServeError as exc:
+            outcome.append(exc.message)
+
+    caller = threading.Thread(target=call)
+    caller.start()
+    time.sleep(0.2)
+    t0 = time.perf_counter()
+    s.close()  # from another thread than serve_forever's
+    assert time.perf_counter() - t0 > 0.15  # waited for the decode that was running
+    t.join(timeout=5)
+    caller.join(timeout=5)
+    assert not t.is_alive() and not caller.is_alive() and policy.calls == 1
+    assert len(outcome) == 1 and "closed the connection" in outcome[0]
+    assert (s.stats.connections, s.stats.refused) == (1, 1)
 
 
 def test_a_remote_policy_decodes_as_the_local_one(server, policies):

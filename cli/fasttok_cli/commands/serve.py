@@ -12,8 +12,8 @@ from fasttok_cli import console
 
 _HELP = """Serve a policy RUN to robot code on another machine (or process).
 
-Loads RUN as Policy.load does, compiles both decode paths, then listens on
---host:--port and answers fasttok.policy.remote.RemotePolicy clients, one
+Loads RUN as Policy.load does, binds --host:--port, compiles both decode
+paths, then answers fasttok.policy.remote.RemotePolicy clients, one
 decode at a time, until Ctrl-C (exit 0). The robot side needs fasttok's numpy
 core only, no JAX:
 
@@ -33,7 +33,8 @@ def register(app: typer.Typer) -> None:
     @app.command("serve", help=_HELP)
     def serve_cmd(
         run: Path = typer.Argument(..., help="A policy RUN directory (fasttok finetune -o RUN)."),
-        host: str = typer.Option("127.0.0.1", "--host", help="Interface to listen on (0.0.0.0: every one)."),
+        host: str = typer.Option("127.0.0.1", "--host",
+                                 help="Interface to listen on (0.0.0.0: every one; ::1 or :: for IPv6)."),
         port: int = typer.Option(8765, "--port", help="TCP port (0: a free one, printed)."),
         samples: int = typer.Option(
             DEPLOY_SAMPLES, "--samples",
@@ -53,9 +54,9 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--port must lie in 0-65535, got {port}")
         policy = Policy.load(run, n_samples=samples, temperature=temperature, constraint_mode=mode, tables=tables,
                              seed=seed)
+        server = PolicyServer(policy, host, port, run=str(run), on_event=console.debug)  # a port in use fails now
         console.info("compiling the decoders …")
         policy.warmup()
-        server = PolicyServer(policy, host, port, run=str(run), on_event=console.debug)
         h, p = server.address
         facts = dict(server.info, host=h, port=p)
         if json_out:
