@@ -185,14 +185,15 @@ class RemotePolicy:
             if self._sock is None:
                 self._connect()
             try:
-                return self._exchange(header, arrays)
+                reply, back = self._exchange(header, arrays)
             except BaseException:  # a failed or interrupted exchange leaves the stream out of step
                 self._drop()
                 raise
+        return _checked(reply), back
 
     def _exchange(self, header: dict[str, Any], arrays: dict[str, np.ndarray] | None
                   ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-        """Send one request on the open connection and read its reply (raises ServeError for a server error)."""
+        """Send one request on the open connection and read its reply (an error reply too: the stream is in step)."""
         sock = self._sock
         assert sock is not None
         self._next_id += 1
@@ -216,9 +217,6 @@ class RemotePolicy:
         reply, back = got
         if reply.get("id") != rid:
             raise ServeError(f"the server at {self.where} answered request {reply.get('id')!r}, not {rid}")
-        if not reply.get("ok"):
-            cls = InputError if reply.get("kind") == "input" else ServeError
-            raise cls(f"the policy server says: {reply.get('error')}", hint=reply.get("hint"))
         return reply, back
 
     def _connect(self) -> None:
@@ -233,7 +231,7 @@ class RemotePolicy:
         sock.settimeout(self.timeout)
         self._sock = sock
         try:
-            info = self._exchange({"op": "hello"}, None)[0]["info"]
+            info = _checked(self._exchange({"op": "hello"}, None)[0])["info"]
         except BaseException:
             self._drop()
             raise
@@ -256,6 +254,14 @@ class RemotePolicy:
         if self._sock is not None:
             self._sock.close()
             self._sock = None
+
+
+def _checked(reply: dict[str, Any]) -> dict[str, Any]:
+    """``reply`` if the server answered ok, else its error raised here (InputError for bad input)."""
+    if not reply.get("ok"):
+        cls = InputError if reply.get("kind") == "input" else ServeError
+        raise cls(f"the policy server says: {reply.get('error')}", hint=reply.get("hint"))
+    return reply
 
 
 _SAME = ("tokenizer_sha256", "template", "horizon_steps", "action_dim", "state_dim")

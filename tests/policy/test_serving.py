@@ -222,6 +222,7 @@ def test_bad_input_is_one_line_and_the_connection_stays_open(server):
     with RemotePolicy(server.address) as remote:
         assert remote.infer(np.zeros(3), None).actions.shape == (4, 2)
     assert server.stats.bad_frames == 1 and server.stats.errors == 2
+    assert server.stats.connections == 3  # the two clients and the stray peer: no error reply cost a reconnect
 
 
 def test_a_server_that_is_gone_stalls_or_differs_is_refused_in_one_line(policies):
