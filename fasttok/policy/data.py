@@ -461,16 +461,14 @@ def build_training_data(
         executed_ids = [list(x) if len(x) <= budget else None for x in exec_all]  # longer ones stay clean
 
     tasks_for_vocab = [t for t in task_texts if t]
-    if max_task_tokens is None:  # the longest training instruction, at most 16 words (longer ones are cut)
-        from fasttok.policy.vocab import instruction_words
-
-        max_task_tokens = min(16, max([len(instruction_words(t)) for t in tasks_for_vocab] or [1]))
     if vocab is None:
         vocab = Vocabulary.build(tasks_for_vocab, n_fast=tokenizer.vocab_size, n_state_slots=n_state_slots)
     else:
         if vocab.n_fast != tokenizer.vocab_size:
             raise InputError(f"the vocabulary's action block has {vocab.n_fast} ids, the tokenizer {tokenizer.vocab_size}")
         vocab = vocab.grown(tasks_for_vocab)
+    if max_task_tokens is None:  # the longest training instruction, at most 16 words (longer ones are cut)
+        max_task_tokens = min(16, max([len(vocab.encode_task(t)) for t in tasks_for_vocab] or [1]))
     spec = PromptSpec(
         template=template,  # type: ignore[arg-type]
         state_format=state_format,  # type: ignore[arg-type]

@@ -33,12 +33,18 @@ from fasttok.errors import ArtifactError, InputError
 VOCAB_FORMAT = 1
 SPECIALS = ("<pad>", "<bos>", "<eos>", "<unk>", "Task:", "State:", "Action:", "Next Action:", ",", ";")
 N_STATE_BINS = 256
-_WORD = re.compile(r"[a-z0-9]+")
+_WORDS = {
+    "unicode": re.compile(r"[^\W_]+"),  # runs of letters and digits of any script: "tür", "öffne", "拿起杯子"
+    "ascii": re.compile(r"[a-z0-9]+"),  # vocabularies written before the rule was recorded (dropped other letters)
+}
+WORD_RULE = "unicode"
+"""How new vocabularies split instructions; a loaded one keeps the rule it was built with (``word_rule``)."""
 
 
-def instruction_words(text: str) -> list[str]:
-    """The words of one instruction: lowercased, ``_`` → space, runs of ``[a-z0-9]``."""
-    return _WORD.findall(str(text).lower().replace("_", " "))
+def instruction_words(text: str, rule: str = WORD_RULE) -> list[str]:
+    """The words of one instruction: lowercased, ``_`` → space, runs of letters and digits (``rule`` "unicode":
+    of any script; "ascii": ``[a-z0-9]`` only, the rule of vocabularies saved without one)."""
+    return _WORDS[rule].findall(str(text).lower().replace("_", " "))
 
 
 @runtime_checkable
@@ -131,9 +137,13 @@ class Vocabulary:
     n_fast: int
     n_state_slots: int = 1
     n_state_bins: int = N_STATE_BINS
+    word_rule: str = WORD_RULE
     index: dict[str, int] = field(default=None, init=False, repr=False, compare=False)  # type: ignore[arg-type]  # set in __post_init__
 
     def __post_init__(self) -> None:
+        if self.word_rule not in _WORDS:
+            raise ArtifactError(f"unknown instruction word rule {self.word_rule!r} ({', '.join(_WORDS)} are known)",
+                                hint="load the run with the fasttok version that wrote it")
         if len(set(self.words)) != len(self.words):
             raise InputError("vocabulary words must be unique")
         if self.n_fast <= 0 or self.n_state_slots < 0:
@@ -153,10 +163,10 @@ class Vocabulary:
         """This vocabulary plus the words of ``tasks`` it lacks (appended after the old words)."""
         new: list[str] = []
         for t in tasks:
-            for w in instruction_words(t or ""):
+            for w in instruction_words(t or "", self.word_rule):
                 if w not in self.index and w not in new:
                     new.append(w)
-        return Vocabulary(self.words + tuple(new), self.n_fast, self.n_state_slots, self.n_state_bins)
+        return Vocabulary(self.words + tuple(new), self.n_fast, self.n_state_slots, self.n_state_bins, self.word_rule)
 
     # ------------------------------------------------------------------ layout
     pad_id: int = field(default=0, init=False, repr=False)
@@ -197,7 +207,7 @@ class Vocabulary:
     # ------------------------------------------------------------------ text
     def encode_task(self, text: str | None) -> list[int]:
         """Instruction → word ids (UNK for unseen words; [] for None/empty)."""
-        return [self.index.get(w, self.unk_id) for w in instruction_words(text or "")]
+        return [self.index.get(w, self.unk_id) for w in instruction_words(text or "", self.word_rule)]
 
     def state_bins(self, normalized_state: np.ndarray) -> np.ndarray:
         """(S,) normalized state in [-1, 1] → (S,) int bin token ids, π0-FAST's 256 bins over [-1, 1]."""
@@ -249,6 +259,7 @@ class Vocabulary:
             "kind": "fasttok-policy-vocab",
             "specials": list(SPECIALS),
             "words": list(self.words),
+            "word_rule": self.word_rule,
             "n_state_bins": self.n_state_bins,
             "n_state_slots": self.n_state_slots,
             "n_fast": self.n_fast,
@@ -261,7 +272,8 @@ class Vocabulary:
         if obj.get("format") != VOCAB_FORMAT or list(obj.get("specials", [])) != list(SPECIALS):
             raise ArtifactError(f"{where}: not a fasttok policy vocabulary of format {VOCAB_FORMAT}",
                                 hint="retrain the run with this fasttok version")
-        v = cls(tuple(obj["words"]), int(obj["n_fast"]), int(obj["n_state_slots"]), int(obj["n_state_bins"]))
+        v = cls(tuple(obj["words"]), int(obj["n_fast"]), int(obj["n_state_slots"]), int(obj["n_state_bins"]),
+                str(obj.get("word_rule", "ascii")))
         if int(obj.get("size", v.size)) != v.size:
             raise ArtifactError(f"{where}: size {obj.get('size')} disagrees with its layout ({v.size})")
         return v

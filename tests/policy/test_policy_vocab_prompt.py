@@ -21,6 +21,24 @@ def test_words_and_unk():
     assert v.encode_task(None) == []
 
 
+def test_words_of_any_script_are_kept_and_old_vocabularies_keep_their_split():
+    tasks = ["Öffne die Tür, bitte!", "拿起杯子", "move -> left; (fast)"]
+    assert instruction_words(tasks[0]) == ["öffne", "die", "tür", "bitte"] and instruction_words(tasks[1]) == ["拿起杯子"]
+    v = Vocabulary.build(tasks, n_fast=100)
+    assert {"öffne", "tür", "拿起杯子", "move", "left", "fast"} <= set(v.words)
+    assert v.encode_task("拿起杯子") != v.encode_task("") and v.unk_id not in v.encode_task("öffne die tür")
+    w = Vocabulary.from_json(v.to_json())
+    assert w == v and w.word_rule == "unicode"
+    old_file = {k: x for k, x in v.to_json().items() if k != "word_rule"}  # saved before the rule was recorded
+    old_file["words"] = ["bitte", "die", "ffne", "r", "t"]
+    old_file["size"] = v.size - len(v.words) + 5
+    old = Vocabulary.from_json(old_file)
+    assert old.word_rule == "ascii" and old.encode_task("Öffne die Tür") == [old.index[x] for x in ("ffne", "die", "t", "r")]
+    assert old.grown(["Tür zu"]).words[-1:] == ("zu",)  # growth keeps the run's own split
+    with pytest.raises(ArtifactError, match="unknown instruction word rule"):
+        Vocabulary.from_json({**v.to_json(), "word_rule": "klingon"})
+
+
 def test_layout_blocks_are_contiguous_and_named():
     v = Vocabulary.build(TASKS, n_fast=2048, n_state_slots=3)
     assert (v.pad_id, v.bos_id, v.eos_id, v.unk_id) == (0, 1, 2, 3)
