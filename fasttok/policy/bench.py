@@ -180,7 +180,8 @@ def measure(policy, *, ns: Sequence[int] = (1, 2, 4), deploy_n: int | None = Non
             beam_ms[n] = median(policy.spec_for(True, n=n, temperature=0.0), full, full)
     say(f"latency profile: N = {deploy_n}, L = 1…{B}, {repeats} decodes each")
     spec = policy.spec_for(True, n=deploy_n)  # as deployed: the policy's τ (beam search when τ = 0 and N > 1)
-    _timed(policy, spec, inputs, min_steps=1, max_steps=1)
+    for steps in (2, full, 2):  # compile and warm the decoding timed below, whichever timings ran before it
+        _timed(policy, spec, inputs, min_steps=steps, max_steps=steps)
     worst: dict[int, float] = {}
     for L in range(1, B + 1):
         worst[L] = max(_timed(policy, spec, inputs, min_steps=L + 1, max_steps=L + 1) for _ in range(repeats))
