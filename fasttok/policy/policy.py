@@ -23,6 +23,7 @@ prompt the bundle allows), so after :meth:`Policy.warmup` no call compiles.
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -69,8 +70,15 @@ class Policy:
         self._last: tuple[np.ndarray, tuple[int, ...]] | None = None  # (actions, FAST ids) of the last chunk handed out
         # fixed prompt lengths per path (tokens): without a prefix, and with a prefix chunk of up to B' tokens
         self._prefix_budget = max(self.spec.max_chunk_tokens, self.B)
+        self._prefix_spec = replace(self.spec, max_chunk_tokens=self._prefix_budget)  # the prompt takes such prefixes
         base = self.spec.prefix_len(self.vocab) + 1
         self._prompt_len = {False: base, True: base + self._prefix_budget + 1}
+        for with_prefix in ((False, True) if self.template == "realfast" else (False,)):
+            need = self._prompt_len[with_prefix] + self.spec_for(with_prefix).max_new
+            if need > self.cfg.max_len:  # refused here, not at the first infer on the robot
+                raise InputError(f"with tables of B = {self.B} a decode {'after a prefix ' if with_prefix else ''}"
+                                 f"needs {need} positions, more than the model's max_len {self.cfg.max_len}",
+                                 hint="use build-dp tables with a smaller B for this run")
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -162,7 +170,7 @@ class Policy:
             if prefix_arr.shape != (m, d):
                 raise InputError(f"prefix must be the ({m}, {d}) queued actions, got shape {prefix_arr.shape}")
             prefix_ids = self._encode_prefix(prefix_arr)
-        toks, ar = deployment_prefix(self.vocab, self.spec, task, state_norm, prefix_ids)
+        toks, ar = deployment_prefix(self.vocab, self._prefix_spec, task, state_norm, prefix_ids)
         P = self._prompt_len[prefix_ids is not None]
         if len(toks) > P:
             raise InputError(f"the prompt takes {len(toks)} tokens, more than the {P} this policy was built for")

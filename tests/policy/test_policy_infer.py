@@ -119,6 +119,27 @@ def test_bad_inputs_are_refused(run, tmp_path):
         Policy.load(path, tables=other)
 
 
+def test_tables_with_a_larger_B_take_any_prefix_and_too_large_ones_are_refused_at_load(run):
+    path, data = run
+    task, state, _, _ = _windows(data)[0]
+    from dataclasses import replace
+
+    from fasttok.policy.checkpoints import load_bundle
+
+    own = Policy.load(path)
+    # a run whose prompt layout holds 3-token chunks (this tiny run's chunks take 5-7), given tables of B = 10
+    bundle = load_bundle(path)
+    narrow = replace(bundle, spec=replace(bundle.spec, max_chunk_tokens=3))
+    wider = Policy(narrow, tables=build_tables(own.tokenizer, B=10, horizon_steps=4, action_dim=2))
+    rng = np.random.default_rng(0)
+    for _ in range(10):  # prefixes longer than the layout's chunks but within B: refused as "exceeds B = 3" before
+        prefix = rng.uniform(-1, 1, (4, 2))
+        assert len(wider._encode_prefix(prefix)) > 3
+        assert wider.infer(state, task, prefix=prefix).actions.shape == (4, 2)
+    with pytest.raises(InputError, match="more than the model's max_len"):
+        Policy.load(path, tables=build_tables(own.tokenizer, B=200, horizon_steps=4, action_dim=2))
+
+
 def test_policy_bench_json_profile_and_build_dp_reads_it(run, run_cli, tmp_path):
     path, _ = run
     prof = tmp_path / "profile.json"
