@@ -26,7 +26,8 @@ FPS_HELP = "Control rate in Hz (overrides what the source records)."
 # fasttok_cli.source_options.APPLIES_TO).
 KEY_OPTION = typer.Option(
     "action", "--key",
-    help="Feature(s)/column(s) to read; comma-separated to concatenate. LeRobot, .npz, .parquet only (refused for others).",
+    help="Feature(s)/column(s) to read; comma-separated to concatenate (LeRobot, .parquet). LeRobot, .npz (one key), "
+         ".parquet only (refused for others).",
 )
 DIMS_OPTION = typer.Option(None, "--dims", help="Dimensions to keep after concatenation, e.g. 0:7,8.")
 TOPIC_OPTION = typer.Option(

@@ -394,13 +394,14 @@ class ConstraintTables:
         Checks the format and kind, the arrays' shapes against the manifest,
         and, when ``tokenizer`` is given, its sha256. Raises ArtifactError.
         """
-        directory = Path(directory)
-        if directory.is_file():
+        given = directory = Path(directory)
+        if directory.is_file():  # a file of the artifact (constraints.npz, manifest.json) stands for its folder
             directory = directory.parent
         mpath, tpath = directory / MANIFEST_NAME, directory / TABLES_NAME
         for p in (mpath, tpath):
             if not p.is_file():
-                raise ArtifactError(f"{directory} has no {p.name}", hint="build it with `fasttok build-dp -o DIR`")
+                where = f"{given} is a file, and its folder {directory}" if given != directory else str(directory)
+                raise ArtifactError(f"{where} has no {p.name}", hint="build it with `fasttok build-dp -o DIR`")
         manifest = load_json_object(mpath)
         check_header(
             manifest,

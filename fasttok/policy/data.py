@@ -398,8 +398,16 @@ def build_training_data(
         raise InputError(f"the action statistics have {action_stats.dim} dimension(s), the source {records[0].actions.shape[1]}",
                          hint="select matching dimensions with --dims")
     if has_states and state_stats is None:
-        state_stats = compute_norm_stats([r.states for r in records if r.states is not None], names=state_names,
-                                         source=episodes.source)
+        try:
+            state_stats = compute_norm_stats([r.states for r in records if r.states is not None], names=state_names,
+                                             source=episodes.source)
+        except InputError as exc:  # the library's message speaks of actions
+            raise InputError(f"{episodes.source}: the states: {exc.message.replace('actions', 'states')}",
+                             hint="check the state feature (--state-key), or train without states (--no-state)") from None
+    elif has_states and state_stats.dim != len(state_names):  # states as the model reads them (features applied)
+        raise InputError(f"the --init run's states have {state_stats.dim} dimension(s), this source's "
+                         f"{len(state_names)}",
+                         hint="fine-tune on data with the --init run's state vector (--state-key selects it)")
     if not has_states:
         state_stats = None
 

@@ -77,6 +77,10 @@ def test_source_without_states_or_tasks_is_refused(tmp_path, capsys):
     assert main(["finetune", str(p), "-o", str(tmp_path / "r"), *TINY]) == 2
     line = _one_line_error(capsys)
     assert "no task instructions" in line and "--no-task" in line
+    np.savez(p, actions=np.random.rand(40, 2), states=np.full((40, 3), np.nan), episode_ends=np.array([20, 40]),
+             tasks=np.array(["a", "b"]))
+    assert main(["finetune", str(p), "-o", str(tmp_path / "r"), *TINY]) == 2
+    assert "the states: no finite states" in _one_line_error(capsys)  # was worded as if the actions were NaN
     assert not (tmp_path / "r").exists()
 
 
@@ -99,6 +103,11 @@ def test_another_tokenizer_is_refused_by_resume_and_init(cli_run, demo, other_to
                  "--tokenizer", str(other_tokenizer)]) == 2
     assert "tokenizer sha256" in _one_line_error(capsys)
     assert (cli_run / "policy.json").is_file()  # a refused resume leaves the run as it was
+    wide = tmp_path / "wide.npz"
+    d = np.load(demo)
+    np.savez(wide, **{**d, "states": np.concatenate([d["states"], d["states"]], axis=1)})
+    assert main(["finetune", str(wide), "-o", str(tmp_path / "ft2"), *TINY, "--init", str(cli_run)]) == 2
+    assert "the --init run's states have 3 dimension(s), this source's 6" in _one_line_error(capsys)
 
 
 def test_bad_options_exit_2(demo, tmp_path, capsys):
