@@ -404,7 +404,7 @@ def build_training_data(
         except InputError as exc:  # the library's message speaks of actions
             raise InputError(f"{episodes.source}: the states: {exc.message.replace('actions', 'states')}",
                              hint="check the state feature (--state-key), or train without states (--no-state)") from None
-    elif has_states and state_stats.dim != len(state_names):  # states as the model reads them (features applied)
+    elif has_states and state_stats is not None and state_stats.dim != len(state_names):  # as the model reads them
         raise InputError(f"the --init run's states have {state_stats.dim} dimension(s), this source's "
                          f"{len(state_names)}",
                          hint="fine-tune on data with the --init run's state vector (--state-key selects it)")
