@@ -8,6 +8,7 @@ commands that need them, so ``fasttok --help`` stays fast.
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 import traceback
 import types
@@ -116,6 +117,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2 if isinstance(exc, _usage_errors()) else int(getattr(exc, "exit_code", 2) or 2)
     except KeyboardInterrupt:
         console.err.print("fasttok: interrupted", markup=False, highlight=False)
+        if argv is None and "jax" in sys.modules:
+            # A console-script process that ran JAX: an XLA compilation still in flight can crash the
+            # interpreter's teardown after Ctrl-C (exit 139 in 3 of 4 interrupts during finetune's first
+            # compile). Every file fasttok writes is closed by now (finetune's checkpoint is saved and
+            # waited for before the interrupt propagates), so leave without the teardown.
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(INTERRUPTED)
         return INTERRUPTED
     except Exception as exc:  # noqa: BLE001 - last line of defence: internal error
         return _internal_error(exc)

@@ -227,3 +227,34 @@ def test_a_directory_of_lerobot_datasets_prepares_as_one_source(tmp_path):
     both = prepare(train_config("tiny", data=str(root), out="unused"), opened.episodes).data
     assert opened.many and both.n_episodes == 2 * single.n_episodes and both.n_windows == 2 * single.n_windows
     assert both.state_dim == 39 and set(both.task_texts) == set(single.task_texts)
+
+
+def test_ctrl_c_during_the_first_compile_exits_130_with_a_checkpoint_to_resume(demo, tmp_path):
+    """The console script, interrupted while XLA compiles the first step (its teardown crashed, exit 139, in 3 of
+    4 such interrupts before the exit skipped it): exit 130, one interrupted line, a resumable checkpoint."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    root = Path(__file__).resolve().parents[2]
+    env = {**os.environ, "NO_COLOR": "1", "PYTHONPATH": os.pathsep.join([str(root), str(root / "cli")])}
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "fasttok_cli.app", "finetune", str(demo), "-o", str(out), *TINY,
+                             "--steps", "5000"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "checkpoints").is_dir():  # the store exists: the first step is being compiled
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.stderr else ""
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        err = proc.communicate(timeout=120)[1]
+        assert proc.returncode == 130, err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert err.strip().splitlines()[-1] == "fasttok: interrupted" and "Segmentation" not in err
+    assert "step 5/" not in err  # it was interrupted inside the first compile
+    assert any(p.name.isdigit() for p in (out / "checkpoints").iterdir())
+    assert "checkpointed in" in err and "rerun the same command with --resume" in err

@@ -142,8 +142,13 @@ def register(app: typer.Typer) -> None:
             result = main(cfg, on_progress=on_progress, episodes=opened.episodes)
         except KeyboardInterrupt:
             close()
-            console.err.print(f"fasttok: interrupted; the last step is checkpointed in {out}/checkpoints: "
-                              "rerun the same command with --resume")
+            ckpt = Path(out) / "checkpoints"
+            if ckpt.is_dir() and any(p.name.isdigit() for p in ckpt.iterdir()):
+                console.err.print(f"fasttok: interrupted; the last step is checkpointed in {ckpt}: "
+                                  "rerun the same command with --resume")
+            else:
+                console.err.print("fasttok: interrupted before the first checkpoint; nothing to resume "
+                                  "(rerun the same command without --resume)")
             raise typer.Exit(130) from None
         finally:
             close()
