@@ -88,6 +88,8 @@ INSTRUCTIONS: dict[str, str] = {
 ALL_TASKS = tuple(INSTRUCTIONS)
 SUITES = {"mt10": MT10, "mt50": ALL_TASKS, "all": ALL_TASKS}
 MAX_STEPS = 500
+SIM_FPS = 80.0
+"""Meta-World's control rate (Hz): 1 / env.dt with MuJoCo's timestep and frame_skip 5 (the env reports its own)."""
 ACTION_NAMES = ("dx", "dy", "dz", "gripper")
 STATE_NAMES = METAWORLD_STATE_NAMES
 OPEN_GRIPPER = -1.0

@@ -16,7 +16,7 @@ from typing import Any, Callable
 
 from fasttok.deployment import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE
 from fasttok.errors import InputError
-from fasttok.sim.env import MAX_STEPS, MT10, resolve_tasks, tasks_for_instructions
+from fasttok.sim.env import MAX_STEPS, MT10, SIM_FPS, resolve_tasks, tasks_for_instructions
 from fasttok.sim.metrics import EpisodeRow
 from fasttok.sim.protocols import DelayModel, ProtocolConfig
 
@@ -141,7 +141,9 @@ def default_tasks(planner: str) -> tuple[str, ...]:
     instructions). A run trained on instructions that name no Meta-World task is refused in one line."""
     if planner == "expert":
         return MT10
-    texts = _run_meta(Path(planner)).get("instructions")
+    meta = _run_meta(Path(planner))
+    _check_fits_metaworld(meta.get("fps"), meta.get("action_dim"))  # what no --tasks could fix comes first
+    texts = meta.get("instructions")
     if not texts:
         return MT10
     names = tasks_for_instructions(texts)
@@ -149,6 +151,16 @@ def default_tasks(planner: str) -> tuple[str, ...]:
         raise InputError(f"{planner} was trained on instructions that name no Meta-World task ({texts[0]!r}, ...)",
                          hint="pass --tasks with the Meta-World tasks to evaluate it on")
     return tuple(names)
+
+
+def _check_fits_metaworld(fps: Any, action_dim: Any) -> None:
+    """Refuse a run trained at another rate or for another action dimension than Meta-World's (from its JSON)."""
+    if isinstance(fps, (int, float)) and abs(float(fps) - SIM_FPS) > 1e-6:
+        raise InputError(f"the policy was trained at {float(fps):g} Hz, Meta-World runs at {SIM_FPS:g} Hz",
+                         hint="train on demonstrations recorded by `fasttok record`")
+    if isinstance(action_dim, int) and action_dim != 4:
+        raise InputError(f"the policy gives {action_dim}-d actions; Meta-World needs 4",
+                         hint="train on demonstrations recorded by `fasttok record`")
 
 
 def _check_horizon(c: EvalConfig, m: int, plan_steps: int) -> None:
@@ -208,6 +220,7 @@ def _policy_setup(c: EvalConfig, fps: float) -> tuple[Any, dict[str, Any]]:
     """
     run = Path(c.planner)
     meta = _run_meta(run)
+    _check_fits_metaworld(meta.get("fps"), meta.get("action_dim"))  # before the model loads and compiles
     m_meta = meta.get("horizon_steps", meta.get("m"))
     if isinstance(m_meta, int):
         _check_horizon(c, m_meta, m_meta if meta.get("template") == "fast" else 2 * m_meta)

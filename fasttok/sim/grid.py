@@ -24,12 +24,12 @@ from pathlib import Path
 from typing import Any
 
 from fasttok.errors import FasttokError, HorizonError, InputError
+from fasttok.sim.env import SIM_FPS
 from fasttok.sim.evaluate import REPORT_FORMAT, EvalConfig, EvalReport, check_config
 from fasttok.sim.protocols import PROTOCOLS
 
 GRID_KIND = "fasttok-eval-grid"
 GRID_KEYS = ("protocol", "delay", "horizon", "execute", "samples", "temperature")
-SIM_FPS = 80.0
 """Meta-World's control rate (Hz), for horizon/execute values given as times."""
 
 

@@ -96,6 +96,10 @@ def test_eval_defaults_to_the_tasks_the_run_was_trained_on(run, run_cli, tmp_pat
             assert default_tasks(str(old))[:2] == ("reach-v3", "push-v3")  # MT10, as before runs kept them
     code, _, err = run_cli("eval", old, "--episodes", "1")
     assert code == 2 and "name no Meta-World task" in err and "--tasks" in err and len(err.strip().splitlines()) == 1
+    (old / "policy.json").write_text(json.dumps({**doc, "fps": 10.0}))  # what no --tasks can fix is said first
+    for extra in ((), ("--tasks", "reach")):
+        code, _, err = run_cli("eval", old, "--episodes", "1", *extra)
+        assert code == 2 and "trained at 10 Hz, Meta-World runs at 80 Hz" in err and len(err.strip().splitlines()) == 1
     assert default_tasks("expert")[0] == "reach-v3"
 
 
