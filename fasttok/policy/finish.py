@@ -15,8 +15,19 @@ import io
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from fasttok.artifacts import write_bytes_atomic
 from fasttok.errors import ArtifactError
+
+GIVEN_TABLES_MIN_SHARE = 0.95
+"""``--tables`` whose B fits fewer of the training chunks than this are trained with a warning."""
+
+
+def tables_share(tables: Any, data: Any) -> float:
+    """Share of the training data's clean chunks whose token count is within ``tables.B``."""
+    lengths = data.chunk_token_lengths()
+    return float(np.mean(lengths <= int(tables.B))) if lengths.size else 1.0
 
 
 def load_given_tables(path: str | Path, tok: Any, horizon_steps: int, action_dim: int):
@@ -88,7 +99,7 @@ def finish_run(out: Path, prep: Any, state: Any, metrics: list[dict[str, Any]]) 
     cfg, data, tok = prep.config, prep.data, prep.tokenizer
     m, d = prep.horizon_steps, data.action_dim
     if prep.tables is not None:
-        tables, source, share = prep.tables, f"--tables {cfg.tables}", None
+        tables, source, share = prep.tables, f"--tables {cfg.tables}", tables_share(prep.tables, data)
     else:
         tables, report = build_run_tables(tok, prep.episodes, m, d, data.action_stats, cfg.coverage)
         source, share = f"built from the training data ({cfg.coverage:.0%} of chunks)", report.share(tables.B)

@@ -66,7 +66,8 @@ class Progress:
     loss: float
     tokens_per_s: float
     eta_s: float
-    stage: str = "train"
+    stage: str = "train"  # "train", "tables" (training done), or "warning" (``note`` says what)
+    note: str = ""
 
 
 @dataclass
@@ -364,6 +365,15 @@ def main(config: TrainConfig, on_progress: Callable[[Progress], None] | None = N
     prep = prepare(config, episodes)
     data, cfg, tok = prep.data, prep.model_config, prep.tokenizer
     total = config.total_steps
+    if prep.tables is not None and on_progress is not None:
+        from fasttok.policy.finish import GIVEN_TABLES_MIN_SHARE, tables_share
+
+        share = tables_share(prep.tables, data)
+        if share < GIVEN_TABLES_MIN_SHARE:
+            on_progress(Progress(0, total, float("nan"), 0.0, 0.0, stage="warning", note=(
+                f"--tables B = {prep.tables.B} fits {share:.1%} of the training chunks (the longest takes "
+                f"{int(data.chunk_token_lengths().max())} tokens): the policy can never emit the others; "
+                "`fasttok build-dp --auto-B 0.99 --coverage DATA` builds tables that fit them")))
     mesh = data_mesh()
     n_dev = mesh.devices.size
     if config.batch_size % n_dev:

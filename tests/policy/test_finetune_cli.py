@@ -95,6 +95,18 @@ def test_tables_for_another_m_or_d_are_refused(demo, tmp_path, capsys, fast_plus
         assert f"m = {m} steps and d = {d}" in line and "m = 4 and d = 2" in line
 
 
+def test_tables_too_small_for_the_training_chunks_are_trained_with_a_warning(demo, tmp_path, capsys, fast_plus):
+    from fasttok.constraints import build_tables
+
+    build_tables(fast_plus, B=4, horizon_steps=4, action_dim=2).save(tmp_path / "small")
+    out = tmp_path / "r"
+    assert main(["finetune", str(demo), "-o", str(out), *TINY, "--steps", "4", "--tables", str(tmp_path / "small")]) == 0
+    warned = [x for x in capsys.readouterr().err.splitlines() if x.startswith("warning: --tables B = 4 fits")]
+    assert len(warned) == 1 and "of the training chunks" in warned[0]
+    share = json.loads((out / "policy.json").read_text())["tables_share_within_B"]
+    assert 0.0 <= share < 0.95 and f"{share:.1%}" in warned[0]
+
+
 def test_another_tokenizer_is_refused_by_resume_and_init(cli_run, demo, other_tokenizer, tmp_path, capsys):
     assert main(["finetune", str(demo), "-o", str(cli_run), *TINY, "--steps", "12", "--resume",
                  "--tokenizer", str(other_tokenizer)]) == 2

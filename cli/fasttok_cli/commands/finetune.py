@@ -42,6 +42,9 @@ def _progress_renderer():
 
     def on_progress(p) -> None:
         stats = f"loss {p.loss:.4f}  {p.tokens_per_s:,.0f} tok/s"
+        if p.stage == "warning":
+            console.warn(p.note)
+            return
         if p.stage == "tables":
             bar.stop()
             console.info("training done; building the constraint tables and writing the bundle")
