@@ -9,6 +9,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
+from fasttok.deployment import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE
 from fasttok.errors import InputError
 from fasttok.horizon import Horizon, parse_horizon
 from fasttok.stats import TokenStats
@@ -68,6 +69,15 @@ ENGINE_OPTION = typer.Option(
 ADDRESS_OPTION = typer.Option(
     None, "--address", metavar="ADDR",
     help="--engine ray: the Ray cluster to join (e.g. ray://head:10001 or auto); default: a local Ray instance.")
+
+# A loaded policy's decoding, as Policy.load takes it (policy-bench, serve).
+SAMPLES_OPTION = typer.Option(
+    DEPLOY_SAMPLES, "--samples",
+    help=f"Trajectories per decode (default {DEPLOY_SAMPLES}, as Policy.load and eval; best-of-N at τ > 0, beam at τ = 0).")
+TEMPERATURE_OPTION = typer.Option(DEPLOY_TEMPERATURE, "--temperature",
+                                  help="τ of the decoding (0: greedy, or beam search for N > 1).")
+MODE_OPTION = typer.Option("exact", "--mode", help="Constraint mode: exact, capacity or none.")
+TABLES_OPTION = typer.Option(None, "--tables", help="Other build-dp tables for this tokenizer, m and d.")
 
 
 def load_tokenizer(name: str) -> FastTokenizer:

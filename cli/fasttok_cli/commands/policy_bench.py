@@ -7,8 +7,8 @@ from typing import Optional
 
 import typer
 
-from fasttok.deployment import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE
 from fasttok_cli import console
+from fasttok_cli.common import MODE_OPTION, SAMPLES_OPTION, TABLES_OPTION, TEMPERATURE_OPTION
 
 _HELP = """Time a policy's decoding and write the latency profile that chooses B.
 
@@ -61,13 +61,10 @@ def register(app: typer.Typer) -> None:
         json_out: bool = typer.Option(False, "--json", help="One JSON object on stdout."),
         ns: str = typer.Option("1,2,4", "--n", help="Trajectory counts N to time, e.g. 1,2,4."),
         deploy_n: Optional[int] = typer.Option(None, "--deploy-n", help="N of the profile (default --samples)."),
-        samples: int = typer.Option(
-            DEPLOY_SAMPLES, "--samples",
-            help=f"Trajectories the policy deploys with (default {DEPLOY_SAMPLES}, as Policy.load and eval; best-of-N / beam)."),
-        temperature: float = typer.Option(DEPLOY_TEMPERATURE, "--temperature",
-                                          help="Deployment τ (0: greedy, or beam search for N > 1)."),
-        mode: str = typer.Option("exact", "--mode", help="Constraint mode: exact, capacity or none."),
-        tables: Optional[Path] = typer.Option(None, "--tables", help="Other build-dp tables for this tokenizer, m and d."),
+        samples: int = SAMPLES_OPTION,
+        temperature: float = TEMPERATURE_OPTION,
+        mode: str = MODE_OPTION,
+        tables: Optional[Path] = TABLES_OPTION,
         repeats: int = typer.Option(20, "--repeats", help="Decodes per measurement (median for N, max for the profile)."),
         margin: str = typer.Option("20%", "--margin", help="Profile margin over the measured maximum, e.g. 20%."),
         margin_ms: float = typer.Option(1.0, "--margin-ms", help="Smallest margin in ms."),

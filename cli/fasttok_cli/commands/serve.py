@@ -7,8 +7,8 @@ from typing import Optional
 
 import typer
 
-from fasttok.deployment import DEPLOY_SAMPLES, DEPLOY_TEMPERATURE
 from fasttok_cli import console
+from fasttok_cli.common import MODE_OPTION, SAMPLES_OPTION, TABLES_OPTION, TEMPERATURE_OPTION
 
 _HELP = """Serve a policy RUN to robot code on another machine (or process).
 
@@ -36,13 +36,10 @@ def register(app: typer.Typer) -> None:
         host: str = typer.Option("127.0.0.1", "--host",
                                  help="Interface to listen on (0.0.0.0: every one; ::1 or :: for IPv6)."),
         port: int = typer.Option(8765, "--port", help="TCP port (0: a free one, printed)."),
-        samples: int = typer.Option(
-            DEPLOY_SAMPLES, "--samples",
-            help=f"Trajectories per decode (default {DEPLOY_SAMPLES}, as Policy.load and eval; best-of-N / beam)."),
-        temperature: float = typer.Option(DEPLOY_TEMPERATURE, "--temperature",
-                                          help="τ (0: greedy, or beam search for N > 1)."),
-        mode: str = typer.Option("exact", "--mode", help="Constraint mode: exact, capacity or none."),
-        tables: Optional[Path] = typer.Option(None, "--tables", help="Other build-dp tables for this tokenizer, m and d."),
+        samples: int = SAMPLES_OPTION,
+        temperature: float = TEMPERATURE_OPTION,
+        mode: str = MODE_OPTION,
+        tables: Optional[Path] = TABLES_OPTION,
         seed: int = typer.Option(0, "--seed", help="Sampling seed (τ > 0)."),
         json_out: bool = typer.Option(False, "--json", help="Print the address and facts as one JSON object."),
     ) -> None:
