@@ -15,13 +15,22 @@ runner should bear out. Prints per task the successes of both and their
 ratio (target ≈ 1: the simulated clock predicts the real one), and for the
 runner the held ticks (initial wait must be 0, underruns 0 while d ≤ m), the
 measured delays against m, and the periods the loop overran.
+
+``--over-tcp`` runs the wall-clock side against ``fasttok serve RUN`` in a
+child process through :class:`fasttok.policy.remote.RemotePolicy` (loopback),
+as a robot whose decodes run on another machine would: its delays then
+include the transport.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -33,12 +42,13 @@ from timing import Pacer, load_line  # noqa: E402
 
 from fasttok.policy.policy import Policy  # noqa: E402
 from fasttok.policy.realtime import RealtimeRunner  # noqa: E402
+from fasttok.policy.remote import RemotePolicy  # noqa: E402
 from fasttok.sim.env import SimTask, noop_action, resolve_tasks  # noqa: E402
 from fasttok.sim.planners import PolicyPlanner  # noqa: E402
 from fasttok.sim.protocols import DelayModel, ProtocolConfig, run_episode  # noqa: E402
 
 
-def wall_clock_episode(policy: Policy, sim: SimTask, seed: int) -> dict:
+def wall_clock_episode(policy: Any, sim: SimTask, seed: int) -> dict:
     """One episode in real time under the runner: success, steps, the runner's counts, overrun periods."""
     sim.reset(seed)
     runner = RealtimeRunner(policy, sim.instruction, hold=noop_action)
@@ -61,20 +71,47 @@ def main() -> None:
     ap.add_argument("--tasks", required=True, help="comma-separated Meta-World tasks, e.g. reach-v3,push-v3")
     ap.add_argument("--episodes", type=int, default=10, help="layouts per task (seeds --seed, --seed + 1, ...)")
     ap.add_argument("--seed", type=int, default=1000)
+    ap.add_argument("--over-tcp", action="store_true", help="the wall-clock side through fasttok serve (loopback)")
     args = ap.parse_args()
     policy = Policy.load(args.run)
     policy.warmup()
     planner = PolicyPlanner(policy)
     m = policy.horizon_steps
+    child = None
+    wall_policy: Any = policy
+    if args.over_tcp:
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "cli")])}
+        child = subprocess.Popen([sys.executable, "-m", "fasttok_cli.app", "-q", "serve", str(args.run), "--port", "0",
+                                  "--json"], stdout=subprocess.PIPE, text=True, env=env)
+        assert child.stdout is not None
+        text = ""
+        while not text.endswith("}\n"):
+            line = child.stdout.readline()
+            if not line:
+                raise SystemExit("fasttok serve stopped before it listened")
+            text += line
+        facts = json.loads(text)
+        wall_policy = RemotePolicy((facts["host"], facts["port"]), tokenizer_sha256=policy.tokenizer.sha256)
     print(load_line())
-    print(f"run {args.run}: m = {m}, B = {policy.B}, decoding {policy.decoding['decoding']}")
+    print(f"run {args.run}: m = {m}, B = {policy.B}, decoding {policy.decoding['decoding']}; wall-clock side "
+          + ("over TCP (fasttok serve, loopback)" if args.over_tcp else "in process"))
+    try:
+        _compare(args, policy, wall_policy, planner, m)
+    finally:
+        if child is not None:
+            wall_policy.close()
+            child.terminate()
+            child.wait(timeout=30)
+
+
+def _compare(args: argparse.Namespace, policy: Policy, wall_policy: Any, planner: PolicyPlanner, m: int) -> None:
     totals = np.zeros(2, int)
     for task in resolve_tasks(args.tasks):
         sim = SimTask(task)
         cfg = ProtocolConfig("realfast", delay=DelayModel(fixed_steps=None, period_s=sim.dt))
         wall, simulated, delays, held, waits, over, late, ticks = 0, 0, [], 0, 0, 0, 0, 0
         for seed in range(args.seed, args.seed + args.episodes):
-            ep = wall_clock_episode(policy, sim, seed)
+            ep = wall_clock_episode(wall_policy, sim, seed)
             s = ep["stats"]
             wall += ep["success"]
             delays += s.delays
