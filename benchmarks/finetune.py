@@ -81,6 +81,9 @@ def time_run(args) -> None:
     t0, c0 = time.perf_counter(), cpu_s()
 
     def on_progress(p):
+        if p.stage == "warning":  # not a training step
+            print(f"warning: {p.note}", file=sys.stderr)
+            return
         now = time.perf_counter()
         marks.setdefault("first_log", now)
         marks.setdefault("first_log_cpu", cpu_s())

@@ -86,7 +86,8 @@ def main(argv: list[str] | None = None) -> int:
     from fasttok.artifacts import set_command_line
 
     args = _global_flags_first(list(sys.argv[1:] if argv is None else argv))
-    if argv is None and next((a for a in args if not a.startswith("-")), None) == "finetune":
+    training = argv is None and next((a for a in args if not a.startswith("-")), None) == "finetune"
+    if training:
         from fasttok.allocator import tune_for_training
 
         tune_for_training()  # a training process of its own, before JAX starts (not for in-process calls)
@@ -117,11 +118,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2 if isinstance(exc, _usage_errors()) else int(getattr(exc, "exit_code", 2) or 2)
     except KeyboardInterrupt:
         console.err.print("fasttok: interrupted", markup=False, highlight=False)
-        if argv is None and "jax" in sys.modules:
-            # A console-script process that ran JAX: an XLA compilation still in flight can crash the
-            # interpreter's teardown after Ctrl-C (exit 139 in 3 of 4 interrupts during finetune's first
-            # compile). Every file fasttok writes is closed by now (finetune's checkpoint is saved and
-            # waited for before the interrupt propagates), so leave without the teardown.
+        if training and "jax" in sys.modules:
+            # finetune's own process, after JAX ran: an XLA compilation still in flight can crash the
+            # interpreter's teardown after Ctrl-C (exit 139 in 3 of 4 interrupts during the first compile).
+            # Every file it writes is closed by now (a checkpoint is saved synchronously and waited for
+            # before the interrupt propagates; staged outputs are removed as it unwinds), and fasttok
+            # registers no atexit writers, so leave without the teardown.
             sys.stdout.flush()
             sys.stderr.flush()
             os._exit(INTERRUPTED)

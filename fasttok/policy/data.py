@@ -56,7 +56,7 @@ from fasttok.errors import InputError, SourceError
 from fasttok.normalize import NormStats, compute_norm_stats
 from fasttok.policy.augment import noisy_states, shifted_states
 from fasttok.policy.prompt import PromptSpec, Sequences, training_batch
-from fasttok.policy.vocab import Vocabulary
+from fasttok.policy.vocab import WORD_RULE, Vocabulary
 from fasttok.state_features import RAW, StateFeatures, state_features as feature_map
 
 if TYPE_CHECKING:
@@ -352,6 +352,7 @@ def build_training_data(
     executed_key: str | None = None,
     executed_dims: Sequence[int] | None = None,
     state_features: StateFeatures | None = None,
+    word_rule: str | None = None,
 ) -> TrainingData:
     """Read, window, normalize and tokenize ``episodes`` for ``template`` with m (or H) = ``horizon_steps``.
 
@@ -363,7 +364,8 @@ def build_training_data(
     steps where they are not finite are left out like any other. ``executed_key``: instead, read them
     from each record's ``extra`` (the source opened with ``ReadOptions.extra_keys``), the columns
     ``executed_dims`` (the actions' ``--dims``) kept. ``state_features``: the feature map applied to every
-    state before its statistics are taken (:mod:`fasttok.state_features`; None: ``raw``).
+    state before its statistics are taken (:mod:`fasttok.state_features`; None: ``raw``). ``word_rule``: how a
+    new vocabulary splits instructions (None: :data:`fasttok.policy.vocab.WORD_RULE`; a resumed run passes its own).
     """
     m = int(horizon_steps)
     if m < 1:
@@ -403,7 +405,7 @@ def build_training_data(
                                              source=episodes.source)
         except InputError as exc:  # the library's message speaks of actions
             raise InputError(f"{episodes.source}: the states: {exc.message.replace('actions', 'states')}",
-                             hint="check the state feature (--state-key), or train without states (--no-state)") from None
+                             hint="check the state feature (--state-key): it holds no finite value") from None
     elif has_states and state_stats is not None and state_stats.dim != len(state_names):  # as the model reads them
         raise InputError(f"the --init run's states have {state_stats.dim} dimension(s), this source's "
                          f"{len(state_names)}",
@@ -470,7 +472,8 @@ def build_training_data(
 
     tasks_for_vocab = [t for t in task_texts if t]
     if vocab is None:
-        vocab = Vocabulary.build(tasks_for_vocab, n_fast=tokenizer.vocab_size, n_state_slots=n_state_slots)
+        vocab = Vocabulary.build(tasks_for_vocab, n_fast=tokenizer.vocab_size, n_state_slots=n_state_slots,
+                                 word_rule=word_rule or WORD_RULE)
     else:
         if vocab.n_fast != tokenizer.vocab_size:
             raise InputError(f"the vocabulary's action block has {vocab.n_fast} ids, the tokenizer {tokenizer.vocab_size}")

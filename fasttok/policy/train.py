@@ -23,6 +23,7 @@ from __future__ import annotations
 import functools
 import json
 import time
+import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, NamedTuple
@@ -46,6 +47,7 @@ from fasttok.policy import model as model_lib
 from fasttok.policy.checkpoints import RUN_DIR, CheckpointStore, check_tokenizer, load_bundle
 from fasttok.policy.data import Batch, PrefixNoise, TrainingData, build_training_data, check_source
 from fasttok.policy.optimizer import ema_update, lr_schedule, make_optimizer
+from fasttok.policy.vocab import Vocabulary
 
 
 class TrainState(NamedTuple):
@@ -295,7 +297,7 @@ def prepare(config: TrainConfig, episodes: Any = None) -> Prepared:
         action_stats=None if bundle is None else bundle.action_stats,
         state_stats=None if bundle is None else bundle.state_stats, noise=noise,
         max_task_tokens=None if bundle is None else bundle.spec.max_task_tokens, executed_key=executed,
-        executed_dims=config.dims, state_features=features,
+        executed_dims=config.dims, state_features=features, word_rule=_resumed_word_rule(config),
     )
     data.report["prefix_noise"] = noise.mode
     data.report["state_features"] = data.state_features
@@ -307,6 +309,9 @@ def prepare(config: TrainConfig, episodes: Any = None) -> Prepared:
     chunk_head = data.chunk_width if data.chunk_regression else 0
     vocab, spec = data.vocab, data.spec
     need = spec.max_len(vocab)
+    if tables is not None:  # the deployed prompt takes prefixes and decodes up to the given tables' B
+        wide = replace(spec, max_chunk_tokens=max(spec.max_chunk_tokens, int(tables.B)))
+        need = max(need, wide.max_len(vocab))
     dtype = "bfloat16" if config.bf16 else "float32"
     slot_state = spec.state_dim if config.state_format == "slots" else 0
     rng = jax.random.key(config.seed)
@@ -334,6 +339,29 @@ def prepare(config: TrainConfig, episodes: Any = None) -> Prepared:
 
 
 # ---------------------------------------------------------------------- main
+def _resumed_word_rule(config: TrainConfig) -> str | None:
+    """The instruction word rule of the checkpoint ``--resume`` continues (None: not resuming a checkpoint);
+    checkpoints written before the rule was recorded used the ``ascii`` split."""
+    if not config.resume or config.init or not config.out or not (Path(config.out) / "checkpoints").is_dir():
+        return None
+    store = CheckpointStore(Path(config.out))
+    try:
+        vocab = store.read_meta().get("vocab") or {}
+    except ArtifactError:
+        return None  # main() refuses a store without checkpoints in one line
+    finally:
+        store.close()
+    return str(vocab.get("word_rule", "ascii")) if isinstance(vocab, dict) else None
+
+
+def _same_vocab(stored: Any, vocab: Vocabulary) -> bool:
+    """The checkpoint's vocabulary (its JSON, of any format) is ``vocab``."""
+    try:
+        return isinstance(stored, dict) and Vocabulary.from_json(stored) == vocab
+    except (ArtifactError, KeyError, TypeError, ValueError):
+        return False
+
+
 def _check_resume_config(stored: dict[str, Any], config: TrainConfig) -> None:
     now = config.to_dict()
     default = TrainConfig().to_dict()  # an option a run's checkpoints predate counts as its default then
@@ -365,15 +393,18 @@ def main(config: TrainConfig, on_progress: Callable[[Progress], None] | None = N
     prep = prepare(config, episodes)
     data, cfg, tok = prep.data, prep.model_config, prep.tokenizer
     total = config.total_steps
-    if prep.tables is not None and on_progress is not None:
+    if prep.tables is not None:
         from fasttok.policy.finish import GIVEN_TABLES_MIN_SHARE, tables_share
 
         share = tables_share(prep.tables, data)
         if share < GIVEN_TABLES_MIN_SHARE:
-            on_progress(Progress(0, total, float("nan"), 0.0, 0.0, stage="warning", note=(
-                f"--tables B = {prep.tables.B} fits {share:.1%} of the training chunks (the longest takes "
-                f"{int(data.chunk_token_lengths().max())} tokens): the policy can never emit the others; "
-                "`fasttok build-dp --auto-B 0.99 --coverage DATA` builds tables that fit them")))
+            note = (f"--tables B = {prep.tables.B} fits {share:.1%} of the training chunks (the longest takes "
+                    f"{int(data.chunk_token_lengths().max())} tokens): the policy can never emit the others; "
+                    "`fasttok build-dp --auto-B 0.99 --coverage DATA` builds tables that fit them")
+            if on_progress is not None:  # the CLI prints it as a warning line
+                on_progress(Progress(0, total, float("nan"), 0.0, 0.0, stage="warning", note=note))
+            else:
+                warnings.warn(note, UserWarning, stacklevel=2)
     mesh = data_mesh()
     n_dev = mesh.devices.size
     if config.batch_size % n_dev:
@@ -395,7 +426,7 @@ def main(config: TrainConfig, on_progress: Callable[[Progress], None] | None = N
         stored = store.read_meta()
         check_tokenizer(stored.get("tokenizer_sha256"), tok.sha256, f"{out}/checkpoints")
         _check_resume_config(stored.get("train", {}), config)
-        if stored.get("vocab") != meta["vocab"] or stored.get("model") != meta["model"]:
+        if not _same_vocab(stored.get("vocab"), data.vocab) or stored.get("model") != meta["model"]:
             raise ArtifactError("--resume: the data gives another vocabulary or model than the checkpoint's",
                                 hint="resume on the same data, or start a new run")
         state, _ = store.restore(state, tok.sha256)

@@ -23,6 +23,7 @@ arrays (they use the array's own arithmetic).
 from __future__ import annotations
 
 import re
+import unicodedata
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Protocol, runtime_checkable
 
@@ -30,21 +31,37 @@ import numpy as np
 
 from fasttok.errors import ArtifactError, InputError
 
-VOCAB_FORMAT = 1
+VOCAB_FORMAT = 2
+"""2: the file records its ``word_rule``; 1 (read, never written): the ``ascii`` split, before the rule was recorded."""
 SPECIALS = ("<pad>", "<bos>", "<eos>", "<unk>", "Task:", "State:", "Action:", "Next Action:", ",", ";")
 N_STATE_BINS = 256
-_WORDS = {
-    "unicode": re.compile(r"[^\W_]+"),  # runs of letters and digits of any script: "tür", "öffne", "拿起杯子"
-    "ascii": re.compile(r"[a-z0-9]+"),  # vocabularies written before the rule was recorded (dropped other letters)
-}
+_ASCII_WORD = re.compile(r"[a-z0-9]+")
+WORD_RULES = ("unicode", "ascii")
 WORD_RULE = "unicode"
 """How new vocabularies split instructions; a loaded one keeps the rule it was built with (``word_rule``)."""
 
 
 def instruction_words(text: str, rule: str = WORD_RULE) -> list[str]:
-    """The words of one instruction: lowercased, ``_`` → space, runs of letters and digits (``rule`` "unicode":
-    of any script; "ascii": ``[a-z0-9]`` only, the rule of vocabularies saved without one)."""
-    return _WORDS[rule].findall(str(text).lower().replace("_", " "))
+    """The words of one instruction, lowercased, ``_`` read as a space.
+
+    ``rule`` "unicode": NFC-normalized, runs of letters, digits and combining marks of any script
+    (``Öffne die Tür`` → öffne, die, tür; ``नमस्ते`` stays one word; text without spaces, such as
+    ``拿起杯子``, is one word). "ascii": runs of ``[a-z0-9]`` only, the split of vocabularies saved
+    before the rule was recorded (it dropped every other letter). On ASCII text both give the same words.
+    """
+    if rule == "ascii":
+        return _ASCII_WORD.findall(str(text).lower().replace("_", " "))
+    t = unicodedata.normalize("NFC", unicodedata.normalize("NFC", str(text)).lower().replace("_", " "))
+    words, cur = [], []
+    for ch in t:
+        if unicodedata.category(ch)[0] in "LNM":
+            cur.append(ch)
+        elif cur:
+            words.append("".join(cur))
+            cur = []
+    if cur:
+        words.append("".join(cur))
+    return words
 
 
 @runtime_checkable
@@ -141,8 +158,8 @@ class Vocabulary:
     index: dict[str, int] = field(default=None, init=False, repr=False, compare=False)  # type: ignore[arg-type]  # set in __post_init__
 
     def __post_init__(self) -> None:
-        if self.word_rule not in _WORDS:
-            raise ArtifactError(f"unknown instruction word rule {self.word_rule!r} ({', '.join(_WORDS)} are known)",
+        if self.word_rule not in WORD_RULES:
+            raise ArtifactError(f"unknown instruction word rule {self.word_rule!r} ({', '.join(WORD_RULES)} are known)",
                                 hint="load the run with the fasttok version that wrote it")
         if len(set(self.words)) != len(self.words):
             raise InputError("vocabulary words must be unique")
@@ -151,13 +168,14 @@ class Vocabulary:
         object.__setattr__(self, "index", {w: self.word_base + i for i, w in enumerate(self.words)})
 
     @classmethod
-    def build(cls, tasks: Iterable[str | None], n_fast: int, n_state_slots: int = 1) -> "Vocabulary":
-        """A vocabulary holding every word of ``tasks`` (sorted), for a tokenizer of ``n_fast`` ids."""
+    def build(cls, tasks: Iterable[str | None], n_fast: int, n_state_slots: int = 1,
+              word_rule: str = WORD_RULE) -> "Vocabulary":
+        """A vocabulary holding every word of ``tasks`` (sorted, split by ``word_rule``), for ``n_fast`` FAST ids."""
         words: set[str] = set()
         for t in tasks:
             if t:
-                words.update(instruction_words(t))
-        return cls(tuple(sorted(words)), int(n_fast), int(n_state_slots))
+                words.update(instruction_words(t, word_rule))
+        return cls(tuple(sorted(words)), int(n_fast), int(n_state_slots), word_rule=word_rule)
 
     def grown(self, tasks: Iterable[str | None]) -> "Vocabulary":
         """This vocabulary plus the words of ``tasks`` it lacks (appended after the old words)."""
@@ -269,11 +287,13 @@ class Vocabulary:
 
     @classmethod
     def from_json(cls, obj: dict[str, Any], where: str = "vocab.json") -> "Vocabulary":
-        if obj.get("format") != VOCAB_FORMAT or list(obj.get("specials", [])) != list(SPECIALS):
-            raise ArtifactError(f"{where}: not a fasttok policy vocabulary of format {VOCAB_FORMAT}",
+        fmt = obj.get("format")
+        if fmt not in (1, VOCAB_FORMAT) or list(obj.get("specials", [])) != list(SPECIALS) or (
+                fmt == VOCAB_FORMAT and "word_rule" not in obj):
+            raise ArtifactError(f"{where}: not a fasttok policy vocabulary of format 1 or {VOCAB_FORMAT}",
                                 hint="retrain the run with this fasttok version")
         v = cls(tuple(obj["words"]), int(obj["n_fast"]), int(obj["n_state_slots"]), int(obj["n_state_bins"]),
-                str(obj.get("word_rule", "ascii")))
+                str(obj["word_rule"]) if fmt == VOCAB_FORMAT else "ascii")
         if int(obj.get("size", v.size)) != v.size:
             raise ArtifactError(f"{where}: size {obj.get('size')} disagrees with its layout ({v.size})")
         return v

@@ -155,7 +155,7 @@ def default_tasks(planner: str) -> tuple[str, ...]:
 
 def _check_fits_metaworld(fps: Any, action_dim: Any) -> None:
     """Refuse a run trained at another rate or for another action dimension than Meta-World's (from its JSON)."""
-    if isinstance(fps, (int, float)) and abs(float(fps) - SIM_FPS) > 1e-6:
+    if isinstance(fps, (int, float)) and fps and abs(float(fps) - SIM_FPS) > 1e-6:
         raise InputError(f"the policy was trained at {float(fps):g} Hz, Meta-World runs at {SIM_FPS:g} Hz",
                          hint="train on demonstrations recorded by `fasttok record`")
     if isinstance(action_dim, int) and action_dim != 4:

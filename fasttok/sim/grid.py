@@ -30,7 +30,7 @@ from fasttok.sim.protocols import PROTOCOLS
 
 GRID_KIND = "fasttok-eval-grid"
 GRID_KEYS = ("protocol", "delay", "horizon", "execute", "samples", "temperature")
-"""Meta-World's control rate (Hz), for horizon/execute values given as times."""
+"""The settings ``--grid key=v1,v2`` may vary (horizon/execute given as times use Meta-World's SIM_FPS)."""
 
 
 def _int(key: str, text: str, low: int) -> int:

@@ -321,3 +321,20 @@ def test_small_preset_pins_the_measured_recipe():
     assert (cfg.noise_mode, cfg.noise_prob, cfg.noise_std, cfg.noise_freqs, cfg.state_noise) == ("dct", 0.5, 0.1, 2, 0.0)
     assert (cfg.state_format, cfg.n_state_slots, cfg.length_buckets) == ("slots", 2, 3)
     assert cfg.total_steps * cfg.batch_size == 64_000  # the training examples that fit the 10 CPU-minute budget
+
+
+def test_a_checkpoint_written_before_the_word_rule_was_recorded_still_resumes(demo, tmp_path):
+    """Its vocabulary JSON (format 1, no word_rule) means the ascii split: --resume rebuilds the vocabulary
+    with that split and accepts it (a plain comparison of the two JSON objects refused every such resume)."""
+    from fasttok.policy.train import main
+
+    cfg = tiny(demo, tmp_path / "run", steps=10, checkpoint_every=5)
+    main(cfg)
+    for meta_file in (tmp_path / "run" / "checkpoints").glob("*/meta/metadata"):
+        meta = json.loads(meta_file.read_text())
+        meta["vocab"] = {k: v for k, v in meta["vocab"].items() if k != "word_rule"} | {"format": 1}
+        meta_file.write_text(json.dumps(meta))
+    out = main(replace(cfg, resume=True))
+    assert out.resumed_from == 10
+    vocab = json.loads((tmp_path / "run" / "vocab.json").read_text())
+    assert (vocab["format"], vocab["word_rule"]) == (2, "ascii")  # the resumed run keeps its split

@@ -24,12 +24,20 @@ def test_words_and_unk():
 def test_words_of_any_script_are_kept_and_old_vocabularies_keep_their_split():
     tasks = ["Öffne die Tür, bitte!", "拿起杯子", "move -> left; (fast)"]
     assert instruction_words(tasks[0]) == ["öffne", "die", "tür", "bitte"] and instruction_words(tasks[1]) == ["拿起杯子"]
+    assert instruction_words("नमस्ते दरवाज़ा खोलो") == ["नमस्ते", "दरवाज़ा", "खोलो"]  # combining marks stay in the word
+    assert instruction_words("เปิดประตู") == ["เปิดประตู"]
+    assert instruction_words("cafe\u0301 au lait") == instruction_words("café au lait") == ["café", "au", "lait"]  # NFC
+    for ascii_text in ("Pick_place-V3  now", "reach the goal (x2)", "a-b;c"):
+        assert instruction_words(ascii_text) == instruction_words(ascii_text, "ascii")  # ASCII: both rules agree
     v = Vocabulary.build(tasks, n_fast=100)
     assert {"öffne", "tür", "拿起杯子", "move", "left", "fast"} <= set(v.words)
     assert v.encode_task("拿起杯子") != v.encode_task("") and v.unk_id not in v.encode_task("öffne die tür")
     w = Vocabulary.from_json(v.to_json())
     assert w == v and w.word_rule == "unicode"
-    old_file = {k: x for k, x in v.to_json().items() if k != "word_rule"}  # saved before the rule was recorded
+    assert v.to_json()["format"] == 2
+    old_file = {k: x for k, x in v.to_json().items() if k != "word_rule"} | {"format": 1}  # before the rule was kept
+    with pytest.raises(ArtifactError):
+        Vocabulary.from_json({**old_file, "format": 2})  # format 2 must say its rule
     old_file["words"] = ["bitte", "die", "ffne", "r", "t"]
     old_file["size"] = v.size - len(v.words) + 5
     old = Vocabulary.from_json(old_file)
