@@ -51,8 +51,10 @@ def compute_norm_stats(
     gather_limit: int | None = None,
     run_pass: "PassRunner | None" = None,
     run_moments: MomentsRunner | None = None,
+    what: str = "actions",
 ) -> NormStats:
-    """Exact statistics over all actions of ``episodes``.
+    """Exact statistics over all actions of ``episodes`` (``what`` names the rows in messages: "states" for a
+    policy's state vectors).
 
     ``episodes``: a re-iterable of (T_i, d) arrays (an :class:`Episodes`, a
     list) or a zero-argument factory returning a fresh iterator. Rows holding
@@ -83,11 +85,11 @@ def compute_norm_stats(
         for a in finite_blocks(factory(), MOMENTS_BLOCK_ROWS):  # an episode at a time (a long one in blocks)
             acc.add(a)
     if acc.mean is None or acc.count == 0:
-        raise InputError("no finite actions to compute normalization statistics from")
+        raise InputError(f"no finite {what} to compute normalization statistics from")
     mean, std = acc.mean, acc.std
     if not (np.isfinite(std).all() and np.isfinite(mean).all()):
         raise InputError(
-            "actions are too large for float64 statistics (the variance overflows)",
+            f"{what} are too large for float64 statistics (the variance overflows)",
             hint="check the units of the source, or select other --dims",
         )
     if gather_limit is None:

@@ -402,9 +402,9 @@ def build_training_data(
     if has_states and state_stats is None:
         try:
             state_stats = compute_norm_stats([r.states for r in records if r.states is not None], names=state_names,
-                                             source=episodes.source)
-        except InputError as exc:  # the library's message speaks of actions
-            raise InputError(f"{episodes.source}: the states: {exc.message.replace('actions', 'states')}",
+                                             source=episodes.source, what="states")
+        except InputError as exc:
+            raise InputError(f"{episodes.source}: the states: {exc.message}",
                              hint="check the state feature (--state-key): it holds no finite value") from None
     elif has_states and state_stats is not None and state_stats.dim != len(state_names):  # as the model reads them
         raise InputError(f"the --init run's states have {state_stats.dim} dimension(s), this source's "

@@ -69,8 +69,8 @@ class Policy:
         self._key = jax.random.key(seed)
         self._last: tuple[np.ndarray, tuple[int, ...]] | None = None  # (actions, FAST ids) of the last chunk handed out
         # fixed prompt lengths per path (tokens): without a prefix, and with a prefix chunk of up to B' tokens
-        self._prefix_budget = max(self.spec.max_chunk_tokens, self.B)
-        self._prefix_spec = replace(self.spec, max_chunk_tokens=self._prefix_budget)  # the prompt takes such prefixes
+        self._prefix_spec = replace(self.spec, max_chunk_tokens=max(self.spec.max_chunk_tokens, self.B))
+        self._prefix_budget = self._prefix_spec.max_chunk_tokens  # the prompt takes prefixes of up to this many tokens
         base = self.spec.prefix_len(self.vocab) + 1
         self._prompt_len = {False: base, True: base + self._prefix_budget + 1}
         for with_prefix in ((False, True) if self.template == "realfast" else (False,)):
